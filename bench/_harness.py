@@ -1,0 +1,53 @@
+"""Shared by the benchmarks: real routers and handover processes on loopback."""
+
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def handover(*args: str, log: Path | None = None) -> subprocess.Popen[bytes]:
+    out = open(log, "wb") if log else subprocess.DEVNULL  # noqa: SIM115
+    return subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", *args], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT
+    )
+
+
+@contextmanager
+def router() -> Iterator[str]:
+    port = free_port()
+    proc = handover("router", "--listen", f"tcp/127.0.0.1:{port}")
+    deadline = time.monotonic() + 15
+    while True:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                break
+        if time.monotonic() > deadline or proc.poll() is not None:
+            raise RuntimeError("router did not come up")
+        time.sleep(0.05)
+    try:
+        yield f"tcp/127.0.0.1:{port}"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))]
+
+
+def result(**figures: float | int | str) -> None:
+    """The one line every benchmark ends with."""
+    print("RESULT " + " ".join(f"{k}={v}" for k, v in figures.items()), flush=True)

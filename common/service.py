@@ -1,0 +1,348 @@
+"""The base every handover process builds on.
+
+A :class:`Service` owns one Zenoh session and, for each robot it serves, declares the
+liveliness token ``handover/{robot}/alive/{service}`` and answers JSON status queries on
+``handover/{robot}/status/{service}`` (PROTOCOL.md). Typed subscriptions decode and validate
+every payload; anything malformed, of the wrong schema, oversized, or stamped at or before
+the previous sample of its key is counted in ``rejected``, logged once per key and reason,
+and dropped, so bad input can never reach a service's logic. SIGTERM and SIGINT stop the
+service cleanly (the session is closed, tokens vanish) well inside 2 s.
+"""
+
+import argparse
+import json
+import logging
+import os
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+import zenoh
+
+from common import __version__, keys, schemas
+from common.logs import add_logging_arguments, setup_logging
+from common.session import ZenohSettings, add_zenoh_arguments, open_session, settings_from_args
+
+VERSION = __version__
+# A payload above this is refused before decoding (a 16UC1 4K depth frame is 16.6 MB).
+MAX_IMAGE_PAYLOAD = 32 * 1024 * 1024
+MAX_PAYLOAD = 1024 * 1024
+_IMAGE_SCHEMAS = (schemas.CompressedImage, schemas.DepthImage)
+# Rejections of one (key, reason) are logged on the first occurrence and then every Nth.
+LOG_EVERY_NTH_REJECTION = 1000
+
+M = TypeVar("M", bound=schemas.Message)
+Handler = Callable[[str, Any], None]
+
+
+class Counters:
+    """Thread-safe message accounting shared by the status queryable."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.received = 0
+        self.published = 0
+        self.rejected = 0
+        self.rejected_by_reason: Counter[str] = Counter()
+        self._rejected_by_key: Counter[tuple[str, str]] = Counter()
+        self.last_error: str | None = None
+
+    def count_received(self) -> None:
+        with self._lock:
+            self.received += 1
+
+    def count_published(self) -> None:
+        with self._lock:
+            self.published += 1
+
+    def count_rejected(self, key: str, category: str, text: str) -> int:
+        """Count one refusal; return how many of this key and category there were."""
+        with self._lock:
+            self.rejected += 1
+            self.rejected_by_reason[category] += 1
+            self._rejected_by_key[(key, category)] += 1
+            self.last_error = text
+            return self._rejected_by_key[(key, category)]
+
+    def note_error(self, text: str) -> None:
+        with self._lock:
+            self.last_error = text
+
+    def snapshot(self) -> dict[str, Any]:
+        with self._lock:
+            return {
+                "received": self.received,
+                "published": self.published,
+                "rejected": self.rejected,
+                "rejected_by_reason": dict(self.rejected_by_reason),
+                "last_error": self.last_error,
+            }
+
+
+class StampGuard:
+    """Refuses a sample whose ``stamp_ns`` is not after the previous one of its key."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def check(self, key: str, stamp_ns: int) -> str | None:
+        with self._lock:
+            last = self._last.get(key)
+            if last is not None and stamp_ns <= last:
+                what = "repeats" if stamp_ns == last else "goes back from"
+                return f"stamp {stamp_ns} {what} {last}"
+            self._last[key] = stamp_ns
+            return None
+
+    def forget(self, key: str) -> None:
+        with self._lock:
+            self._last.pop(key, None)
+
+
+class TopicPublisher:
+    """Publishes one topic of one robot, numbering messages with ``seq``."""
+
+    def __init__(self, service: "Service", robot: str, topic: str) -> None:
+        self.key = keys.topic_key(robot, topic)
+        self.robot = robot
+        self.message_type = keys.TOPICS[topic]
+        self._service = service
+        self._seq = 0
+        self._lock = threading.Lock()
+        self._publisher = service.session.declare_publisher(
+            self.key,
+            encoding=zenoh.Encoding(schemas.zenoh_encoding(self.message_type)),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+
+    def publish(self, **fields: Any) -> schemas.Message:
+        """Build, number and send one message; ``stamp_ns`` must be given by the caller."""
+        with self._lock:
+            message = self.message_type(robot=self.robot, seq=self._seq, **fields)
+            self._seq += 1
+            self._publisher.put(schemas.encode(message))
+        self._service.counters.count_published()
+        return message
+
+    def undeclare(self) -> None:
+        self._publisher.undeclare()
+
+
+class Service:
+    """One handover process: a session, liveliness, status, typed input and output."""
+
+    def __init__(
+        self,
+        name: str,
+        robots: Sequence[str],
+        settings: ZenohSettings,
+        log: logging.Logger | None = None,
+    ) -> None:
+        self.name = keys.validate_service_name(name)
+        self.robots = [keys.validate_robot_id(robot) for robot in robots]
+        self.settings = settings
+        self.log = log or logging.getLogger(f"handover.{name}")
+        self.counters = Counters()
+        self.stamps = StampGuard()
+        self.stop_event = threading.Event()
+        self.started_monotonic = time.monotonic()
+        self.session: zenoh.Session
+        self._declared: list[Any] = []
+        self._publishers: list[TopicPublisher] = []
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    def start(self) -> None:
+        self.session = open_session(self.settings, self.stop_event)
+        for key in self.status_keys():
+            self._declared.append(self.session.declare_queryable(key, self._on_status))
+        self.setup()
+        # Liveliness last: a peer that sees the token can rely on the service being ready.
+        for key in self.alive_keys():
+            self._declared.append(self.session.liveliness().declare_token(key))
+        self.log.info(
+            "%s up, answering %s (%s)",
+            self.name,
+            ", ".join(self.status_keys()),
+            self.settings.describe(),
+        )
+
+    def status_keys(self) -> list[str]:
+        return [keys.status_key(robot, self.name) for robot in self.robots]
+
+    def alive_keys(self) -> list[str]:
+        return [keys.alive_key(robot, self.name) for robot in self.robots]
+
+    def setup(self) -> None:
+        """Declare subscriptions and publishers; called once the session is open."""
+
+    def loop(self) -> None:
+        """The service's main-thread work; by default, wait for a stop signal."""
+        self.stop_event.wait()
+
+    def teardown(self) -> None:
+        """Release what :meth:`setup` made beyond declarations (threads, devices)."""
+
+    def close(self) -> None:
+        self.stop_event.set()
+        try:
+            self.teardown()
+        finally:
+            for publisher in self._publishers:
+                publisher.undeclare()
+            for declared in reversed(self._declared):
+                declared.undeclare()
+            self._declared.clear()
+            self._publishers.clear()
+            self.session.close()
+            self.log.info("%s stopped", self.name)
+
+    def run(self) -> int:
+        """Start, work until SIGTERM/SIGINT or :meth:`loop` returns, then close."""
+        install_stop_signals(self.stop_event)
+        try:
+            self.start()
+        except ConnectionError as error:
+            self.log.error("%s", error)
+            return 2
+        try:
+            self.loop()
+        finally:
+            self.close()
+        return 0
+
+    # ---- input ------------------------------------------------------------------------------
+    def subscribe(
+        self,
+        key_expr: str,
+        handler: Handler,
+        expected: type[M] | None = None,
+        check_stamps: bool = True,
+    ) -> None:
+        """Deliver valid messages on ``key_expr`` to ``handler(key, message)``.
+
+        The schema is the key's (PROTOCOL.md's table), or ``expected`` where the key is not
+        in the table. Handler exceptions are logged and counted in ``last_error``; they never
+        reach Zenoh's threads.
+        """
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            message = self.accept(key, sample.payload.to_bytes(), expected, check_stamps)
+            if message is None:
+                return
+            try:
+                handler(key, message)
+            except Exception as error:
+                self.counters.note_error(f"{key}: handler failed: {error!r}")
+                self.log.exception("handler for %s failed", key)
+
+        self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def accept(
+        self,
+        key: str,
+        payload: bytes,
+        expected: type[M] | None = None,
+        check_stamps: bool = True,
+    ) -> schemas.Message | None:
+        """Validate one payload received on ``key``; count and log it if refused."""
+        self.counters.count_received()
+        schema = keys.schema_for_key(key) or expected
+        limit = MAX_IMAGE_PAYLOAD if schema in _IMAGE_SCHEMAS else MAX_PAYLOAD
+        if len(payload) > limit:
+            self.reject(key, "too-large", f"{len(payload)} bytes exceeds {limit}")
+            return None
+        try:
+            message = schemas.decode(payload, schema)
+        except schemas.SchemaError as error:
+            self.reject(key, error.category, error.reason)
+            return None
+        robot = key.split("/")[1] if key.count("/") >= 2 else None
+        if robot is not None and message.robot != robot:
+            self.reject(key, "robot", f"payload robot {message.robot!r} on a key of {robot!r}")
+            return None
+        if check_stamps:
+            problem = self.stamps.check(key, message.stamp_ns)
+            if problem is not None:
+                self.reject(key, "stamp", problem)
+                return None
+        return message
+
+    def reject(self, key: str, category: str, reason: str) -> None:
+        seen = self.counters.count_rejected(key, category, f"{key}: {category}: {reason}")
+        if seen == 1 or seen % LOG_EVERY_NTH_REJECTION == 0:
+            self.log.warning(
+                "rejected on %s (%s, %d so far): %s", key, category, seen, reason[:300]
+            )
+
+    # ---- output -----------------------------------------------------------------------------
+    def publisher(self, robot: str, topic: str) -> TopicPublisher:
+        publisher = TopicPublisher(self, robot, topic)
+        self._publishers.append(publisher)
+        return publisher
+
+    # ---- status -----------------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        return {
+            "service": self.name,
+            "version": VERSION,
+            "robots": self.robots,
+            "pid": os.getpid(),
+            "uptime_s": round(time.monotonic() - self.started_monotonic, 3),
+            **self.counters.snapshot(),
+            **self.status_extra(),
+        }
+
+    def status_extra(self) -> dict[str, Any]:
+        return {}
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        try:
+            body = json.dumps(self.status(), default=str)
+        except Exception as error:  # status must answer even when a subclass breaks
+            body = json.dumps({"service": self.name, "last_error": f"status failed: {error!r}"})
+        query.reply(query.key_expr, body, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+
+def install_stop_signals(stop: threading.Event) -> None:
+    """SIGTERM and SIGINT set ``stop``; a second signal exits at once."""
+
+    def handler(signum: int, _frame: object) -> None:
+        if stop.is_set():
+            os._exit(128 + signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def service_argument_parser(name: str, description: str | None) -> argparse.ArgumentParser:
+    """Flags every service shares: ``--robot``, Zenoh and logging."""
+    parser = argparse.ArgumentParser(prog=f"handover {name}", description=description)
+    parser.add_argument(
+        "--robot",
+        default=os.environ.get("HANDOVER_ROBOT", keys.DEFAULT_ROBOT),
+        help="robot id, or several comma separated (HANDOVER_ROBOT; default gen3)",
+    )
+    add_zenoh_arguments(parser)
+    add_logging_arguments(parser)
+    return parser
+
+
+def parse_service_arguments(
+    parser: argparse.ArgumentParser, argv: Sequence[str] | None
+) -> tuple[argparse.Namespace, list[str], ZenohSettings]:
+    args = parser.parse_args(argv)
+    setup_logging(args.log_format, args.log_level)
+    robots = [robot.strip() for robot in args.robot.split(",") if robot.strip()]
+    try:
+        for robot in robots:
+            keys.validate_robot_id(robot)
+        settings = settings_from_args(args)
+    except ValueError as error:
+        parser.error(str(error))
+    return args, robots, settings

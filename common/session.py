@@ -1,0 +1,116 @@
+"""Zenoh session configuration from flags and environment.
+
+Precedence, highest first: command-line flags, environment variables, the ``ZENOH_CONFIG``
+file (``--zenoh-config``), these defaults: client mode connecting to ``tcp/127.0.0.1:7447``,
+multicast scouting off (tests and labs never depend on multicast).
+
+| flag | environment | meaning |
+|---|---|---|
+| ``--connect E[,E…]`` | ``HANDOVER_CONNECT`` | endpoints to connect to |
+| ``--listen E[,E…]`` | ``HANDOVER_LISTEN`` | endpoints to listen on |
+| ``--mode M`` | ``HANDOVER_MODE`` | ``client`` (default), ``peer`` or ``router`` |
+| ``--zenoh-config F`` | ``ZENOH_CONFIG`` | a Zenoh JSON5 configuration file as the base |
+| ``--connect-timeout S`` | ``HANDOVER_CONNECT_TIMEOUT`` | how long to wait for a router (60 s) |
+"""
+
+import argparse
+import json
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+MODES = ("client", "peer", "router")
+log = logging.getLogger("handover.session")
+
+
+def _split(value: str | None) -> list[str]:
+    return [part.strip() for part in (value or "").split(",") if part.strip()]
+
+
+@dataclass
+class ZenohSettings:
+    mode: str = "client"
+    connect: list[str] = field(default_factory=list)
+    listen: list[str] = field(default_factory=list)
+    config_file: str | None = None
+    connect_timeout_s: float = 60.0
+
+    def to_config(self) -> zenoh.Config:
+        config = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        config.insert_json5("mode", json.dumps(self.mode))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        connect = self.connect
+        if not connect and not self.config_file and self.mode == "client":
+            connect = [DEFAULT_ENDPOINT]
+        if connect:
+            config.insert_json5("connect/endpoints", json.dumps(connect))
+        if self.listen:
+            config.insert_json5("listen/endpoints", json.dumps(self.listen))
+        return config
+
+    def describe(self) -> str:
+        parts = [self.mode]
+        if self.connect or self.mode == "client":
+            parts.append("connect " + ",".join(self.connect or [DEFAULT_ENDPOINT]))
+        if self.listen:
+            parts.append("listen " + ",".join(self.listen))
+        if self.config_file:
+            parts.append(f"config {self.config_file}")
+        return ", ".join(parts)
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--connect", help=f"endpoints to connect to (default {DEFAULT_ENDPOINT})")
+    group.add_argument("--listen", help="endpoints to listen on, comma separated")
+    group.add_argument("--mode", choices=MODES, default=None, help=f"default {default_mode}")
+    group.add_argument("--zenoh-config", help="Zenoh JSON5 configuration file (ZENOH_CONFIG)")
+    group.add_argument("--connect-timeout", type=float, default=None, metavar="S")
+    parser.set_defaults(_default_mode=default_mode)
+
+
+def settings_from_args(
+    args: argparse.Namespace, env: dict[str, str] | None = None
+) -> ZenohSettings:
+    env = dict(os.environ) if env is None else env
+    mode = args.mode or env.get("HANDOVER_MODE") or getattr(args, "_default_mode", "client")
+    if mode not in MODES:
+        raise ValueError(f"zenoh mode {mode!r} must be one of {MODES}")
+    timeout = args.connect_timeout
+    if timeout is None:
+        timeout = float(env.get("HANDOVER_CONNECT_TIMEOUT", "60"))
+    return ZenohSettings(
+        mode=mode,
+        connect=_split(args.connect) or _split(env.get("HANDOVER_CONNECT")),
+        listen=_split(args.listen) or _split(env.get("HANDOVER_LISTEN")),
+        config_file=args.zenoh_config or env.get("ZENOH_CONFIG") or None,
+        connect_timeout_s=timeout,
+    )
+
+
+def open_session(settings: ZenohSettings, stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a session; in client mode, retry until a router answers or the timeout passes."""
+    deadline = time.monotonic() + settings.connect_timeout_s
+    warned = False
+    while True:
+        config = settings.to_config()
+        if settings.mode == "client":
+            config.insert_json5("connect/timeout_ms", '{"client": 1000}')
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as error:
+            if settings.mode != "client" or time.monotonic() > deadline:
+                raise ConnectionError(
+                    f"cannot open a Zenoh session ({settings.describe()}): {error}"
+                ) from None
+            if stop is not None and stop.is_set():
+                raise ConnectionError("stopped while waiting for a Zenoh router") from None
+            if not warned:
+                log.warning("waiting for a Zenoh router (%s)", settings.describe())
+                warned = True
+            time.sleep(0.2)

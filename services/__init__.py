@@ -1,0 +1,1 @@
+"""The deployable processes; each folder is one service with its own entry point."""

@@ -1,0 +1,126 @@
+"""Real things for tests: a Zenoh router on a free loopback port, handover processes."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from common.session import ZenohSettings, open_session
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float = 10.0, every: float = 0.05) -> Any:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"condition not met within {timeout} s")
+        time.sleep(every)
+
+
+class Proc:
+    """A handover subprocess with its output in a log file."""
+
+    def __init__(self, args: list[str], log_path: Path, env: dict[str, str] | None = None):
+        self.args = args
+        self.log_path = log_path
+        self._log = open(log_path, "wb")  # noqa: SIM115
+        self.popen = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", *args],
+            cwd=ROOT,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+        )
+
+    def output(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def terminate(self, timeout: float = 10.0) -> int:
+        if self.alive():
+            self.popen.send_signal(signal.SIGTERM)
+        try:
+            return self.popen.wait(timeout)
+        finally:
+            self._log.close()
+
+    def kill(self) -> int:
+        self.popen.kill()
+        code = self.popen.wait(10)
+        self._log.close()
+        return code
+
+
+@pytest.fixture
+def spawn(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
+    procs: list[Proc] = []
+
+    def start(*args: str, env: dict[str, str] | None = None) -> Proc:
+        proc = Proc(list(args), tmp_path / f"proc{len(procs)}-{args[0]}.log", env)
+        procs.append(proc)
+        return proc
+
+    yield start
+    for proc in reversed(procs):
+        if proc.alive():
+            proc.popen.kill()
+            proc.popen.wait(10)
+
+
+@pytest.fixture
+def router(spawn: Callable[..., Proc]) -> str:
+    """A real Zenoh router (``handover router``) on a free loopback port."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = spawn("router", "--listen", endpoint)
+
+    def accepting() -> bool:
+        assert proc.alive(), proc.output()
+        with socket.socket() as sock:
+            return sock.connect_ex(("127.0.0.1", port)) == 0
+
+    wait_for(accepting, 15)
+    return endpoint
+
+
+@pytest.fixture
+def client(router: str) -> Iterator[zenoh.Session]:
+    session = open_session(ZenohSettings(connect=[router], connect_timeout_s=10))
+    yield session
+    session.close()
+
+
+def query_json(session: zenoh.Session, key: str, timeout: float = 2.0) -> dict[str, Any] | None:
+    for reply in session.get(key, timeout=timeout):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+    return None
+
+
+def alive_tokens(session: zenoh.Session, expr: str, timeout: float = 2.0) -> set[str]:
+    return {
+        str(reply.ok.key_expr)
+        for reply in session.liveliness().get(expr, timeout=timeout)
+        if reply.ok is not None
+    }

@@ -1,0 +1,79 @@
+"""The `handover` entry point, `handover up` supervision and `handover status`."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from common import keys
+from common.session import ZenohSettings, open_session
+from tests.conftest import ROOT, alive_tokens, free_port, query_json, wait_for
+
+
+def _handover(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "tools.cli", *args],
+        cwd=ROOT,
+        text=True,
+        capture_output=True,
+        timeout=timeout,
+    )
+
+
+def test_help_lists_tools_and_services() -> None:
+    result = _handover("--help")
+    assert result.returncode == 0
+    for name in ("router", "record", "replay", "up", "status", "robot_bridge", "fusion"):
+        assert name in result.stdout
+
+
+def test_unknown_command_and_unbuilt_service_fail_clearly() -> None:
+    assert "unknown command" in _handover("frobnicate").stderr
+    result = _handover("fusion", "--robot", "gen3")
+    assert result.returncode == 2 and "not built yet (issue 6)" in result.stderr
+
+
+def test_services_run_as_python_modules() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "record", "--help"],
+        cwd=ROOT,
+        text=True,
+        capture_output=True,
+        timeout=30,
+    )
+    assert result.returncode == 0 and "--duration" in result.stdout
+
+
+def test_up_supervises_and_status_reports(tmp_path, spawn) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    up = spawn("up", "--listen", endpoint, "--record", str(tmp_path / "rec"))
+    session = open_session(ZenohSettings(connect=[endpoint], connect_timeout_s=20))
+    try:
+        wait_for(lambda: alive_tokens(session, keys.RECORDER_ALIVE), 20)
+        table = _handover("status", "--connect", endpoint)
+        assert table.returncode == 0, table.stderr
+        assert "recorder" in table.stdout and "True" in table.stdout
+        first_pid = query_json(session, keys.RECORDER_STATUS)["pid"]
+        os.kill(first_pid, signal.SIGKILL)  # the supervisor must bring it back
+
+        def restarted() -> bool:
+            status = query_json(session, keys.RECORDER_STATUS, timeout=0.5)
+            return bool(status) and status["pid"] != first_pid
+
+        wait_for(restarted, 20)
+        assert "restarting" in up.output()
+    finally:
+        session.close()
+    started = time.monotonic()
+    assert up.terminate(timeout=15) == 0
+    assert time.monotonic() - started < 7
+    assert "all stopped" in up.output()
+
+
+def test_experiment_runs_what_exists_and_names_what_is_missing() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    result = _handover("experiment", "--part", "a", "--subjects", "5", "--listen", endpoint)
+    assert result.returncode == 3, result.stderr
+    assert "recorder" in result.stdout
+    assert "world" in result.stderr and "(issue 3)" in result.stderr

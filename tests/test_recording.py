@@ -1,0 +1,168 @@
+"""The recorder against real traffic: completeness, byte identity, crash safety."""
+
+import hashlib
+import json
+import signal
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from common import keys, schemas
+from common.mcap_io import read_recording, recording_summary, salvage_recording
+from tests.conftest import alive_tokens, query_json, wait_for
+
+
+def _start_recorder(spawn, client, router, path: Path, *extra: str):
+    proc = spawn("record", "--connect", router, "-o", str(path), *extra)
+    wait_for(lambda: alive_tokens(client, keys.RECORDER_ALIVE), 15)
+    wait_for(lambda: (query_json(client, keys.RECORDER_STATUS) or {}).get("recording"), 10)
+    return proc
+
+
+def _manifest(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_ten_seconds_of_camera_and_1khz_joints_recorded_completely(
+    router, client, spawn, tmp_path
+) -> None:
+    out = tmp_path / "session.mcap"
+    recorder = _start_recorder(spawn, client, router, out)
+    manifest_path = tmp_path / "sent.jsonl"
+    gen = spawn(
+        "loadgen",
+        "--robot",
+        "gen3",
+        "--connect",
+        router,
+        "--duration",
+        "10",
+        "--joint-rate",
+        "1000",
+        "--camera-rate",
+        "30",
+        "--manifest",
+        str(manifest_path),
+    )
+    assert gen.popen.wait(60) == 0, gen.output()
+    sent = _manifest(manifest_path)
+    wait_for(lambda: query_json(client, keys.RECORDER_STATUS)["received"] >= len(sent), 30)
+    status = query_json(client, keys.RECORDER_STATUS)
+    assert status["rejected"] == 0 and status["dropped"] == 0
+    assert recorder.terminate(timeout=30) == 0, recorder.output()
+
+    by_topic: dict[str, int] = {}
+    for entry in sent:
+        by_topic[entry["key"]] = by_topic.get(entry["key"], 0) + 1
+    assert by_topic["handover/gen3/joint_states"] >= 9_500
+    assert 290 <= by_topic["handover/gen3/camera/color"] <= 310
+
+    recorded = list(read_recording(out, validate_crcs=True))
+    assert len(recorded) == len(sent)
+    received = {(m.key, m.sequence): m for m in recorded}
+    for entry in sent:
+        message = received[(entry["key"], entry["seq"])]
+        assert hashlib.sha256(message.payload).hexdigest() == entry["sha256"]
+        header = schemas.decode_header(message.payload)
+        assert message.publish_time_ns == header.stamp_ns
+        assert message.schema == header.schema
+        assert message.zenoh_encoding == f"application/msgpack;{header.schema}"
+    log_times = [m.log_time_ns for m in recorded]
+    assert log_times == sorted(log_times)
+
+    salvaged = salvage_recording(out)  # front to back: the data-section CRC too
+    assert salvaged.complete and len(salvaged.messages) == len(sent)
+    with open(out, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert {c.message_encoding for c in summary.channels.values()} == {"msgpack"}
+    assert {c.schema_id for c in summary.channels.values()} == {0}
+    assert {i.compression for i in summary.chunk_indexes} == {"zstd"}
+    assert recording_summary(out)["topics"] == by_topic
+
+
+def test_sigterm_while_recording_leaves_a_complete_file(router, client, spawn, tmp_path) -> None:
+    out = tmp_path / "term.mcap"
+    recorder = _start_recorder(spawn, client, router, out)
+    gen = spawn(
+        "loadgen",
+        "--robot",
+        "gen3",
+        "--connect",
+        router,
+        "--duration",
+        "30",
+        "--joint-rate",
+        "1000",
+        "--camera-rate",
+        "30",
+    )
+    wait_for(lambda: query_json(client, keys.RECORDER_STATUS)["recorded"] > 2000, 20)
+    assert recorder.terminate(timeout=10) == 0
+    gen.terminate()
+    summary = recording_summary(out)
+    assert summary["messages"] > 2000
+    assert len(list(read_recording(out, validate_crcs=True))) == summary["messages"]
+
+
+def test_sigkill_leaves_a_file_readable_up_to_the_last_chunk(
+    router, client, spawn, tmp_path
+) -> None:
+    out = tmp_path / "killed.mcap"
+    recorder = _start_recorder(spawn, client, router, out)
+    gen = spawn(
+        "loadgen",
+        "--robot",
+        "gen3",
+        "--connect",
+        router,
+        "--duration",
+        "30",
+        "--joint-rate",
+        "1000",
+        "--camera-rate",
+        "30",
+    )
+    wait_for(lambda: query_json(client, keys.RECORDER_STATUS)["recorded"] > 3000, 20)
+    time.sleep(1.5)  # at least one time-based chunk flush since
+    recorded_before_kill = query_json(client, keys.RECORDER_STATUS)["recorded"]
+    recorder.popen.send_signal(signal.SIGKILL)
+    recorder.popen.wait(10)
+    gen.terminate()
+    salvaged = salvage_recording(out)
+    assert not salvaged.complete
+    assert len(salvaged.messages) >= recorded_before_kill - 2000  # ≤ 1 s of traffic lost
+    joints = [m for m in salvaged.messages if m.key == "handover/gen3/joint_states"]
+    seqs = [m.sequence for m in joints]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # a gap-free prefix
+    for message in salvaged.messages[-50:]:
+        schemas.decode(message.payload)
+
+
+def test_start_stop_and_status_queryables(router, client, spawn, tmp_path) -> None:
+    spawn("record", "--connect", router, "--dir", str(tmp_path), "--idle")
+    wait_for(lambda: alive_tokens(client, keys.RECORDER_ALIVE), 15)
+    assert query_json(client, keys.RECORDER_STATUS)["recording"] is False
+    assert query_json(client, f"{keys.RECORDER_START}?file=../escape.mcap")["ok"] is False
+    started = query_json(client, f"{keys.RECORDER_START}?file=one.mcap")
+    assert started == {"ok": True, "file": str(tmp_path / "one.mcap")}
+    assert query_json(client, f"{keys.RECORDER_START}?file=two.mcap")["ok"] is False
+    gen = spawn(
+        "loadgen",
+        "--robot",
+        "gen3",
+        "--connect",
+        router,
+        "--duration",
+        "1",
+        "--joint-rate",
+        "100",
+        "--camera-rate",
+        "0",
+    )
+    assert gen.popen.wait(30) == 0
+    wait_for(lambda: query_json(client, keys.RECORDER_STATUS)["recorded"] >= 95, 10)
+    stopped = query_json(client, keys.RECORDER_STOP, timeout=10)
+    assert stopped["ok"] and stopped["messages"] >= 95
+    assert recording_summary(tmp_path / "one.mcap")["messages"] == stopped["messages"]
+    assert query_json(client, keys.RECORDER_STOP)["ok"] is False

@@ -1,0 +1,137 @@
+"""A running service under good and bad input, through a real router."""
+
+import math
+import os
+import threading
+import time
+
+import msgpack
+import zenoh
+
+from common import keys, schemas
+from tests.conftest import alive_tokens, query_json, wait_for
+from tests.examples import examples
+
+JOINT_KEY = "handover/gen3/joint_states"
+
+
+def test_typed_messages_between_two_processes(router, client, spawn) -> None:
+    got: list[tuple[str, str, bytes]] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            got.append((str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes()))
+
+    subscriber = client.declare_subscriber("handover/gen3/**", on_sample)
+    proc = spawn(
+        "loadgen",
+        "--robot",
+        "gen3",
+        "--connect",
+        router,
+        "--joint-rate",
+        "200",
+        "--camera-rate",
+        "10",
+        "--width",
+        "64",
+        "--height",
+        "48",
+        "--duration",
+        "2",
+    )
+    assert proc.popen.wait(30) == 0, proc.output()
+    time.sleep(0.3)
+    subscriber.undeclare()
+    joints = [(e, p) for k, e, p in got if k == JOINT_KEY]
+    assert 300 <= len(joints) <= 420, len(joints)
+    decoded = [schemas.decode(p, schemas.JointState) for _, p in joints]
+    assert {e for e, _ in joints} == {"application/msgpack;handover.JointState/1"}
+    seqs = [m.seq for m in decoded]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    assert all(m.robot == "gen3" for m in decoded)
+    stamps = [m.stamp_ns for m in decoded]
+    assert stamps == sorted(stamps)
+    colours = [schemas.decode(p) for k, _, p in got if k == "handover/gen3/camera/color"]
+    assert 15 <= len(colours) <= 25 and all(c.width == 64 for c in colours)
+
+
+def _put(session: zenoh.Session, key: str, payload: bytes) -> None:
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def test_malformed_payloads_are_counted_and_the_service_stays_up(
+    router, client, spawn, tmp_path
+) -> None:
+    proc = spawn("record", "--connect", router, "-o", str(tmp_path / "bad.mcap"))
+    wait_for(lambda: alive_tokens(client, keys.RECORDER_ALIVE), 15)
+    joint = examples()[0]
+    body = msgpack.unpackb(schemas.encode(joint))
+
+    def variant(**changes: object) -> bytes:
+        return msgpack.packb({**body, **changes}, use_bin_type=True)
+
+    bad = {
+        "undecodable": os.urandom(333),
+        "schema": schemas.encode(examples()[4]),  # a Tactile payload on joint_states
+        "non-finite": variant(effort=[math.nan] * 7),
+        "invalid": variant(position=[0.0] * 5),
+        "too-large": os.urandom(10 * 1024 * 1024),
+    }
+    for payload in bad.values():
+        _put(client, JOINT_KEY, payload)
+    _put(client, JOINT_KEY, variant(stamp_ns=2_000, seq=1))
+    _put(client, JOINT_KEY, variant(stamp_ns=1_000, seq=2))  # goes back in time
+    _put(client, JOINT_KEY, variant(stamp_ns=2_000, seq=3))  # repeats a stamp
+
+    def status() -> dict | None:
+        reply = query_json(client, keys.RECORDER_STATUS)
+        return reply if reply and reply["received"] >= 8 else None
+
+    reply = wait_for(status, 20)
+    assert reply["rejected"] == 7
+    assert reply["rejected_by_reason"] == {
+        "undecodable": 1,
+        "schema": 1,
+        "non-finite": 1,
+        "invalid": 1,
+        "too-large": 1,
+        "stamp": 2,
+    }
+    assert "stamp" in reply["last_error"]
+    assert proc.alive()
+    # Still serving: a good message is accepted and the status keeps answering.
+    _put(client, JOINT_KEY, variant(stamp_ns=3_000, seq=4))
+    wait_for(lambda: (query_json(client, keys.RECORDER_STATUS) or {}).get("received") == 9, 10)
+    assert query_json(client, keys.RECORDER_STATUS)["rejected"] == 7
+    assert "rejected on handover/gen3/joint_states (undecodable, 1 so far)" in proc.output()
+
+    started = time.monotonic()
+    assert proc.terminate(timeout=5) == 0
+    assert time.monotonic() - started < 2.0
+    wait_for(lambda: not alive_tokens(client, keys.RECORDER_ALIVE, timeout=0.5), 5)
+
+
+def test_sigterm_stops_a_service_within_two_seconds(router, client, spawn) -> None:
+    proc = spawn(
+        "loadgen",
+        "--robot",
+        "arm-1",
+        "--connect",
+        router,
+        "--duration",
+        "60",
+        "--joint-rate",
+        "500",
+        "--camera-rate",
+        "0",
+    )
+    wait_for(lambda: alive_tokens(client, "handover/arm-1/alive/loadgen"), 15)
+    status = query_json(client, "handover/arm-1/status/loadgen")
+    assert status["service"] == "loadgen" and status["version"]
+    assert {"uptime_s", "received", "published", "rejected", "last_error"} <= status.keys()
+    started = time.monotonic()
+    assert proc.terminate(timeout=5) == 0
+    assert time.monotonic() - started < 2.0
+    assert not alive_tokens(client, "handover/arm-1/alive/loadgen", timeout=0.5)

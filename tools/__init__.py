@@ -1,0 +1,1 @@
+"""System tools around the services: the launcher CLI, router, recorder, replay, status."""

@@ -1,0 +1,75 @@
+"""``handover``: one entry point for every service and tool.
+
+``handover <command> --help`` describes each. Services are the folders of ``services/``
+(and the simulated world of ``sim/``); each also runs as ``python -m services.<name>``.
+Modules load lazily, so a tool never pays for torch or MuJoCo it does not use.
+"""
+
+import importlib
+import importlib.util
+import sys
+
+# command → (module with main(argv), one-line help)
+TOOLS: dict[str, tuple[str, str]] = {
+    "router": ("tools.router", "Zenoh router (the hub services connect to)"),
+    "record": ("tools.recorder", "record handover/** to an MCAP file"),
+    "replay": ("tools.replay", "republish an MCAP recording with its timing"),
+    "up": ("tools.launcher", "start the router and every service, supervise, stop on Ctrl-C"),
+    "status": ("tools.status", "every service's status and liveliness in a table"),
+    "echo": ("tools.echo", "print decoded messages of a key expression"),
+    "loadgen": ("tools.loadgen", "synthetic joint-state and camera traffic for N robots"),
+    "experiment": ("tools.experiment", "the thesis's study on the simulated lab"),
+}
+
+# The pipeline's processes, in start order, with the issue that delivers each.
+SERVICES: dict[str, tuple[str, str, int]] = {
+    "world": ("sim", "the simulated lab (MuJoCo): arm, hand, bottle, receiver, camera", 3),
+    "robot_bridge": ("services.robot_bridge", "Kinova Gen3 I/O: joint states and camera", 3),
+    "gripper": ("services.gripper", "Schunk SDH I/O and grasp control", 3),
+    "torque_classifier": ("services.torque_classifier", "receiver action from torques", 4),
+    "fingertip_detector": ("services.fingertip_detector", "fingertips and grasp rule", 5),
+    "fusion": ("services.fusion", "the release controller", 6),
+}
+
+
+def service_available(name: str) -> bool:
+    """True once the service's package has an entry point (``__main__``)."""
+    package = SERVICES[name][0]
+    try:
+        return importlib.util.find_spec(f"{package}.__main__") is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def usage() -> str:
+    lines = ["usage: handover <command> [options]", "", "tools:"]
+    lines += [f"  {name:<20} {text}" for name, (_, text) in TOOLS.items()]
+    lines += ["", "services:"]
+    for name, (_, text, issue) in SERVICES.items():
+        note = "" if service_available(name) else f"  [not built yet: issue {issue}]"
+        lines.append(f"  {name:<20} {text}{note}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    command, rest = argv[0], argv[1:]
+    if command in TOOLS:
+        module = importlib.import_module(TOOLS[command][0])
+        return int(module.main(rest) or 0)
+    if command in SERVICES:
+        package, _, issue = SERVICES[command]
+        if not service_available(command):
+            print(f"handover: {command} is not built yet (issue {issue})", file=sys.stderr)
+            return 2
+        module = importlib.import_module(f"{package}.__main__")
+        return int(module.main(rest) or 0)
+    print(f"handover: unknown command {command!r}\n\n{usage()}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
