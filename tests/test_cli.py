@@ -1,5 +1,6 @@
 """The `handover` entry point, `handover up` supervision and `handover status`."""
 
+import json
 import os
 import signal
 import subprocess
@@ -77,3 +78,25 @@ def test_experiment_runs_what_exists_and_names_what_is_missing() -> None:
     assert result.returncode == 3, result.stderr
     assert "recorder" in result.stdout
     assert "world" in result.stderr and "(issue 3)" in result.stderr
+
+
+def test_json_line_logs(router, spawn) -> None:
+    proc = spawn(
+        "loadgen",
+        "--robot",
+        "gen3",
+        "--connect",
+        router,
+        "--duration",
+        "0.5",
+        "--joint-rate",
+        "10",
+        "--camera-rate",
+        "0",
+        "--log-format",
+        "json",
+    )
+    assert proc.popen.wait(30) == 0
+    lines = [json.loads(line) for line in proc.output().splitlines() if line.strip()]
+    assert {"ts", "level", "logger", "msg"} <= lines[0].keys()
+    assert any("sent" in line["msg"] for line in lines)
