@@ -1,0 +1,316 @@
+"""The physics of the simulated lab: one MuJoCo world and what its sensors read.
+
+The arm is held in joint position control, stiff as Kinova's position mode (set points are
+offset by the gravity sag so that it rests at the handover pose). The joint torque sensors
+read the actuator torques, τ = g(q) − Jᵀ F at rest (LAB.md §1), plus white noise and a slow
+bias drift. The bottle is held by a weld standing for static friction while the SDH's pads
+press on it; when the pads let go, the bottle goes to the receiver if they are holding it,
+and otherwise falls.
+"""
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from common import gen3
+from sim.scene import PAD_LENGTH, PAD_NAMES, PAD_WIDTH, SDH_JOINTS, Appearance, lab_xml
+
+RECEIVER_TIP_NAMES = ("thumb", "finger1", "finger2", "finger3", "finger4")
+
+TORQUE_NOISE_NM = (0.06, 0.06, 0.05, 0.05, 0.02, 0.02, 0.02)
+TORQUE_BIAS_NM = (0.25, 0.25, 0.2, 0.2, 0.06, 0.06, 0.06)  # bias drift amplitude
+TORQUE_BIAS_PERIOD_S = (70.0, 90.0)
+TAXEL_ROWS, TAXEL_COLS = 13, 6
+FULL_SCALE_PA = 250e3
+# The grasp holds while the pads press with at least this much normal force in total.
+GRASP_HOLD_MIN_N = 1.0
+# Fingers closed onto the bottle (rad): flexion at contact of (proximal, distal), power grasp.
+GRASP_POSE = {"proximal": -0.012, "distal": 1.118}
+GRASP_SQUEEZE_RAD = 0.025
+FLOOR_REST_Z = gen3.BOTTLE_HEIGHT / 2 + 0.01
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+class Lab:
+    """One simulated lab: arm, hand, bottle, receiver's hand and wrist camera."""
+
+    def __init__(
+        self,
+        appearance: Appearance | None = None,
+        seed: int = 0,
+        timestep: float = 0.001,
+        camera_size: tuple[int, int] | None = None,
+    ) -> None:
+        self.model = mujoco.MjModel.from_xml_string(lab_xml(appearance, timestep))
+        self.data = mujoco.MjData(self.model)
+        self.rng = np.random.default_rng(seed)
+        m = self.model
+        self.arm_qpos = np.array([m.joint(j.name).qposadr[0] for j in gen3.JOINTS])
+        self.arm_dof = np.array([m.joint(j.name).dofadr[0] for j in gen3.JOINTS])
+        self.sdh_qpos = np.array([m.joint(name).qposadr[0] for name in SDH_JOINTS])
+        self.sdh_actuators = np.array([m.actuator(name).id for name in SDH_JOINTS])
+        self.bottle_body = m.body("bottle").id
+        self.bottle_geom = m.geom("bottle").id
+        self.bottle_qpos = m.joint("bottle").qposadr[0]
+        self.pad_geoms = np.array([m.geom(name).id for name in PAD_NAMES])
+        self.hands = {
+            hand: {
+                "body": m.body(f"receiver_{hand}").id,
+                "mocap": m.body_mocapid[m.body(f"receiver_{hand}").id],
+                "weld": m.equality(f"receiver_{hand}_grasp").id,
+                "tips": [m.site(f"receiver_{hand}_{n}_tip").id for n in RECEIVER_TIP_NAMES],
+            }
+            for hand in ("right", "left")
+        }
+        self.hand = "right"  # the receiver's hand in use
+        self.robot_weld = m.equality("robot_grasp").id
+        self._phase = self.rng.uniform(0, 2 * math.pi, (7, 2))
+        self._periods = self.rng.uniform(*TORQUE_BIAS_PERIOD_S, (7, 2))
+        self._bias_scale = self.rng.uniform(0.3, 1.0, 7) * np.asarray(TORQUE_BIAS_NM)
+        self.receiver_force = np.zeros(3)
+        self.receiver_holding = False  # the receiver's hand is closed around the bottle
+        self.object_holder = "robot"  # "robot" | "human" | "falling" | "dropped"
+        self.released_at: float | None = None
+        self._release_armed = False
+        self.renderer: mujoco.Renderer | None = None
+        self.camera_size = camera_size
+        self.reset()
+
+    # ---- state ------------------------------------------------------------------------------
+    def reset(self, settle_s: float = 0.6) -> None:
+        """Arm at the handover pose, the bottle grasped, the receiver away."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self.arm_qpos] = gen3.Q_HANDOVER
+        self.set_finger_targets(self.grasp_targets())
+        d.qpos[self.sdh_qpos] = self.grasp_targets()
+        mujoco.mj_forward(m, d)
+        centre = d.site("grasp_centre").xpos.copy()
+        d.qpos[self.bottle_qpos : self.bottle_qpos + 3] = centre
+        d.qpos[self.bottle_qpos + 3 : self.bottle_qpos + 7] = (1.0, 0.0, 0.0, 0.0)
+        d.eq_active[self.robot_weld] = 1
+        for hand in self.hands.values():
+            d.eq_active[hand["weld"]] = 0
+        self._set_weld_to_current(self.robot_weld, m.body("tool").id)
+        self.park_receiver()
+        self._hold_arm_at(np.asarray(gen3.Q_HANDOVER))
+        self.receiver_force[:] = 0
+        self.receiver_holding = False
+        self.object_holder = "robot"
+        self.released_at = None
+        self._release_armed = False  # the pads are still closing while the arm settles
+        self.step(settle_s)
+        self._release_armed = True
+
+    def _set_weld_to_current(self, weld: int, body: int) -> None:
+        """Make ``weld`` hold the bottle where it now is relative to ``body``."""
+        d = self.data
+        mujoco.mj_kinematics(self.model, d)
+        pos_b, quat_b = d.xpos[body], d.xquat[body]
+        pos_o, quat_o = d.xpos[self.bottle_body], d.xquat[self.bottle_body]
+        inverse = np.zeros(4)
+        mujoco.mju_negQuat(inverse, quat_b)
+        relative_pos = np.zeros(3)
+        mujoco.mju_rotVecQuat(relative_pos, pos_o - pos_b, inverse)
+        relative_quat = np.zeros(4)
+        mujoco.mju_mulQuat(relative_quat, inverse, quat_o)
+        data = self.model.eq_data[weld]
+        data[0:3] = 0.0  # anchor at body2's origin
+        data[3:6] = relative_pos
+        data[6:10] = relative_quat
+        data[10] = 1.0
+
+    def _hold_arm_at(self, q: np.ndarray) -> None:
+        """Position set points that rest the loaded arm at ``q`` (the sag is fed forward)."""
+        m, d = self.model, self.data
+        d.qpos[self.arm_qpos] = q
+        d.qvel[:] = 0
+        mujoco.mj_forward(m, d)
+        gravity = d.qfrc_bias[self.arm_dof].copy()
+        kp = m.actuator_gainprm[: len(q), 0]
+        d.ctrl[: len(q)] = q + gravity / kp
+
+    def grasp_targets(self, squeeze: float = GRASP_SQUEEZE_RAD) -> np.ndarray:
+        targets = np.zeros(len(SDH_JOINTS))
+        for index, name in enumerate(SDH_JOINTS):
+            if name.endswith("proximal"):
+                targets[index] = GRASP_POSE["proximal"] + squeeze
+            elif name.endswith("distal"):
+                targets[index] = GRASP_POSE["distal"] + squeeze
+        return targets
+
+    def set_finger_targets(self, targets: np.ndarray) -> None:
+        self.data.ctrl[self.sdh_actuators] = targets
+
+    def finger_positions(self) -> np.ndarray:
+        return self.data.qpos[self.sdh_qpos].copy()
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    # ---- the receiver -----------------------------------------------------------------------
+    @property
+    def palm_mocap(self) -> int:
+        return self.hands[self.hand]["mocap"]
+
+    def park_receiver(self) -> None:
+        for index, hand in enumerate(self.hands.values()):
+            self.data.mocap_pos[hand["mocap"]] = (1.6, 0.3 - 0.6 * index, 0.2)
+
+    def place_receiver(self, offset: np.ndarray, yaw: float, hand: str = "right") -> None:
+        """Put the palm of ``hand`` at the bottle plus ``offset`` (world), yawed about z."""
+        self.park_receiver()
+        self.hand = hand
+        centre = self.data.xpos[self.bottle_body]
+        self.data.mocap_pos[self.palm_mocap] = centre + offset
+        quat = np.zeros(4)
+        mujoco.mju_euler2Quat(quat, np.array([0.0, 0.0, yaw]), "xyz")
+        self.data.mocap_quat[self.palm_mocap] = quat
+
+    def receiver_fingertips_world(self) -> np.ndarray:
+        """Thumb first, then index to little finger."""
+        return self.data.site_xpos[self.hands[self.hand]["tips"]].copy()
+
+    # ---- stepping ---------------------------------------------------------------------------
+    def step(self, seconds: float) -> None:
+        steps = max(1, round(seconds / self.model.opt.timestep))
+        d = self.data
+        # Once the receiver holds the bottle (or it falls) their force no longer reaches the arm.
+        d.xfrc_applied[self.bottle_body, :3] = (
+            self.receiver_force if self.object_holder == "robot" else 0.0
+        )
+        mujoco.mj_step(self.model, d, nstep=steps)
+        self._update_holder()
+
+    def _update_holder(self) -> None:
+        d = self.data
+        if (
+            self._release_armed
+            and self.object_holder == "robot"
+            and self.pad_normal_force() < GRASP_HOLD_MIN_N
+        ):
+            d.eq_active[self.robot_weld] = 0
+            self.released_at = self.time
+            if self.receiver_holding:
+                hand = self.hands[self.hand]
+                self._set_weld_to_current(hand["weld"], hand["body"])
+                d.eq_active[hand["weld"]] = 1
+                self.object_holder = "human"
+            else:
+                self.object_holder = "falling"
+        if self.object_holder == "falling":
+            z = d.xpos[self.bottle_body][2]
+            if z < FLOOR_REST_Z + 0.02 and np.linalg.norm(d.cvel[self.bottle_body][3:]) < 0.05:
+                self.object_holder = "dropped"
+
+    # ---- sensors ----------------------------------------------------------------------------
+    def joint_torques(self, noisy: bool = True) -> np.ndarray:
+        """What the Gen3's torque sensors read now (N·m, LAB.md §1 sign convention)."""
+        torque = self.data.qfrc_actuator[self.arm_dof].copy()
+        if noisy:
+            t = self.time
+            drift = np.sin(2 * math.pi * t / self._periods[:, 0] + self._phase[:, 0])
+            drift += 0.5 * np.sin(2 * math.pi * t / self._periods[:, 1] + self._phase[:, 1])
+            torque += self._bias_scale * drift / 1.5
+            torque += self.rng.normal(0.0, TORQUE_NOISE_NM)
+        return torque
+
+    def joint_positions(self) -> np.ndarray:
+        return self.data.qpos[self.arm_qpos].copy()
+
+    def joint_velocities(self) -> np.ndarray:
+        return self.data.qvel[self.arm_dof].copy()
+
+    def pad_contacts(self) -> list[tuple[int, np.ndarray, float]]:
+        """(pad index, contact point in the pad's frame, normal force N) per contact."""
+        out = []
+        d = self.data
+        force = np.zeros(6)
+        for index in range(d.ncon):
+            contact = d.contact[index]
+            geoms = (contact.geom1, contact.geom2)
+            if self.bottle_geom not in geoms:
+                continue
+            other = geoms[1] if geoms[0] == self.bottle_geom else geoms[0]
+            hits = np.nonzero(self.pad_geoms == other)[0]
+            if not len(hits):
+                continue
+            mujoco.mj_contactForce(self.model, d, index, force)
+            pad = int(hits[0])
+            rotation = d.geom_xmat[other].reshape(3, 3)
+            local = rotation.T @ (contact.pos - d.geom_xpos[other])
+            out.append((pad, local, float(abs(force[0]))))
+        return out
+
+    def pad_normal_force(self) -> float:
+        return sum(f for _, _, f in self.pad_contacts())
+
+    def tactile(self) -> np.ndarray:
+        """6 × 13 × 6 raw 12-bit taxel values from the contact pressure on each pad."""
+        pads = np.zeros((6, TAXEL_ROWS, TAXEL_COLS))
+        for pad, local, normal in self.pad_contacts():
+            length = PAD_LENGTH["proximal" if pad % 2 == 0 else "distal"]
+            taxel_area = (length / TAXEL_ROWS) * (PAD_WIDTH / TAXEL_COLS)
+            row = (local[2] / length + 0.5) * TAXEL_ROWS - 0.5
+            col = (local[1] / PAD_WIDTH + 0.5) * TAXEL_COLS - 0.5
+            rows = np.arange(TAXEL_ROWS)[:, None]
+            cols = np.arange(TAXEL_COLS)[None, :]
+            # A contact patch of about two taxels, the force spread over it.
+            weight = np.exp(-((rows - row) ** 2 + (cols - col) ** 2) / (2 * 0.8**2))
+            total = weight.sum()
+            if total > 0:
+                pads[pad] += normal * weight / total / taxel_area
+        return np.clip(np.rint(pads / FULL_SCALE_PA * 4095), 0, 4095).astype(np.int64)
+
+    # ---- camera -----------------------------------------------------------------------------
+    def intrinsics(self) -> Intrinsics:
+        if self.camera_size is None:
+            raise RuntimeError("this lab was made without a camera (camera_size=None)")
+        width, height = self.camera_size
+        fovy = math.radians(self.model.cam("wrist").fovy[0])
+        fy = height / 2 / math.tan(fovy / 2)
+        return Intrinsics(width, height, fy, fy, (width - 1) / 2, (height - 1) / 2)
+
+    def render(self) -> tuple[np.ndarray, np.ndarray]:
+        """Colour (H × W × 3 uint8) and registered depth (H × W uint16, millimetres)."""
+        if self.camera_size is None:
+            raise RuntimeError("this lab was made without a camera (camera_size=None)")
+        width, height = self.camera_size
+        if self.renderer is None:
+            self.renderer = mujoco.Renderer(self.model, height, width)
+            self._depth_renderer = mujoco.Renderer(self.model, height, width)
+            self._depth_renderer.enable_depth_rendering()
+        self.renderer.update_scene(self.data, "wrist")
+        colour = self.renderer.render()
+        self._depth_renderer.update_scene(self.data, "wrist")
+        depth_m = self._depth_renderer.render()
+        depth = np.where(depth_m < 10.0, np.rint(depth_m * 1000.0), 0).astype(np.uint16)
+        return colour, depth
+
+    def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The camera's position and its optical frame (x right, y down, z forward)."""
+        camera = self.data.cam("wrist")
+        rotation = camera.xmat.reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+        return camera.xpos.copy(), rotation
+
+    def to_camera(self, points_world: np.ndarray) -> np.ndarray:
+        position, rotation = self.camera_pose()
+        return (np.asarray(points_world) - position) @ rotation
+
+    def close(self) -> None:
+        for renderer in (self.renderer, getattr(self, "_depth_renderer", None)):
+            if renderer is not None:
+                renderer.close()
+        self.renderer = None

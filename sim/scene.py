@@ -1,0 +1,240 @@
+"""The simulated lab as MJCF, generated from the same tables as the pinocchio model.
+
+Frames (tool frame of the Gen3 in the handover pose): tool z points from the robot toward
+the receiver (world +x), tool y points up (world +z). The SDH's three fingers flex about
+axes parallel to the bottle's (vertical) axis: the thumb (finger 2) on tool +x, fingers 1
+and 3 on tool −x. The bottle is a free body held by a weld that stands for static friction
+while the fingers squeeze it; a second weld ties it to the receiver's hand when they take it.
+The receiver's hand is a mocap body: it is seen by the camera, and its action reaches the
+arm as the force profile applied at the bottle (LAB.md §5).
+"""
+
+import math
+from dataclasses import dataclass
+
+from common import gen3
+
+# SDH geometry (m): phalanx lengths, pad size, where the fingers leave the palm.
+PROXIMAL_LENGTH = 0.0865
+DISTAL_LENGTH = 0.068
+PAD_LENGTH = {"proximal": 0.060, "distal": 0.050}
+PAD_WIDTH = 0.024
+PAD_THICKNESS = 0.004
+FINGER_BASE_Z = 0.095
+FINGER_BASE_X = 0.046
+FINGER_1_3_Y = 0.022
+FINGER_LINK_MASS = 0.06
+# Mean height (tool z) of the finger links' centres of mass in the grasp: proximal links
+# straight, distal links flexed by about 1.1 rad.
+FINGER_COM_Z_GRASPED = (
+    FINGER_BASE_Z
+    + PROXIMAL_LENGTH / 2
+    + FINGER_BASE_Z
+    + PROXIMAL_LENGTH
+    + math.cos(1.1) * DISTAL_LENGTH / 2
+) / 2
+SDH_JOINTS = (
+    "sdh_rotation",
+    "sdh_f1_proximal", "sdh_f1_distal",
+    "sdh_f2_proximal", "sdh_f2_distal",
+    "sdh_f3_proximal", "sdh_f3_distal",
+)  # fmt: skip
+PAD_NAMES = tuple(f"pad_f{f}_{part}" for f in (1, 2, 3) for part in ("proximal", "distal"))
+
+# Position-mode stiffness of the Gen3's joints (N·m/rad) and damping (N·m·s/rad).
+ARM_KP = (3000.0, 3000.0, 3000.0, 3000.0, 800.0, 800.0, 800.0)
+ARM_KV = (60.0, 60.0, 60.0, 60.0, 8.0, 8.0, 8.0)
+ARM_ARMATURE = (0.4, 0.4, 0.3, 0.3, 0.1, 0.1, 0.1)
+
+CAMERA_POS_TOOL = (0.0, 0.11, 0.0)
+CAMERA_TILT_DEG = 30.0
+CAMERA_FOVY_DEG = 58.0
+
+
+@dataclass(frozen=True)
+class Appearance:
+    """What domain randomisation may vary; the defaults are the thesis's lab."""
+
+    skin_rgb: tuple[float, float, float] = (0.87, 0.68, 0.56)
+    sleeve_rgb: tuple[float, float, float] = (0.15, 0.2, 0.45)
+    bottle_rgb: tuple[float, float, float] = (0.95, 0.95, 0.95)
+    background_rgb: tuple[float, float, float] = (0.55, 0.55, 0.5)
+    light_diffuse: float = 0.8
+
+
+def _vec(values: tuple[float, ...] | list[float]) -> str:
+    return " ".join(f"{v:.6g}" for v in values)
+
+
+def _arm_bodies() -> tuple[str, str]:
+    """The chain base → bracelet as nested bodies (opening tags, closing tags)."""
+    base = gen3.INERTIALS["base"]
+    opening = [
+        f'<body name="base"><inertial pos="{_vec(base.com)}" mass="{base.mass}" '
+        f'diaginertia="{_vec(base.diagonal)}"/>'
+        '<geom type="cylinder" size="0.045 0.075" pos="0 0 0.075" material="arm"/>'
+    ]
+    for index, joint in enumerate(gen3.JOINTS):
+        inertial = gen3.INERTIALS[joint.child]
+        limit = "" if joint.limit is None else f' range="{-joint.limit} {joint.limit}"'
+        link_end = joint.xyz if index + 1 >= len(gen3.JOINTS) else gen3.JOINTS[index + 1].xyz
+        opening.append(
+            f'<body name="{joint.child}" pos="{_vec(joint.xyz)}" euler="{_vec(joint.rpy)}">'
+            f'<inertial pos="{_vec(inertial.com)}" mass="{inertial.mass}" '
+            f'diaginertia="{_vec(inertial.diagonal)}"/>'
+            f'<joint name="{joint.name}" axis="0 0 1"{limit} armature="{ARM_ARMATURE[index]}" '
+            f'damping="0.5" actuatorfrcrange="{-joint.effort} {joint.effort}"/>'
+            f'<geom type="capsule" fromto="0 0 0 {_vec(link_end)}" size="0.04" material="arm"/>'
+        )
+    return "".join(opening), "</body>" * (len(gen3.JOINTS) + 1)
+
+
+def _finger(number: int, side: float, y: float, rotating: bool) -> str:
+    """One SDH finger; ``side`` +1 on tool +x (the thumb), −1 on tool −x."""
+    axis = f"0 {-side:g} 0"  # positive angle flexes the finger toward the bottle's axis
+    pad_x = -side * (0.009 + PAD_THICKNESS / 2)
+    rotation = (
+        '<joint name="sdh_rotation" axis="0 0 1" range="0 1.5708" damping="0.2" armature="0.01"/>'
+        if rotating and number == 1
+        else ""
+    )
+    parts = []
+    for part, length in (("proximal", PROXIMAL_LENGTH), ("distal", DISTAL_LENGTH)):
+        pad_len = PAD_LENGTH[part]
+        parts.append(
+            f'<body name="f{number}_{part}" pos="{"0 0 " + str(PROXIMAL_LENGTH) if part == "distal" else "0 0 0"}">'
+            f'<inertial pos="0 0 {length / 2}" mass="{FINGER_LINK_MASS}" diaginertia="2e-5 2e-5 5e-6"/>'
+            f'<joint name="sdh_f{number}_{part}" axis="{axis}" range="-1.5708 1.5708" '
+            'damping="0.05" armature="0.005"/>'
+            f'<geom type="box" size="0.009 0.013 {length / 2}" pos="0 0 {length / 2}" material="sdh"/>'
+            f'<geom name="pad_f{number}_{part}" type="box" class="pad" '
+            f'size="{PAD_THICKNESS / 2} {PAD_WIDTH / 2} {pad_len / 2}" '
+            f'pos="{pad_x} 0 {length / 2 + 0.004}"/>'
+            + (
+                f'<site name="f{number}_tip" pos="0 0 {length}" size="0.004"/>'
+                if part == "distal"
+                else ""
+            )
+        )
+    # The rotation axis turns fingers 1 and 3 in opposite directions (an equality couples them).
+    base_joint = (
+        rotation
+        if number == 1
+        else (
+            '<joint name="sdh_rotation_f3" axis="0 0 -1" range="0 1.5708" damping="0.2" '
+            'armature="0.01"/>'
+            if rotating
+            else ""
+        )
+    )
+    return (
+        f'<body name="f{number}_base" pos="{side * FINGER_BASE_X} {y} {FINGER_BASE_Z}">'
+        '<inertial pos="0 0 0" mass="0.001" diaginertia="1e-7 1e-7 1e-7"/>'
+        f"{base_joint}{parts[0]}{parts[1]}</body></body></body>"
+    )
+
+
+RECEIVER_PALM_OFFSET = gen3.BOTTLE_RADIUS + 0.016  # palm centre behind the bottle's axis (m)
+# Heights on the bottle (from its centre): receivers take the free upper half above the SDH.
+RECEIVER_FINGER_Z = (0.075, 0.07, 0.05, 0.03, 0.01)  # thumb, then index … little finger
+
+
+def _receiver_hand(hand: str) -> str:
+    """A palm behind the bottle, the thumb along one side and four fingers along the other.
+
+    In the palm frame x points away from the robot, so the fingers reach back (−x) along
+    the bottle's sides toward the camera; the tip sites are what the detector must find.
+    A right hand has its thumb on +y, a left hand (the mirror image) on −y.
+    """
+    mirror = 1.0 if hand == "right" else -1.0
+    side = gen3.BOTTLE_RADIUS + 0.011
+    reach = RECEIVER_PALM_OFFSET + 0.028
+    fingers = []
+    for index, z in enumerate(RECEIVER_FINGER_Z):
+        name = "thumb" if index == 0 else f"finger{index}"
+        y = mirror * (side if index == 0 else -side)
+        fingers.append(
+            f'<geom name="receiver_{hand}_{name}" type="capsule" '
+            f'fromto="0 {y:.4f} {z} {-reach:.4f} {y * 0.97:.4f} {z}" size="0.0085" material="skin"/>'
+            f'<site name="receiver_{hand}_{name}_tip" pos="{-reach:.4f} {y * 0.97:.4f} {z}" '
+            'size="0.006"/>'
+        )
+    return (
+        f'<body name="receiver_{hand}" mocap="true" pos="1.6 {mirror * 0.3} 0.2">'
+        '<geom type="box" size="0.008 0.05 0.045" pos="0 0 0.045" material="skin"/>'
+        '<geom type="capsule" fromto="0.02 0 0.0 0.25 0 -0.25" size="0.04" material="sleeve"/>'
+        f"{''.join(fingers)}</body>"
+    )
+
+
+def lab_xml(appearance: Appearance | None = None, timestep: float = 0.001) -> str:
+    look = appearance or Appearance()
+    arm_open, arm_close = _arm_bodies()
+    tilt = math.radians(CAMERA_TILT_DEG)
+    camera_y_axis = (0.0, math.cos(tilt), math.sin(tilt))
+    hand_base_mass = gen3.HAND_MASS - 6 * FINGER_LINK_MASS
+    # The palm's centre of mass is placed so that palm and fingers, closed on the bottle,
+    # have the mass and centre of mass the pinocchio model gives the hand (gen3.HAND_COM).
+    palm_com_z = (
+        gen3.HAND_MASS * gen3.HAND_COM[2] - 6 * FINGER_LINK_MASS * FINGER_COM_Z_GRASPED
+    ) / hand_base_mass
+    bottle = (
+        f'<body name="bottle" pos="0.6 0 0.45"><freejoint name="bottle"/>'
+        f'<geom name="bottle" type="cylinder" size="{gen3.BOTTLE_RADIUS} {gen3.BOTTLE_HEIGHT / 2}" '
+        f'mass="{gen3.BOTTLE_MASS}" material="bottle" contype="1" conaffinity="2" condim="4" '
+        'friction="0.9 0.01 0.001"/>'
+        f'<site name="bottle_top" pos="0 0 {gen3.BOTTLE_HEIGHT / 2}" size="0.005"/></body>'
+    )
+    fingers = (
+        _finger(1, -1.0, FINGER_1_3_Y, True)
+        + _finger(2, 1.0, 0.0, False)
+        + _finger(3, -1.0, -FINGER_1_3_Y, True)
+    )
+    return f"""<mujoco model="handover_lab">
+  <compiler angle="radian" eulerseq="xyz" autolimits="true"/>
+  <option timestep="{timestep}" integrator="implicitfast" cone="elliptic" impratio="5"/>
+  <visual><global offwidth="1280" offheight="960"/><quality shadowsize="0"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="{look.light_diffuse * 0.5:.3f} {look.light_diffuse * 0.5:.3f} {look.light_diffuse * 0.5:.3f}"/></visual>
+  <default>
+    <geom contype="0" conaffinity="0"/>
+    <default class="pad"><geom contype="2" conaffinity="1" condim="4" friction="1.0 0.01 0.001"
+      rgba="0.1 0.1 0.1 1" solref="0.004 1" solimp="0.9 0.97 0.002"/></default>
+  </default>
+  <asset>
+    <material name="arm" rgba="0.6 0.62 0.65 1"/>
+    <material name="sdh" rgba="0.25 0.25 0.28 1"/>
+    <material name="bottle" rgba="{_vec(look.bottle_rgb)} 1"/>
+    <material name="skin" rgba="{_vec(look.skin_rgb)} 1"/>
+    <material name="sleeve" rgba="{_vec(look.sleeve_rgb)} 1"/>
+    <material name="background" rgba="{_vec(look.background_rgb)} 1"/>
+  </asset>
+  <worldbody>
+    <light pos="0.6 0 2.0" dir="0 0 -1" diffuse="{look.light_diffuse} {look.light_diffuse} {look.light_diffuse}"/>
+    <geom name="floor" type="plane" size="4 4 0.1" material="background" contype="2" conaffinity="1"/>
+    <geom name="wall" type="box" size="0.05 2 1.5" pos="2.2 0 1.5" material="background"/>
+    {arm_open}
+      <body name="tool" pos="{_vec(gen3.TOOL_XYZ)}" euler="{_vec(gen3.TOOL_RPY)}">
+        <inertial pos="0 0 {palm_com_z:.6f}" mass="{hand_base_mass}" diaginertia="{_vec(gen3.HAND_DIAGONAL)}"/>
+        <site name="tool" size="0.005"/>
+        <site name="grasp_centre" pos="{_vec(gen3.BOTTLE_CENTRE_TOOL)}" size="0.004"/>
+        <geom type="cylinder" size="0.05 0.045" pos="0 0 0.045" material="sdh"/>
+        <camera name="wrist" pos="{_vec(CAMERA_POS_TOOL)}"
+          xyaxes="-1 0 0 {_vec(camera_y_axis)}" fovy="{CAMERA_FOVY_DEG}"/>
+        {fingers}
+      </body>
+    {arm_close}
+    {bottle}
+    {_receiver_hand("right")}
+    {_receiver_hand("left")}
+  </worldbody>
+  <equality>
+    <weld name="robot_grasp" body1="tool" body2="bottle" solref="0.004 1" solimp="0.95 0.99 0.001"/>
+    <weld name="receiver_right_grasp" body1="receiver_right" body2="bottle" active="false" solref="0.004 1"/>
+    <weld name="receiver_left_grasp" body1="receiver_left" body2="bottle" active="false" solref="0.004 1"/>
+    <joint name="sdh_rotation_coupling" joint1="sdh_rotation_f3" joint2="sdh_rotation"/>
+  </equality>
+  <actuator>
+    {"".join(f'<position name="{j.name}" joint="{j.name}" kp="{kp}" kv="{kv}" forcerange="{-j.effort} {j.effort}"/>' for j, kp, kv in zip(gen3.JOINTS, ARM_KP, ARM_KV, strict=True))}
+    {"".join(f'<position name="{name}" joint="{name}" kp="8" kv="0.3" forcerange="-4 4"/>' for name in SDH_JOINTS)}
+  </actuator>
+</mujoco>"""

@@ -1,0 +1,145 @@
+"""A receiver's act played out in the lab: their hand's path, their force, the truth.
+
+:class:`TrialRun` advances one trial in small ticks, so the same code serves the real-time
+world (one tick per loop) and batch generation (:func:`run_batch_trial`, as fast as the
+physics goes, no Zenoh). Trial time 0 is when the trial starts; the receiver's contact (the
+true onset) comes 1.0–1.8 s later; a trial lasts 4.5 s (LAB.md §6).
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common import gen3
+from sim.lab import Lab
+from sim.receiver import Trial
+from sim.scene import RECEIVER_PALM_OFFSET
+
+TRIAL_S = 4.5
+TICK_S = 0.002  # the receiver's force is updated this often (tremor ≤ 12 Hz, bumps ≥ 30 ms)
+APPROACH_S = 0.7
+AWAY = np.array([0.45, 0.0, -0.15])  # where the hand comes from, relative to its grasp pose
+
+
+def _yaw_rotation(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class Sample:
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+class TrialRun:
+    """Drives one trial in a :class:`Lab` that was just reset."""
+
+    def __init__(self, lab: Lab, trial: Trial) -> None:
+        self.lab = lab
+        self.trial = trial
+        self.start_time = lab.time
+        self.grasp_offset = _yaw_rotation(trial.approach_yaw) @ np.array(
+            [RECEIVER_PALM_OFFSET, 0.0, 0.0]
+        )
+        self.taken_at: float | None = None
+        self._taken_palm: np.ndarray | None = None
+
+    @property
+    def t(self) -> float:
+        return self.lab.time - self.start_time
+
+    @property
+    def force_ends_s(self) -> float:
+        trial = self.trial
+        if trial.action == "no-action":
+            return trial.onset_s
+        return trial.onset_s + trial.rise_s + min(trial.hold_s, TRIAL_S)
+
+    def phase(self) -> str:
+        t, trial = self.t, self.trial
+        if trial.action == "no-action":
+            return "idle" if t < TRIAL_S else "done"
+        if t < trial.onset_s - APPROACH_S:
+            return "idle"
+        if t < trial.onset_s:
+            return "approach"
+        if t < self.force_ends_s and self.lab.object_holder == "robot":
+            return "acting"
+        return "done"
+
+    def _place_hand(self) -> None:
+        lab, trial, t = self.lab, self.trial, self.t
+        if trial.action == "no-action":
+            lab.park_receiver()
+            return
+        if self.lab.object_holder == "human":
+            # Having taken it, the receiver draws the object toward themself.
+            if self._taken_palm is None:
+                self._taken_palm = lab.data.mocap_pos[lab.palm_mocap].copy()
+                self.taken_at = t
+            away = min(1.0, (t - (self.taken_at or t)) / 1.0)
+            lab.data.mocap_pos[lab.palm_mocap] = self._taken_palm + away * np.array([0.25, 0, 0.05])
+            return
+        if trial.action == "bump":
+            direction = np.asarray(trial.direction)
+            # The hand sweeps along the force's direction and touches the bottle at onset.
+            progress = (t - trial.onset_s) / max(trial.rise_s, 1e-3)
+            start = -direction * (gen3.BOTTLE_RADIUS + 0.03)
+            offset = start + direction * 0.12 * progress + np.array([0.0, 0.0, -0.02])
+            yaw = math.atan2(-direction[1], -direction[0]) + math.pi
+            if abs(t - trial.onset_s) > 0.4:
+                lab.park_receiver()
+            else:
+                lab.place_receiver(offset, yaw, trial.hand)
+            return
+        approach = np.clip((t - (trial.onset_s - APPROACH_S)) / APPROACH_S, 0.0, 1.0)
+        if approach <= 0.0:
+            lab.park_receiver()
+            return
+        eased = 0.5 - 0.5 * math.cos(math.pi * approach)
+        offset = self.grasp_offset + (1.0 - eased) * (_yaw_rotation(trial.approach_yaw) @ AWAY)
+        lab.place_receiver(offset, trial.approach_yaw, trial.hand)
+
+    def tick(self, dt: float = TICK_S) -> None:
+        """Advance the trial by ``dt`` seconds."""
+        lab, trial = self.lab, self.trial
+        self._place_hand()
+        lab.receiver_force[:] = trial.force(self.t)
+        # Their fingers are closed around it once the force has half risen.
+        lab.receiver_holding = bool(
+            trial.takes_object and self.t >= trial.onset_s + 0.5 * trial.rise_s
+        )
+        lab.step(dt)
+
+    def onset_time(self) -> float | None:
+        """Lab time of the true onset, once it has happened."""
+        if self.trial.action == "no-action" or self.t < self.trial.onset_s:
+            return None
+        return self.start_time + self.trial.onset_s
+
+    def fingertips_camera(self) -> np.ndarray:
+        """The receiver's fingertips in the camera frame (empty when the hand is away)."""
+        if self.phase() == "idle" and self.lab.object_holder == "robot":
+            return np.zeros((0, 3))
+        return self.lab.to_camera(self.lab.receiver_fingertips_world())
+
+
+def run_batch_trial(lab: Lab, trial: Trial, rate_hz: float = 40.0) -> list[Sample]:
+    """One whole trial as fast as the physics runs, sampled at ``rate_hz`` (no camera)."""
+    lab.reset()
+    run = TrialRun(lab, trial)
+    samples: list[Sample] = []
+    period = 1.0 / rate_hz
+    next_sample = 0.0
+    while run.t < TRIAL_S - 1e-9:
+        if run.t >= next_sample - 1e-9:
+            samples.append(
+                Sample(run.t, lab.joint_positions(), lab.joint_velocities(), lab.joint_torques())
+            )
+            next_sample += period
+        run.tick(min(TICK_S, period))
+    return samples
