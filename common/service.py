@@ -158,7 +158,9 @@ class Service:
     def start(self) -> None:
         self.session = open_session(self.settings, self.stop_event)
         for key in self.status_keys():
-            self._declared.append(self.session.declare_queryable(key, self._on_status))
+            self._declared.append(
+                self.session.declare_queryable(key, lambda q, k=key: self._on_status(q, k))
+            )
         self.setup()
         # Liveliness last: a peer that sees the token can rely on the service being ready.
         for key in self.alive_keys():
@@ -208,6 +210,13 @@ class Service:
         except ConnectionError as error:
             self.log.error("%s", error)
             return 2
+        except BaseException:
+            # A half-started service must not linger: an open session keeps the process up.
+            self.stop_event.set()
+            session = getattr(self, "session", None)
+            if session is not None:
+                session.close()
+            raise
         try:
             self.loop()
         finally:
@@ -300,12 +309,24 @@ class Service:
     def status_extra(self) -> dict[str, Any]:
         return {}
 
-    def _on_status(self, query: zenoh.Query) -> None:
+    def _on_status(self, query: zenoh.Query, key: str) -> None:
         try:
             body = json.dumps(self.status(), default=str)
         except Exception as error:  # status must answer even when a subclass breaks
             body = json.dumps({"service": self.name, "last_error": f"status failed: {error!r}"})
-        query.reply(query.key_expr, body, encoding=zenoh.Encoding.APPLICATION_JSON)
+        # Reply on our own key, not the query's (which may be a wildcard).
+        query.reply(key, body, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+
+def query_parameters(query: zenoh.Query) -> dict[str, str]:
+    """A query's selector parameters; Zenoh separates them with ``;``, we also accept ``&``."""
+    text = str(query.selector.parameters) if query.selector is not None else ""
+    out: dict[str, str] = {}
+    for part in text.replace("&", ";").split(";"):
+        name, _, value = part.partition("=")
+        if name:
+            out[name.strip()] = value.strip()
+    return out
 
 
 def install_stop_signals(stop: threading.Event) -> None:

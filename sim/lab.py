@@ -59,6 +59,7 @@ class Lab:
         self.arm_qpos = np.array([m.joint(j.name).qposadr[0] for j in gen3.JOINTS])
         self.arm_dof = np.array([m.joint(j.name).dofadr[0] for j in gen3.JOINTS])
         self.sdh_qpos = np.array([m.joint(name).qposadr[0] for name in SDH_JOINTS])
+        self.sdh_dof = np.array([m.joint(name).dofadr[0] for name in SDH_JOINTS])
         self.sdh_actuators = np.array([m.actuator(name).id for name in SDH_JOINTS])
         self.bottle_body = m.body("bottle").id
         self.bottle_geom = m.geom("bottle").id
@@ -155,6 +156,9 @@ class Lab:
 
     def finger_positions(self) -> np.ndarray:
         return self.data.qpos[self.sdh_qpos].copy()
+
+    def finger_velocities(self) -> np.ndarray:
+        return self.data.qvel[self.sdh_dof].copy()
 
     @property
     def time(self) -> float:

@@ -76,8 +76,9 @@ def test_experiment_runs_what_exists_and_names_what_is_missing() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     result = _handover("experiment", "--part", "a", "--subjects", "5", "--listen", endpoint)
     assert result.returncode == 3, result.stderr
-    assert "recorder" in result.stdout
-    assert "world" in result.stderr and "(issue 3)" in result.stderr
+    for started in ("recorder", "world", "robot_bridge", "gripper"):
+        assert started in result.stdout
+    assert "torque_classifier" in result.stderr and "(issue 4)" in result.stderr
 
 
 def test_json_line_logs(router, spawn) -> None:

@@ -28,7 +28,12 @@ import zenoh
 
 from common import keys
 from common.mcap_io import RecordingWriter
-from common.service import Service, parse_service_arguments, service_argument_parser
+from common.service import (
+    Service,
+    parse_service_arguments,
+    query_parameters,
+    service_argument_parser,
+)
 
 # Pending samples beyond this many bytes are dropped (and counted): memory must stay bounded.
 MAX_PENDING_BYTES = 2 * 1024**3
@@ -170,7 +175,7 @@ class Recorder(Service):
 
     def _on_start(self, query: zenoh.Query) -> None:
         try:
-            path = self.start_file(query.parameters.get("file"))
+            path = self.start_file(query_parameters(query).get("file"))
             self._reply(query, {"ok": True, "file": str(path)})
         except (RuntimeError, ValueError, OSError) as error:
             self._reply(query, {"ok": False, "error": str(error)})

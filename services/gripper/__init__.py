@@ -1,0 +1,12 @@
+"""gripper: the Schunk SDH's grasp and release.
+
+``handover gripper --backend sim|sdh --robot ID --connect ENDPOINT [--port /dev/ttyUSB0]``
+
+Runs the power and pinch grasp controllers (proportional control on tactile pressure with
+LAB.md §2's gains and halt thresholds) and the release (opening at a constant speed),
+publishes ``tactile`` and ``gripper/state`` at 50 Hz, and carries out ``gripper/command``
+only when it is fresh; a ``release`` (or an ``open`` while holding) only when it names a
+``ReleaseDecision`` with ``release = true`` that the gripper has received. Refused commands
+are counted as rejected with the reason. Backends: ``sim`` (the simulated lab's SDH) and
+``sdh`` (the real hand's RS232 line protocol through pyserial).
+"""

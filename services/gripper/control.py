@@ -1,0 +1,131 @@
+"""The SDH's grasp rule and the command gate: pure logic, no I/O.
+
+Grasp controllers (thesis Tables 3.1, 3.2; LAB.md §2) are proportional controllers on
+tactile pressure, one gain per finger joint, halting inside a threshold. Pressures are in
+percent of the pads' full scale (0–4095 ↔ 0–250 kPa), the mean over a pad's loaded taxels;
+gains and thresholds are the thesis's values as printed (×100), read as joint speed
+in rad/s per percent of pressure error (times ``GAIN_SCALE``). The power grasp closes each
+finger's proximal joint until it halts, then its distal joint; the pinch grasp couples the
+two joints of a finger, moving them in opposite directions on the distal pad's error.
+
+The gate decides whether a ``GripperCommand`` may be carried out: it must be fresh, and a
+release (or an open while holding) must name a release decision the gripper has seen.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+TACTILE_FULL_SCALE = 4095
+# Finger joints (axes 1…6): proximal, distal of fingers 1, 2, 3.
+OPEN_POSE_DEG = np.array([0.0, -20.0, -20.0, -20.0, -20.0, -20.0, -20.0])
+RELEASE_SPEED_DEG_S = 30.0
+HOLDING_MIN_PERCENT = 2.0  # a pad this loaded means the hand holds the object
+
+
+@dataclass(frozen=True)
+class GraspGains:
+    name: str
+    kp: tuple[float, ...]  # rad/s per % of error, ×100 as in the thesis
+    p_ref: tuple[float, ...]  # %
+    threshold: tuple[float, ...]  # %
+    coupled: bool  # pinch: the distal error drives both joints of a finger
+
+
+POWER = GraspGains("power", (0.005, 0.01, 0.005, 0.01, 0.005, 0.01), (12.0,) * 6, (1.0,) * 6,
+                   coupled=False)  # fmt: skip
+PINCH = GraspGains("pinch", (-0.005, 0.005, -0.01, 0.01, -0.01, 0.01),
+                   (0.0, 30.0, 0.0, 10.0, 0.0, 10.0), (0.0, 2.0, 0.0, 1.0, 0.0, 1.0),
+                   coupled=True)  # fmt: skip
+# The thesis gives no unit for its gains. Read as rad/s per % of pressure error, scaled by
+# this factor, an unloaded power-grasp distal joint closes at about 0.5 rad/s and settles
+# within a second of contact; the ratios between joints and grasps are the thesis's.
+GAIN_SCALE = 4.0
+
+
+def pad_pressure_percent(pads: np.ndarray) -> np.ndarray:
+    """Mean pressure over each pad's loaded taxels, % of full scale (6 values)."""
+    pads = np.asarray(pads, dtype=float).reshape(6, -1)
+    loaded = pads > 0
+    counts = loaded.sum(axis=1)
+    sums = np.where(loaded, pads, 0.0).sum(axis=1)
+    return np.where(counts > 0, sums / np.maximum(counts, 1), 0.0) / TACTILE_FULL_SCALE * 100
+
+
+def is_holding(pads: np.ndarray) -> bool:
+    return bool(pad_pressure_percent(pads).max() >= HOLDING_MIN_PERCENT)
+
+
+@dataclass
+class GraspController:
+    """One grasp: call :meth:`step` with the pads and the finger angles until ``done``."""
+
+    gains: GraspGains
+    halted: list[bool] = field(default_factory=lambda: [False] * 6)
+
+    @property
+    def done(self) -> bool:
+        return all(self.halted)
+
+    def step(self, pads: np.ndarray, angles_deg: np.ndarray, dt: float) -> np.ndarray:
+        """The next target angles (°, 7 axes; the base rotation is left where it is)."""
+        pressure = pad_pressure_percent(pads)
+        targets = np.array(angles_deg, dtype=float)
+        gains = self.gains
+        for finger in range(3):
+            proximal, distal = 2 * finger, 2 * finger + 1
+            if gains.coupled:
+                error = gains.p_ref[distal] - pressure[distal]
+                halt = abs(error) <= gains.threshold[distal]
+                self.halted[proximal] = self.halted[distal] = halt
+                if not halt:
+                    for joint in (proximal, distal):
+                        speed = GAIN_SCALE * gains.kp[joint] * error
+                        targets[1 + joint] += np.degrees(speed * dt)
+                continue
+            # Power: the proximal joint first, then the distal one.
+            for joint in (proximal, distal):
+                error = gains.p_ref[joint] - pressure[joint]
+                self.halted[joint] = abs(error) <= gains.threshold[joint]
+                if joint == distal and not self.halted[proximal] and pressure[proximal] == 0:
+                    # The proximal phalanx cannot reach the object: the distal one wraps it.
+                    self.halted[proximal] = True
+                if not self.halted[joint]:
+                    speed = GAIN_SCALE * gains.kp[joint] * error
+                    targets[1 + joint] += np.degrees(speed * dt)
+                    break
+        return np.clip(targets, [0.0] + [-90.0] * 6, [90.0] * 7)
+
+
+@dataclass
+class CommandGate:
+    """Which commands the gripper may carry out (the fail-safe of every release)."""
+
+    max_age_ns: int = 500_000_000
+    max_future_ns: int = 200_000_000
+    decision_memory: int = 64
+    releases: dict[int, int] = field(default_factory=dict)  # decision seq → stamp_ns
+
+    def note_decision(self, seq: int, release: bool, stamp_ns: int) -> None:
+        if release:
+            self.releases[seq] = stamp_ns
+            while len(self.releases) > self.decision_memory:
+                self.releases.pop(next(iter(self.releases)))
+
+    def refuse(self, command: str, decision_seq: int, stamp_ns: int, now_ns: int,
+               holding: bool) -> str | None:  # fmt: skip
+        """None if the command may run, else why not."""
+        if stamp_ns < now_ns - self.max_age_ns:
+            return f"stale: {(now_ns - stamp_ns) / 1e6:.0f} ms old"
+        if stamp_ns > now_ns + self.max_future_ns:
+            return f"stamped {(stamp_ns - now_ns) / 1e6:.0f} ms in the future"
+        lets_go = command == "release" or (command == "open" and holding)
+        if lets_go:
+            if decision_seq < 0:
+                return f"{command} names no release decision"
+            decided = self.releases.get(decision_seq)
+            if decided is None:
+                return f"{command} names decision {decision_seq}, which is not a known release"
+            if decided < now_ns - self.max_age_ns:
+                return f"decision {decision_seq} is stale"
+        return None

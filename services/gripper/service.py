@@ -1,0 +1,145 @@
+"""The gripper service: the SDH's grasp and release, tactile and state on the wire."""
+
+import queue
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from common import keys, schemas
+from common.service import Service
+from services.gripper.control import (
+    OPEN_POSE_DEG,
+    PINCH,
+    POWER,
+    RELEASE_SPEED_DEG_S,
+    CommandGate,
+    GraspController,
+    is_holding,
+)
+from services.gripper.sdh import SdhClient, SdhError
+
+LOOP_HZ = 50.0
+CLOSING_SPEED_DEG_S = 60.0
+OPEN_TOLERANCE_DEG = 3.0
+
+
+class Gripper(Service):
+    def __init__(self, robot: str, settings: Any, *, client_factory: Any,
+                 gate: CommandGate | None = None) -> None:  # fmt: skip
+        super().__init__("gripper", [robot], settings)
+        self.robot = robot
+        self._client_factory = client_factory
+        self.gate = gate or CommandGate()
+        self.commands: queue.SimpleQueue[schemas.GripperCommand] = queue.SimpleQueue()
+        self.grasp = "open"
+        self.holding = False
+        self.controller: GraspController | None = None
+        self.released_holding = False
+        self.executed: list[dict[str, Any]] = []
+        self._thread: threading.Thread | None = None
+
+    def setup(self) -> None:
+        self.sdh: SdhClient = self._client_factory(self.session)
+        self.tactile_pub = self.publisher(self.robot, "tactile")
+        self.state_pub = self.publisher(self.robot, "gripper/state")
+        self.subscribe(keys.topic_key(self.robot, "gripper/command"), self._on_command)
+        self.subscribe(keys.topic_key(self.robot, "decision"), self._on_decision)
+        self._thread = threading.Thread(target=self._control_loop, name="sdh-control")
+        self._thread.start()
+
+    def _on_decision(self, _key: str, decision: schemas.ReleaseDecision) -> None:
+        self.gate.note_decision(decision.seq, decision.release, decision.stamp_ns)
+
+    def _on_command(self, key: str, command: schemas.GripperCommand) -> None:
+        reason = self.gate.refuse(command.command, command.decision_seq, command.stamp_ns,
+                                  time.time_ns(), self.holding)  # fmt: skip
+        if reason is not None:
+            self.reject(key, "command", f"{command.command} from {command.issuer}: {reason}")
+            return
+        self.commands.put(command)
+
+    def _execute(self, command: schemas.GripperCommand, angles: np.ndarray) -> None:
+        name = command.command
+        if name in ("grasp_power", "grasp_pinch"):
+            self.controller = GraspController(POWER if name == "grasp_power" else PINCH)
+            self.sdh.set_speeds(np.full(7, CLOSING_SPEED_DEG_S))
+            self.grasp = "closing"
+        elif name in ("release", "open"):
+            self.controller = None
+            self.released_holding = self.holding
+            target = OPEN_POSE_DEG.copy()
+            target[0] = angles[0]
+            self.sdh.set_speeds(np.full(7, RELEASE_SPEED_DEG_S))  # constant-speed release
+            self.sdh.set_targets(target)
+            self.sdh.move()
+            self.grasp = "releasing"
+        elif name == "hold":
+            self.controller = None
+            self.sdh.stop()
+        self.executed.append(
+            {
+                "command": name,
+                "decision_seq": command.decision_seq,
+                "issuer": command.issuer,
+                "stamp_ns": command.stamp_ns,
+            }
+        )
+        self.log.info("executing %s (decision %d, from %s)", name, command.decision_seq,
+                      command.issuer)  # fmt: skip
+
+    def _tick(self) -> None:
+        pads = self.sdh.tactile()
+        angles = self.sdh.positions()
+        stamp = time.time_ns()
+        self.holding = is_holding(pads)
+        while not self.commands.empty():
+            self._execute(self.commands.get(), angles)
+        if self.controller is not None:
+            targets = self.controller.step(pads, angles, 1.0 / LOOP_HZ)
+            self.sdh.set_targets(targets)
+            self.sdh.move()
+            if self.controller.done:
+                self.grasp = self.controller.gains.name
+        elif (
+            self.grasp == "releasing"
+            and np.abs(angles[1:] - OPEN_POSE_DEG[1:]).max() <= OPEN_TOLERANCE_DEG
+        ):
+            self.grasp = "released" if self.released_holding else "open"
+        self.tactile_pub.publish(stamp_ns=stamp, pads=pads.tolist())
+        self.state_pub.publish(stamp_ns=stamp, joints=np.radians(angles).tolist(),
+                               grasp=self.grasp, holding=self.holding)  # fmt: skip
+
+    def _control_loop(self) -> None:
+        period = 1.0 / LOOP_HZ
+        next_due = time.monotonic()
+        failing, answered = False, False
+        while not self.stop_event.is_set():
+            try:
+                self._tick()
+                if failing:
+                    self.log.info("the SDH answers")
+                failing, answered = False, True
+            except SdhError as error:
+                self.counters.note_error(str(error))
+                if not failing:
+                    # At start-up the hand may simply not be up yet; later it is a fault.
+                    log = self.log.error if answered else self.log.warning
+                    log("%s; retrying", error)
+                failing = True
+            next_due += period
+            delay = next_due - time.monotonic()
+            if delay < -period:
+                next_due = time.monotonic()
+            self.stop_event.wait(max(0.0, delay))
+
+    def teardown(self) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout=3)
+        sdh = getattr(self, "sdh", None)
+        if sdh is not None:
+            sdh.close()
+
+    def status_extra(self) -> dict[str, Any]:
+        return {"grasp": self.grasp, "holding": self.holding, "executed": self.executed[-10:]}

@@ -1,0 +1,122 @@
+"""The hardware faces of the simulated lab: what the bridges talk to instead of a robot.
+
+They live under ``simhw/{robot}/…``, outside the public ``handover/**`` space (and so out
+of recordings), and mirror the real devices closely enough that a bridge's sim backend and
+its real backend share everything but the transport:
+
+- ``simhw/{robot}/arm/feedback``, like Kortex ``BaseCyclic.Feedback`` (1 kHz UDP): msgpack
+  ``{frame_id, stamp_ns, actuators: [{position °, velocity °/s, torque N·m, …}]}``;
+- ``simhw/{robot}/camera/color``, the wrist camera's colour stream: msgpack
+  ``{stamp_ns, width, height, encoding: "rgb8", data}``;
+- ``simhw/{robot}/camera/depth``, its depth stream: the same with ``"16UC1"`` millimetres;
+- ``simhw/{robot}/camera/intrinsics`` (queryable), like Kortex VisionConfig's intrinsics:
+  JSON ``{width, height, fx, fy, cx, cy, depth_scale}``;
+- ``simhw/{robot}/sdh`` (queryable), the SDH's RS232 line protocol: one command line in,
+  its reply line out.
+
+The SDH subset: ``p=a0,…,a6`` target angles (°) → ``P=…``; ``v=…`` target speeds (°/s) →
+``V=…``; ``m`` move to the targets at those speeds → ``M=<s>``; ``stop`` → ``STOP``;
+``pos`` → ``POS=…`` actual angles; ``vel`` → ``VEL=…``; ``ver`` → ``VER=…``; and, standing
+in for the DSACON32m tactile controller, ``tactile`` → ``TACTILE=`` 6 × 13 × 6 values.
+Axis 0 is the base rotation, then (proximal, distal) of fingers 1, 2, 3. Errors are ``E<n>``.
+"""
+
+import math
+import re
+
+import numpy as np
+
+ROOT = "simhw"
+SDH_AXES = 7
+SDH_VERSION = "sim-0.1"
+SDH_LIMITS_DEG = [(0.0, 90.0)] + [(-90.0, 90.0)] * 6
+SDH_MAX_SPEED_DEG_S = 100.0
+E_UNKNOWN, E_RANGE, E_FORMAT = 1, 3, 4
+_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
+_VECTOR = re.compile(rf"^({_NUMBER})(?:,({_NUMBER})){{{SDH_AXES - 1}}}$")
+
+
+def key(robot: str, name: str) -> str:
+    return f"{ROOT}/{robot}/{name}"
+
+
+def kortex_feedback(
+    frame_id: int, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, torque: np.ndarray
+) -> dict:
+    """The arm's state as Kortex reports it: degrees in [0, 360), degrees per second."""
+    return {
+        "frame_id": frame_id,
+        "stamp_ns": stamp_ns,
+        "actuators": [
+            {
+                "position": math.degrees(p) % 360.0,
+                "velocity": math.degrees(v),
+                "torque": float(t),
+                "current_motor": float(t) / 11.0,
+                "temperature_motor": 32.0,
+            }
+            for p, v, t in zip(position, velocity, torque, strict=True)
+        ],
+    }
+
+
+def _format(values: np.ndarray) -> str:
+    return ",".join(f"{v:.3f}" for v in values)
+
+
+class SdhEmulator:
+    """The SDH's command interpreter over the simulated hand (angles in degrees)."""
+
+    def __init__(self, initial_deg: np.ndarray) -> None:
+        self.target_deg = np.array(initial_deg, dtype=float)
+        self.speed_deg_s = np.full(SDH_AXES, 40.0)
+        self.goal_deg = np.array(initial_deg, dtype=float)  # what the axes are moving to
+
+    def command(self, line: str, actual_deg: np.ndarray, actual_vel: np.ndarray,
+                tactile: np.ndarray) -> str:  # fmt: skip
+        text = line.strip()
+        name, _, argument = text.partition("=")
+        name = name.strip().lower()
+        if name in ("p", "v"):
+            if not argument:
+                current = self.target_deg if name == "p" else self.speed_deg_s
+                return f"{name.upper()}={_format(current)}"
+            if not _VECTOR.match(argument.replace(" ", "")):
+                return f"E{E_FORMAT}"
+            values = np.array([float(v) for v in argument.split(",")])
+            if name == "p":
+                if any(
+                    v < lo or v > hi for v, (lo, hi) in zip(values, SDH_LIMITS_DEG, strict=True)
+                ):
+                    return f"E{E_RANGE}"
+                self.target_deg = values
+            else:
+                if (values < 0).any() or (values > SDH_MAX_SPEED_DEG_S).any():
+                    return f"E{E_RANGE}"
+                self.speed_deg_s = values
+            return f"{name.upper()}={_format(values)}"
+        if argument:
+            return f"E{E_FORMAT}"
+        if name == "m":
+            self.goal_deg = self.target_deg.copy()
+            distance = np.abs(self.goal_deg - actual_deg)
+            duration = float(np.max(distance / np.maximum(self.speed_deg_s, 1e-6)))
+            return f"M={duration:.3f}"
+        if name == "stop":
+            self.goal_deg = np.array(actual_deg, dtype=float)
+            return "STOP"
+        if name == "pos":
+            return f"POS={_format(actual_deg)}"
+        if name == "vel":
+            return f"VEL={_format(actual_vel)}"
+        if name == "ver":
+            return f"VER={SDH_VERSION}"
+        if name == "tactile":
+            return "TACTILE=" + ",".join(str(int(v)) for v in np.asarray(tactile).ravel())
+        return f"E{E_UNKNOWN}"
+
+    def setpoint(self, current_setpoint_deg: np.ndarray, dt: float) -> np.ndarray:
+        """The axes' position set points after ``dt``: toward the goal at the set speeds."""
+        step = self.speed_deg_s * dt
+        delta = np.clip(self.goal_deg - current_setpoint_deg, -step, step)
+        return current_setpoint_deg + delta

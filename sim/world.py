@@ -1,0 +1,321 @@
+"""``handover world``: the simulated lab as a real-time service.
+
+The physics advances in 1 ms steps paced to the wall clock. The world speaks to the
+bridges through its hardware faces (:mod:`sim.hardware`): arm feedback as Kortex reports
+it, raw colour and depth frames, the SDH's line protocol. Stamps are the simulated
+acquisition times on the wall clock's scale. Ground truth goes out on
+``handover/{robot}/sim/truth``.
+
+Trial control (queryables, JSON replies):
+
+- ``handover/{robot}/sim/reset``: arm to the handover pose, the bottle in the hand, the
+  receiver away;
+- ``handover/{robot}/sim/trial?subject=s07;action=pull;index=0``: the subject performs the
+  action now (Zenoh separates parameters with ``;``; ``&`` works too);
+- ``handover/{robot}/sim/result``: the current trial's phase, where the object is, onset,
+  release, the receiver's peak force and pull impulse before the release.
+"""
+
+import json
+import threading
+import time
+from typing import Any
+
+import msgpack
+import numpy as np
+import zenoh
+
+from common import keys
+from common.service import (
+    Service,
+    parse_service_arguments,
+    query_parameters,
+    service_argument_parser,
+)
+from sim import hardware
+from sim.lab import Lab
+from sim.receiver import ACTIONS, plan_trial, subject
+from sim.trial import TRIAL_S, TrialRun
+
+STEP_S = 0.001
+TRUTH_RATE_HZ = 30.0
+
+
+class World(Service):
+    def __init__(
+        self,
+        robot: str,
+        settings: Any,
+        *,
+        camera_size: tuple[int, int] | None = (424, 240),
+        camera_rate: float = 30.0,
+        feedback_rate: float = 1000.0,
+        seed: int = 0,
+    ) -> None:
+        super().__init__("world", [robot], settings)
+        self.robot = robot
+        self.lab = Lab(seed=seed, camera_size=camera_size)
+        self.camera_rate = camera_rate if camera_size else 0.0
+        self.feedback_period = 1.0 / feedback_rate
+        self.lock = threading.Lock()
+        self.sdh = hardware.SdhEmulator(np.degrees(self.lab.data.ctrl[self.lab.sdh_actuators]))
+        self._sdh_setpoint_deg = np.degrees(self.lab.data.ctrl[self.lab.sdh_actuators])
+        self.run_: TrialRun | None = None
+        self.trial_info: dict[str, Any] = {}
+        self.frame_id = 0
+        self.frames = 0
+        self.lab_start = self.lab.time
+        self.wall_start_ns = time.time_ns()
+        self.peak_force = 0.0
+        self.pull_impulse = 0.0
+        self.real_time_factor = 0.0
+
+    # ---- clocks ------------------------------------------------------------------------
+    def stamp_ns(self) -> int:
+        return self.wall_start_ns + round((self.lab.time - self.lab_start) * 1e9)
+
+    # ---- Zenoh --------------------------------------------------------------------------
+    def setup(self) -> None:
+        s = self.session
+        self.truth = self.publisher(self.robot, "sim/truth")
+        self.feedback_pub = s.declare_publisher(hardware.key(self.robot, "arm/feedback"))
+        self.color_pub = s.declare_publisher(hardware.key(self.robot, "camera/color"))
+        self.depth_pub = s.declare_publisher(hardware.key(self.robot, "camera/depth"))
+        for name, handler in (
+            (hardware.key(self.robot, "sdh"), self._on_sdh),
+            (hardware.key(self.robot, "camera/intrinsics"), self._on_intrinsics),
+            (f"{keys.robot_prefix(self.robot)}/sim/reset", self._on_reset),
+            (f"{keys.robot_prefix(self.robot)}/sim/trial", self._on_trial),
+            (f"{keys.robot_prefix(self.robot)}/sim/result", self._on_result),
+        ):
+            self._declared.append(s.declare_queryable(name, handler))
+        self._declared += [self.feedback_pub, self.color_pub, self.depth_pub]
+
+    @staticmethod
+    def _reply(query: zenoh.Query, body: dict[str, Any]) -> None:
+        query.reply(query.key_expr, json.dumps(body), encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    def _on_sdh(self, query: zenoh.Query) -> None:
+        line = query.payload.to_string() if query.payload is not None else ""
+        with self.lock:
+            reply = self.sdh.command(
+                line,
+                np.degrees(self.lab.finger_positions()),
+                np.degrees(self.lab.finger_velocities()),
+                self.lab.tactile(),
+            )
+        query.reply(query.key_expr, reply)
+
+    def _on_intrinsics(self, query: zenoh.Query) -> None:
+        if self.lab.camera_size is None:
+            self._reply(query, {"error": "this world runs without a camera"})
+            return
+        k = self.lab.intrinsics()
+        self._reply(
+            query,
+            {
+                "width": k.width,
+                "height": k.height,
+                "fx": k.fx,
+                "fy": k.fy,
+                "cx": k.cx,
+                "cy": k.cy,
+                "depth_scale": 0.001,
+            },
+        )
+
+    def _on_reset(self, query: zenoh.Query) -> None:
+        with self.lock:
+            self._reset()
+        self._reply(query, {"ok": True, "object": self.lab.object_holder})
+
+    def _reset(self) -> None:
+        self.lab.reset()
+        # The hand's set points, not its angles: the squeeze is the difference between them.
+        fingers = np.degrees(self.lab.data.ctrl[self.lab.sdh_actuators])
+        self.sdh = hardware.SdhEmulator(fingers)
+        self._sdh_setpoint_deg = fingers
+        self.run_ = None
+        self.trial_info = {}
+        self.peak_force = self.pull_impulse = 0.0
+
+    def _on_trial(self, query: zenoh.Query) -> None:
+        params = query_parameters(query)
+        who, action = params.get("subject") or "", params.get("action") or ""
+        try:
+            index = int(params.get("index") or 0)
+            if action not in ACTIONS:
+                raise ValueError(f"action must be one of {ACTIONS}")
+            if not who:
+                raise ValueError("a trial needs subject=…")
+            trial = plan_trial(subject(who), action, index)
+        except ValueError as error:
+            self._reply(query, {"ok": False, "error": str(error)})
+            return
+        with self.lock:
+            if self.lab.object_holder != "robot":
+                self._reply(query, {"ok": False, "error": "the robot does not hold the object"})
+                return
+            self.run_ = TrialRun(self.lab, trial)
+            self.peak_force = self.pull_impulse = 0.0
+            start_ns = self.stamp_ns()
+            onset_ns = start_ns + round(trial.onset_s * 1e9)
+            self.trial_info = {
+                "subject": who, "action": action, "index": index, "start_ns": start_ns,
+                "onset_ns": None if action == "no-action" else onset_ns,
+                "ends_ns": start_ns + round(TRIAL_S * 1e9),
+            }  # fmt: skip
+        self._reply(query, {"ok": True, **self.trial_info})
+
+    def _on_result(self, query: zenoh.Query) -> None:
+        with self.lock:
+            self._reply(query, self.result())
+
+    def result(self) -> dict[str, Any]:
+        run = self.run_
+        released = self.lab.released_at
+        return {
+            **self.trial_info,
+            "phase": run.phase() if run else "idle",
+            "object": self.lab.object_holder,
+            "released_ns": None if released is None else
+            self.wall_start_ns + round((released - self.lab_start) * 1e9),
+            "peak_force_n": round(self.peak_force, 3),
+            "pull_impulse_ns": round(self.pull_impulse, 4),
+        }  # fmt: skip
+
+    # ---- the real-time loop --------------------------------------------------------------
+    def _advance(self) -> None:
+        """One physics step, the SDH's axes and the receiver moving with it."""
+        lab = self.lab
+        self._sdh_setpoint_deg = self.sdh.setpoint(self._sdh_setpoint_deg, STEP_S)
+        lab.set_finger_targets(np.radians(self._sdh_setpoint_deg))
+        if self.run_ is not None and self.run_.t < TRIAL_S:
+            self.run_.tick(STEP_S)
+            if lab.object_holder == "robot":
+                force = lab.receiver_force
+                self.peak_force = max(self.peak_force, float(np.linalg.norm(force)))
+                self.pull_impulse += max(0.0, float(force[0])) * STEP_S
+        else:
+            lab.receiver_force[:] = 0
+            lab.step(STEP_S)
+
+    def _publish_feedback(self) -> None:
+        lab = self.lab
+        feedback = hardware.kortex_feedback(
+            self.frame_id,
+            self.stamp_ns(),
+            lab.joint_positions(),
+            lab.joint_velocities(),
+            lab.joint_torques(),
+        )
+        self.frame_id += 1
+        self.feedback_pub.put(msgpack.packb(feedback))
+
+    def _publish_frames(self) -> None:
+        colour, depth = self.lab.render()
+        stamp = self.stamp_ns()
+        height, width = depth.shape
+        self.color_pub.put(
+            msgpack.packb(
+                {
+                    "stamp_ns": stamp,
+                    "width": width,
+                    "height": height,
+                    "encoding": "rgb8",
+                    "data": colour.tobytes(),
+                }
+            )
+        )
+        self.depth_pub.put(
+            msgpack.packb(
+                {
+                    "stamp_ns": stamp,
+                    "width": width,
+                    "height": height,
+                    "encoding": "16UC1",
+                    "data": depth.astype("<u2").tobytes(),
+                }
+            )
+        )
+        self.frames += 1
+
+    def _publish_truth(self) -> None:
+        run, info = self.run_, self.trial_info
+        tips = (
+            run.fingertips_camera()
+            if run is not None and self.lab.camera_size
+            else np.zeros((0, 3))
+        )
+        self.truth.publish(
+            stamp_ns=self.stamp_ns(),
+            subject=info.get("subject", ""),
+            action=info.get("action", "no-action"),
+            phase=run.phase() if run else "idle",
+            onset_ns=info.get("onset_ns") if run and run.onset_time() is not None else None,
+            object=self.lab.object_holder,
+            fingertips=[list(map(float, p)) for p in tips],
+        )
+
+    def loop(self) -> None:
+        started = time.monotonic()
+        self.wall_start_ns, self.lab_start = time.time_ns(), self.lab.time
+        next_feedback = next_frame = next_truth = 0.0
+        last_holder = self.lab.object_holder
+        while not self.stop_event.is_set():
+            due = time.monotonic() - started
+            while self.lab.time - self.lab_start < due and not self.stop_event.is_set():
+                with self.lock:
+                    self._advance()
+                    elapsed = self.lab.time - self.lab_start
+                    if elapsed >= next_feedback:
+                        self._publish_feedback()
+                        next_feedback += self.feedback_period
+                    if self.camera_rate and elapsed >= next_frame:
+                        self._publish_frames()
+                        next_frame += 1.0 / self.camera_rate
+                    if elapsed >= next_truth or self.lab.object_holder != last_holder:
+                        self._publish_truth()
+                        next_truth = elapsed + 1.0 / TRUTH_RATE_HZ
+                        last_holder = self.lab.object_holder
+            wall = time.monotonic() - started
+            self.real_time_factor = (self.lab.time - self.lab_start) / max(wall, 1e-9)
+            time.sleep(max(0.0, STEP_S - (wall - (self.lab.time - self.lab_start))))
+
+    def status_extra(self) -> dict[str, Any]:
+        return {
+            "real_time_factor": round(self.real_time_factor, 3),
+            "frames": self.frames,
+            "feedback_frames": self.frame_id,
+            "trial": self.result(),
+        }
+
+    def teardown(self) -> None:
+        self.lab.close()
+
+
+def _size(text: str) -> tuple[int, int] | None:
+    if text == "none":
+        return None
+    width, _, height = text.partition("x")
+    return int(width), int(height)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = service_argument_parser("world", __doc__.split("\n\n")[0])
+    parser.add_argument("--camera", default="424x240", help="WIDTHxHEIGHT, or none")
+    parser.add_argument("--camera-rate", type=float, default=30.0)
+    parser.add_argument("--feedback-rate", type=float, default=1000.0, help="arm feedback (Hz)")
+    parser.add_argument("--seed", type=int, default=0)
+    args, robots, settings = parse_service_arguments(parser, argv)
+    if len(robots) != 1:
+        parser.error("one world simulates one robot")
+    world = World(
+        robots[0],
+        settings,
+        camera_size=_size(args.camera),
+        camera_rate=args.camera_rate,
+        feedback_rate=args.feedback_rate,
+        seed=args.seed,
+    )
+    return world.run()

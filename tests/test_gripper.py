@@ -1,0 +1,141 @@
+"""gripper: the command gate, the SDH line protocol, and the service against the world."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from common import keys, schemas
+from services.gripper.control import CommandGate, is_holding, pad_pressure_percent
+from services.gripper.sdh import SdhClient, SdhError
+from sim.hardware import SdhEmulator
+from tests.conftest import alive_tokens, query_json, wait_for
+
+NOW = 1_800_000_000_000_000_000
+MS = 1_000_000
+
+
+def test_pad_pressure_is_the_mean_over_loaded_taxels() -> None:
+    pads = np.zeros((6, 13, 6), dtype=int)
+    pads[1, 5:7, 2:4] = 4095  # four taxels at full scale
+    pads[3, 0, 0] = 819  # one at 20 %
+    assert np.allclose(pad_pressure_percent(pads), [0, 100, 0, 20, 0, 0])
+    assert is_holding(pads) and not is_holding(np.zeros((6, 13, 6)))
+
+
+class TestCommandGate:
+    def test_fresh_grasp_commands_pass(self) -> None:
+        assert CommandGate().refuse("grasp_pinch", -1, NOW - 10 * MS, NOW, False) is None
+
+    def test_stale_and_future_commands_are_refused(self) -> None:
+        gate = CommandGate()
+        assert "stale" in gate.refuse("grasp_power", -1, NOW - 600 * MS, NOW, False)
+        assert "future" in gate.refuse("hold", -1, NOW + 300 * MS, NOW, False)
+
+    def test_a_release_must_name_a_known_release_decision(self) -> None:
+        gate = CommandGate()
+        assert "names no release decision" in gate.refuse("release", -1, NOW, NOW, True)
+        assert "not a known release" in gate.refuse("release", 4, NOW, NOW, True)
+        gate.note_decision(4, False, NOW)  # a keep decision never authorises a release
+        assert "not a known release" in gate.refuse("release", 4, NOW, NOW, True)
+        gate.note_decision(5, True, NOW - 5 * MS)
+        assert gate.refuse("release", 5, NOW, NOW, True) is None
+        assert "stale" in gate.refuse("release", 5, NOW + 600 * MS, NOW + 600 * MS, True)
+
+    def test_open_needs_a_decision_only_while_holding(self) -> None:
+        gate = CommandGate()
+        assert gate.refuse("open", -1, NOW, NOW, False) is None
+        assert gate.refuse("open", -1, NOW, NOW, True) is not None
+
+    def test_memory_is_bounded(self) -> None:
+        gate = CommandGate(decision_memory=8)
+        for seq in range(100):
+            gate.note_decision(seq, True, NOW)
+        assert len(gate.releases) == 8 and 99 in gate.releases and 0 not in gate.releases
+
+
+class EmulatorTransport:
+    """The simulated SDH's interpreter, in memory, as the client's transport."""
+
+    def __init__(self) -> None:
+        self.emulator = SdhEmulator(np.zeros(7))
+        self.angles = np.array([10.0, -5.0, 60.0, -5.0, 60.0, -5.0, 60.0])
+        self.pads = np.arange(6 * 13 * 6).reshape(6, 13, 6) % 4096
+
+    def exchange(self, line: str) -> str:
+        return self.emulator.command(line, self.angles, np.zeros(7), self.pads)
+
+    def close(self) -> None:
+        pass
+
+
+def test_sdh_line_protocol_round_trip() -> None:
+    transport = EmulatorTransport()
+    sdh = SdhClient(transport)
+    assert np.allclose(sdh.positions(), transport.angles)
+    sdh.set_speeds(np.full(7, 20.0))
+    sdh.set_targets(np.array([10.0, 0, 30, 0, 30, 0, 30]))
+    assert sdh.move() == pytest.approx(max(abs(30 - 60), 5) / 20.0, rel=1e-3)
+    assert np.array_equal(sdh.tactile(), transport.pads)
+    setpoint = transport.emulator.setpoint(transport.angles.copy(), 0.5)
+    assert setpoint[2] == pytest.approx(60 - 10.0)  # 20 °/s for 0.5 s toward 30°
+    sdh.stop()
+    assert np.allclose(transport.emulator.setpoint(transport.angles.copy(), 0.5), transport.angles)
+    with pytest.raises(SdhError, match="E3"):
+        sdh.set_targets(np.array([10.0, 0, 130, 0, 30, 0, 30]))  # beyond ±90°
+    assert transport.exchange("p=1,2") == "E4"
+    assert transport.exchange("wave") == "E1"
+
+
+def _command(seq: int, command: str, decision_seq: int, issuer: str) -> bytes:
+    return schemas.encode(schemas.GripperCommand(
+        stamp_ns=time.time_ns(), seq=seq, robot="gen3", command=command,
+        decision_seq=decision_seq, issuer=issuer,
+    ))  # fmt: skip
+
+
+def test_gripper_releases_only_on_a_named_decision(router, client, spawn) -> None:
+    spawn("world", "--connect", router, "--camera", "none")
+    spawn("gripper", "--connect", router)
+    wait_for(lambda: alive_tokens(client, "handover/gen3/alive/gripper"), 20)
+    wait_for(lambda: alive_tokens(client, "handover/gen3/alive/world"), 20)
+    assert query_json(client, "handover/gen3/sim/reset", timeout=5)["ok"]
+    states: list[schemas.GripperState] = []
+    subscriber = client.declare_subscriber(
+        "handover/gen3/gripper/state", lambda s: states.append(schemas.decode(s.payload.to_bytes()))
+    )
+    wait_for(lambda: states and states[-1].holding, 10)
+    trial = query_json(client, "handover/gen3/sim/trial?subject=s05;action=pull;index=1", 5)
+    assert trial["ok"], trial
+    wait_for(lambda: query_json(client, "handover/gen3/sim/result")["phase"] == "acting", 10)
+    time.sleep(0.8)
+    commands = client.declare_publisher(keys.topic_key("gen3", "gripper/command"))
+    decisions = client.declare_publisher(keys.topic_key("gen3", "decision"))
+    commands.put(_command(0, "release", 41, "intruder"))  # no such decision
+    commands.put(_command(1, "release", -1, "intruder"))
+    time.sleep(0.5)
+    assert query_json(client, "handover/gen3/sim/result")["object"] == "robot"
+    status = query_json(client, "handover/gen3/status/gripper")
+    assert status["rejected_by_reason"] == {"command": 2}
+    decisions.put(schemas.encode(schemas.ReleaseDecision(
+        stamp_ns=time.time_ns(), seq=41, robot="gen3", release=True, policy="fusion",
+        reason="test", action="pull", grasped=True, evidence_stamps={}, onset_ns=1,
+        latency_ms=1.0,
+    )))  # fmt: skip
+    time.sleep(0.2)
+    commands.put(_command(2, "release", 41, "fusion"))
+    wait_for(lambda: query_json(client, "handover/gen3/sim/result")["object"] != "robot", 5)
+    result = query_json(client, "handover/gen3/sim/result")
+    assert result["object"] == "human", json.dumps(result)
+    assert result["peak_force_n"] >= 5.0 and result["released_ns"] > result["onset_ns"]
+    wait_for(lambda: states[-1].grasp == "released" and not states[-1].holding, 10)
+    executed = query_json(client, "handover/gen3/status/gripper")["executed"]
+    assert [e["decision_seq"] for e in executed] == [41]
+    subscriber.undeclare()
+
+
+def test_sdh_backend_without_a_hand_fails_clearly(router, spawn) -> None:
+    proc = spawn("gripper", "--connect", router, "--backend", "sdh", "--port", "/dev/no-sdh")
+    assert proc.popen.wait(30) == 2
+    assert "serial port /dev/no-sdh" in proc.output() or "pyserial" in proc.output()

@@ -1,0 +1,121 @@
+"""robot_bridge: the Kortex mapping with recorded values, rates, streams, backends."""
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from common import schemas
+from services.robot_bridge.feedback import (
+    FeedbackError,
+    RateLimiter,
+    joint_state_fields,
+    wrap,
+)
+from tests.conftest import alive_tokens, wait_for
+
+# BaseCyclic feedback as a Gen3 reports it at Kinova's Home pose (degrees in [0, 360)).
+RECORDED_ACTUATORS = [
+    {"position": 359.98, "velocity": 0.01, "torque": 0.12},
+    {"position": 15.02, "velocity": -0.02, "torque": -20.7},
+    {"position": 180.01, "velocity": 0.0, "torque": -0.2},
+    {"position": 230.0, "velocity": 0.03, "torque": 14.1},
+    {"position": 0.04, "velocity": 0.0, "torque": 0.01},
+    {"position": 54.97, "velocity": -0.01, "torque": 6.5},
+    {"position": 90.0, "velocity": 0.0, "torque": 0.0},
+]
+
+
+class ActuatorFeedback:
+    """Shaped like kortex_api's protobuf ActuatorFeedback (attributes, not keys)."""
+
+    def __init__(self, position: float, velocity: float, torque: float) -> None:
+        self.position, self.velocity, self.torque = position, velocity, torque
+
+
+def test_recorded_kortex_feedback_maps_to_a_joint_state() -> None:
+    for actuators in (RECORDED_ACTUATORS, [ActuatorFeedback(**a) for a in RECORDED_ACTUATORS]):
+        fields = joint_state_fields(actuators)
+        assert fields["name"] == list(schemas.JOINT_NAMES)
+        expected = np.radians([-0.02, 15.02, 180.01 - 360, -130.0, 0.04, 54.97, 90.0])
+        assert np.allclose(fields["position"], expected, atol=1e-9)
+        assert np.allclose(fields["velocity"], np.radians([0.01, -0.02, 0, 0.03, 0, -0.01, 0]))
+        assert fields["effort"] == [a["torque"] for a in RECORDED_ACTUATORS]
+        schemas.JointState(stamp_ns=1, seq=0, robot="gen3", **fields)
+
+
+@pytest.mark.parametrize(
+    "actuators",
+    [
+        RECORDED_ACTUATORS[:6],
+        [*RECORDED_ACTUATORS[:6], {"position": math.nan, "velocity": 0, "torque": 0}],
+        [*RECORDED_ACTUATORS[:6], {"position": 1.0, "velocity": 0}],
+        [*RECORDED_ACTUATORS[:6], {"position": True, "velocity": 0, "torque": 0}],
+    ],
+)
+def test_bad_feedback_is_refused(actuators: list) -> None:
+    with pytest.raises(FeedbackError):
+        joint_state_fields(actuators)
+
+
+def test_wrap() -> None:
+    assert wrap(math.pi) == math.pi and wrap(-math.pi) == math.pi
+    assert wrap(math.radians(230)) == pytest.approx(math.radians(-130))
+
+
+@pytest.mark.parametrize("rate", [40.0, 100.0, 333.0, 1000.0])
+def test_rate_limiter_decimates_a_1khz_source_exactly(rate: float) -> None:
+    limiter = RateLimiter(rate)
+    rng = np.random.default_rng(0)
+    stamps = (np.arange(10_000) * 1e6 + rng.normal(0, 5e4, 10_000)).astype(int)  # 50 µs jitter
+    admitted = sum(limiter.admit(int(s)) for s in stamps)
+    assert admitted == pytest.approx(rate * 10, rel=0.01)
+
+
+def _streams(client: zenoh.Session, robot: str = "gen3"):
+    got: dict[str, list] = {}
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        topic = str(sample.key_expr).split("/", 2)[2]
+        message = schemas.decode(sample.payload.to_bytes())  # every message validates
+        with lock:
+            got.setdefault(topic, []).append(message)
+
+    return got, client.declare_subscriber(f"handover/{robot}/**", on_sample)
+
+
+def _rate(messages: list) -> float:
+    stamps = [m.stamp_ns for m in messages]
+    return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
+
+
+@pytest.mark.parametrize("rate", [40, 1000])
+def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn, rate) -> None:
+    spawn("world", "--connect", router)
+    spawn("robot_bridge", "--connect", router, "--rate", str(rate))
+    wait_for(lambda: alive_tokens(client, "handover/gen3/alive/robot_bridge"), 20)
+    time.sleep(1.0)
+    got, subscriber = _streams(client)
+    time.sleep(4.0)
+    subscriber.undeclare()
+    assert _rate(got["joint_states"]) == pytest.approx(rate, rel=0.05)
+    assert len(got["joint_states"]) == pytest.approx(4.0 * rate, rel=0.05)
+    for camera in ("camera/color", "camera/depth"):
+        assert _rate(got[camera]) == pytest.approx(30.0, rel=0.05)
+    colour, depth, info = got["camera/color"][-1], got["camera/depth"][-1], got["camera/info"][-1]
+    assert colour.format == "jpeg" and (colour.width, colour.height) == (424, 240)
+    assert depth.encoding == "16UC1" and len(depth.data) == 424 * 240 * 2
+    assert (info.width, info.height) == (424, 240) and info.fx > 0
+    stamps = [m.stamp_ns for m in got["joint_states"]]
+    assert stamps == sorted(stamps)
+    assert abs(stamps[-1] - time.time_ns()) < 0.5e9  # stamped at acquisition, on our clock
+
+
+def test_kortex_backend_without_its_library_says_how_to_install(router, spawn) -> None:
+    proc = spawn("robot_bridge", "--connect", router, "--backend", "kortex")
+    assert proc.popen.wait(30) == 2
+    assert "kortex_api" in proc.output() and "pip install" in proc.output()
