@@ -15,7 +15,7 @@ from services.robot_bridge.feedback import (
     joint_state_fields,
     wrap,
 )
-from tests.conftest import alive_tokens, wait_for
+from tests.conftest import alive_tokens, query_json, wait_for
 
 # BaseCyclic feedback as a Gen3 reports it at Kinova's Home pose (degrees in [0, 360)).
 RECORDED_ACTUATORS = [
@@ -102,10 +102,13 @@ def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn
     got, subscriber = _streams(client)
     time.sleep(4.0)
     subscriber.undeclare()
-    assert _rate(got["joint_states"]) == pytest.approx(rate, rel=0.05)
-    assert len(got["joint_states"]) == pytest.approx(4.0 * rate, rel=0.05)
+    counts = {topic: (len(m), round(_rate(m), 2)) for topic, m in got.items() if len(m) > 1}
+    world = query_json(client, "handover/gen3/status/world")
+    detail = f"(count, rate) per topic {counts}; world RTF {world['real_time_factor']}"
+    assert _rate(got["joint_states"]) == pytest.approx(rate, rel=0.05), detail
+    assert len(got["joint_states"]) == pytest.approx(4.0 * rate, rel=0.05), detail
     for camera in ("camera/color", "camera/depth"):
-        assert _rate(got[camera]) == pytest.approx(30.0, rel=0.05)
+        assert _rate(got[camera]) == pytest.approx(30.0, rel=0.05), detail
     colour, depth, info = got["camera/color"][-1], got["camera/depth"][-1], got["camera/info"][-1]
     assert colour.format == "jpeg" and (colour.width, colour.height) == (424, 240)
     assert depth.encoding == "16UC1" and len(depth.data) == 424 * 240 * 2
