@@ -105,15 +105,16 @@ def test_gripper_releases_only_on_a_named_decision(router, client, spawn) -> Non
     subscriber = client.declare_subscriber(
         "handover/gen3/gripper/state", lambda s: states.append(schemas.decode(s.payload.to_bytes()))
     )
-    wait_for(lambda: states and states[-1].holding, 10)
+    commands = client.declare_publisher(keys.topic_key("gen3", "gripper/command"))
+    decisions = client.declare_publisher(keys.topic_key("gen3", "decision"))
+    commands.put(_command(0, "grasp_power", -1, "test"))
+    wait_for(lambda: states and states[-1].grasp == "power" and states[-1].holding, 15)
     trial = query_json(client, "handover/gen3/sim/trial?subject=s05;action=pull;index=1", 5)
     assert trial["ok"], trial
     wait_for(lambda: query_json(client, "handover/gen3/sim/result")["phase"] == "acting", 10)
     time.sleep(0.8)
-    commands = client.declare_publisher(keys.topic_key("gen3", "gripper/command"))
-    decisions = client.declare_publisher(keys.topic_key("gen3", "decision"))
-    commands.put(_command(0, "release", 41, "intruder"))  # no such decision
-    commands.put(_command(1, "release", -1, "intruder"))
+    commands.put(_command(1, "release", 41, "intruder"))  # no such decision
+    commands.put(_command(2, "release", -1, "intruder"))
     time.sleep(0.5)
     assert query_json(client, "handover/gen3/sim/result")["object"] == "robot"
     status = query_json(client, "handover/gen3/status/gripper")
@@ -124,14 +125,17 @@ def test_gripper_releases_only_on_a_named_decision(router, client, spawn) -> Non
         latency_ms=1.0,
     )))  # fmt: skip
     time.sleep(0.2)
-    commands.put(_command(2, "release", 41, "fusion"))
+    commands.put(_command(3, "release", 41, "fusion"))
     wait_for(lambda: query_json(client, "handover/gen3/sim/result")["object"] != "robot", 5)
     result = query_json(client, "handover/gen3/sim/result")
     assert result["object"] == "human", json.dumps(result)
     assert result["peak_force_n"] >= 5.0 and result["released_ns"] > result["onset_ns"]
     wait_for(lambda: states[-1].grasp == "released" and not states[-1].holding, 10)
     executed = query_json(client, "handover/gen3/status/gripper")["executed"]
-    assert [e["decision_seq"] for e in executed] == [41]
+    assert [(e["command"], e["decision_seq"]) for e in executed] == [
+        ("grasp_power", -1),
+        ("release", 41),
+    ]
     subscriber.undeclare()
 
 
@@ -139,3 +143,23 @@ def test_sdh_backend_without_a_hand_fails_clearly(router, spawn) -> None:
     proc = spawn("gripper", "--connect", router, "--backend", "sdh", "--port", "/dev/no-sdh")
     assert proc.popen.wait(30) == 2
     assert "serial port /dev/no-sdh" in proc.output() or "pyserial" in proc.output()
+
+
+def test_power_grasp_converges_and_holds_in_the_lab() -> None:
+    """The thesis's power-grasp gains on the simulated SDH: pads loaded, bottle held."""
+    from services.gripper.control import POWER, GraspController
+    from sim.lab import Lab
+
+    lab = Lab()
+    controller = GraspController(POWER)
+    setpoint = np.degrees(lab.data.ctrl[lab.sdh_actuators])
+    for _ in range(400):  # 8 s at the service's 50 Hz
+        setpoint = controller.step(lab.tactile(), setpoint, 0.02)
+        lab.set_finger_targets(np.radians(setpoint))
+        lab.step(0.02)
+        assert lab.object_holder == "robot"
+        if controller.done:
+            break
+    pressure = pad_pressure_percent(lab.tactile())
+    assert controller.done, pressure
+    assert np.abs(pressure - 12.0).max() <= 1.0 + 1e-9  # P_ref 12 %, threshold 1 % (Table 3.1)

@@ -2,11 +2,16 @@
 
 Grasp controllers (thesis Tables 3.1, 3.2; LAB.md §2) are proportional controllers on
 tactile pressure, one gain per finger joint, halting inside a threshold. Pressures are in
-percent of the pads' full scale (0–4095 ↔ 0–250 kPa), the mean over a pad's loaded taxels;
+percent of the pads' full scale (0–4095 ↔ 0–250 kPa), the mean over a pad's loaded taxels
+(those above 2 % of full scale);
 gains and thresholds are the thesis's values as printed (×100), read as joint speed
 in rad/s per percent of pressure error (times ``GAIN_SCALE``). The power grasp closes each
 finger's proximal joint until it halts, then its distal joint; the pinch grasp couples the
-two joints of a finger, moving them in opposite directions on the distal pad's error.
+two joints of a finger, moving them in opposite directions on the distal pad's error. The
+thesis prints the pinch gains as −k, +k in the SDH's joint convention; with both joints
+positive when flexing (as here and in the SDH's protocol), the motion that keeps the pinch
+and raises the pressure closes the proximal joint and opens the distal one, which is what
+the coupler does, at the distal gain's magnitude.
 
 The gate decides whether a ``GripperCommand`` may be carried out: it must be fresh, and a
 release (or an open while holding) must name a release decision the gripper has seen.
@@ -21,6 +26,7 @@ TACTILE_FULL_SCALE = 4095
 OPEN_POSE_DEG = np.array([0.0, -20.0, -20.0, -20.0, -20.0, -20.0, -20.0])
 RELEASE_SPEED_DEG_S = 30.0
 HOLDING_MIN_PERCENT = 2.0  # a pad this loaded means the hand holds the object
+LOADED_FLOOR = 0.02 * TACTILE_FULL_SCALE  # taxels below this carry no contact
 
 
 @dataclass(frozen=True)
@@ -46,7 +52,7 @@ GAIN_SCALE = 4.0
 def pad_pressure_percent(pads: np.ndarray) -> np.ndarray:
     """Mean pressure over each pad's loaded taxels, % of full scale (6 values)."""
     pads = np.asarray(pads, dtype=float).reshape(6, -1)
-    loaded = pads > 0
+    loaded = pads > LOADED_FLOOR
     counts = loaded.sum(axis=1)
     sums = np.where(loaded, pads, 0.0).sum(axis=1)
     return np.where(counts > 0, sums / np.maximum(counts, 1), 0.0) / TACTILE_FULL_SCALE * 100
@@ -67,10 +73,10 @@ class GraspController:
     def done(self) -> bool:
         return all(self.halted)
 
-    def step(self, pads: np.ndarray, angles_deg: np.ndarray, dt: float) -> np.ndarray:
-        """The next target angles (°, 7 axes; the base rotation is left where it is)."""
+    def step(self, pads: np.ndarray, setpoint_deg: np.ndarray, dt: float) -> np.ndarray:
+        """The next set points (°, 7 axes) from the current ones; the base rotation stays."""
         pressure = pad_pressure_percent(pads)
-        targets = np.array(angles_deg, dtype=float)
+        targets = np.array(setpoint_deg, dtype=float)
         gains = self.gains
         for finger in range(3):
             proximal, distal = 2 * finger, 2 * finger + 1
@@ -79,9 +85,11 @@ class GraspController:
                 halt = abs(error) <= gains.threshold[distal]
                 self.halted[proximal] = self.halted[distal] = halt
                 if not halt:
-                    for joint in (proximal, distal):
-                        speed = GAIN_SCALE * gains.kp[joint] * error
-                        targets[1 + joint] += np.degrees(speed * dt)
+                    # The coupler: the proximal joint closes as the distal one opens by as
+                    # much, so the fingertip keeps its orientation and moves into the object.
+                    speed = GAIN_SCALE * abs(gains.kp[distal]) * error
+                    targets[1 + proximal] += np.degrees(speed * dt)
+                    targets[1 + distal] -= np.degrees(speed * dt)
                 continue
             # Power: the proximal joint first, then the distal one.
             for joint in (proximal, distal):

@@ -96,6 +96,10 @@ class SdhClient:
     def positions(self) -> np.ndarray:
         return self._vector("pos", "POS")
 
+    def targets(self) -> np.ndarray:
+        """The axes' current target angles (what ``p=`` set last)."""
+        return self._vector("p", "P")
+
     def set_targets(self, degrees: np.ndarray) -> None:
         self._ask("p=" + ",".join(f"{v:.3f}" for v in degrees), "P")
 

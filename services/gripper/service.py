@@ -36,6 +36,9 @@ class Gripper(Service):
         self.grasp = "open"
         self.holding = False
         self.controller: GraspController | None = None
+        # The grasp integrates on the hand's set points, as the SDH's velocity mode does:
+        # the squeeze is the set point's lead over the blocked fingers.
+        self.setpoint_deg: np.ndarray | None = None
         self.released_holding = False
         self.executed: list[dict[str, Any]] = []
         self._thread: threading.Thread | None = None
@@ -64,6 +67,7 @@ class Gripper(Service):
         name = command.command
         if name in ("grasp_power", "grasp_pinch"):
             self.controller = GraspController(POWER if name == "grasp_power" else PINCH)
+            self.setpoint_deg = self.sdh.targets()
             self.sdh.set_speeds(np.full(7, CLOSING_SPEED_DEG_S))
             self.grasp = "closing"
         elif name in ("release", "open"):
@@ -96,12 +100,14 @@ class Gripper(Service):
         self.holding = is_holding(pads)
         while not self.commands.empty():
             self._execute(self.commands.get(), angles)
-        if self.controller is not None:
-            targets = self.controller.step(pads, angles, 1.0 / LOOP_HZ)
+        if self.controller is not None and self.setpoint_deg is not None:
+            targets = self.controller.step(pads, self.setpoint_deg, 1.0 / LOOP_HZ)
+            self.setpoint_deg = targets
             self.sdh.set_targets(targets)
             self.sdh.move()
             if self.controller.done:
                 self.grasp = self.controller.gains.name
+                self.controller = None  # halted: the hand holds its set points
         elif (
             self.grasp == "releasing"
             and np.abs(angles[1:] - OPEN_POSE_DEG[1:]).max() <= OPEN_TOLERANCE_DEG
