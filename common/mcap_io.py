@@ -27,6 +27,7 @@ from common import __version__, schemas
 MESSAGE_ENCODING = "msgpack"
 PROFILE = "handover"
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
+TRIAL_METADATA = "handover.trial"
 log = logging.getLogger("handover.mcap")
 
 
@@ -109,6 +110,12 @@ class RecordingWriter:
         if time.monotonic() - self._last_flush >= self._flush_interval_s:
             self.flush()
 
+    def add_trial_metadata(self, **fields: object) -> None:
+        """The ``handover.trial`` record: what a trial was (subject, action, trial, …)."""
+        self._writer.add_metadata(
+            TRIAL_METADATA, {k: "" if v is None else str(v) for k, v in fields.items()}
+        )
+
     def flush(self) -> None:
         """Close the open chunk and push it to the file."""
         self._writer.flush()
@@ -170,6 +177,15 @@ def salvage_recording(path: str | Path) -> SalvageResult:
         except (McapError, EOFError, ValueError, KeyError) as error:
             return SalvageResult(messages, False, f"{type(error).__name__}: {error}")
     return SalvageResult(messages, True, None)
+
+
+def read_metadata(path: str | Path, name: str = TRIAL_METADATA) -> dict[str, str] | None:
+    """A metadata record of a finished recording, e.g. what trial it holds."""
+    with open(path, "rb") as stream:
+        for record in make_reader(stream).iter_metadata():
+            if record.name == name:
+                return dict(record.metadata)
+    return None
 
 
 def recording_summary(path: str | Path) -> dict[str, Any]:

@@ -30,6 +30,9 @@ GRASP_HOLD_MIN_N = 1.0
 GRASP_POSE = {"proximal": -0.012, "distal": 1.118}
 GRASP_SQUEEZE_RAD = 0.025
 FLOOR_REST_Z = gen3.BOTTLE_HEIGHT / 2 + 0.01
+# Whether the pads still hold the bottle is checked this often (physics steps): the SDH
+# takes about a second to open, so 5 ms is fine-grained and spares most of the checks.
+HOLDER_CHECK_STEPS = 5
 
 
 @dataclass(frozen=True)
@@ -83,16 +86,24 @@ class Lab:
         self.receiver_holding = False  # the receiver's hand is closed around the bottle
         self.object_holder = "robot"  # "robot" | "human" | "falling" | "dropped"
         self.released_at: float | None = None
-        self._release_armed = False
+        self.armed_at = math.inf
+        self._since_check = 0
         self.renderer: mujoco.Renderer | None = None
         self.camera_size = camera_size
         self.reset()
 
     # ---- state ------------------------------------------------------------------------------
-    def reset(self, settle_s: float = 0.6) -> None:
-        """Arm at the handover pose, the bottle grasped, the receiver away."""
+    def reset(self, settle_s: float = 0.6, step: bool = True) -> None:
+        """Arm at the handover pose, the bottle grasped, the receiver away.
+
+        The grasp settles for ``settle_s``: here and now when ``step``, else in the caller's
+        own stepping (a real-time world), the pads' hold being judged only afterwards. The
+        lab's clock never goes back: a reset continues from the time it happened.
+        """
         m, d = self.model, self.data
+        now = d.time
         mujoco.mj_resetData(m, d)
+        d.time = now
         d.qpos[self.arm_qpos] = gen3.Q_HANDOVER
         self.set_finger_targets(self.grasp_targets())
         d.qpos[self.sdh_qpos] = self.grasp_targets()
@@ -110,9 +121,9 @@ class Lab:
         self.receiver_holding = False
         self.object_holder = "robot"
         self.released_at = None
-        self._release_armed = False  # the pads are still closing while the arm settles
-        self.step(settle_s)
-        self._release_armed = True
+        self.armed_at = d.time + settle_s  # the pads are still closing while the arm settles
+        if step:
+            self.step(settle_s)
 
     def _set_weld_to_current(self, weld: int, body: int) -> None:
         """Make ``weld`` hold the bottle where it now is relative to ``body``."""
@@ -161,6 +172,10 @@ class Lab:
         return self.data.qvel[self.sdh_dof].copy()
 
     @property
+    def settled(self) -> bool:
+        return self.data.time >= self.armed_at
+
+    @property
     def time(self) -> float:
         return float(self.data.time)
 
@@ -196,12 +211,15 @@ class Lab:
             self.receiver_force if self.object_holder == "robot" else 0.0
         )
         mujoco.mj_step(self.model, d, nstep=steps)
-        self._update_holder()
+        self._since_check += steps
+        if self._since_check >= HOLDER_CHECK_STEPS or self.object_holder != "robot":
+            self._since_check = 0
+            self._update_holder()
 
     def _update_holder(self) -> None:
         d = self.data
         if (
-            self._release_armed
+            d.time >= self.armed_at
             and self.object_holder == "robot"
             and self.pad_normal_force() < GRASP_HOLD_MIN_N
         ):
@@ -259,7 +277,18 @@ class Lab:
         return out
 
     def pad_normal_force(self) -> float:
-        return sum(f for _, _, f in self.pad_contacts())
+        """Total normal force of the pads on the bottle (N), from the solver's forces."""
+        d = self.data
+        if d.ncon == 0:
+            return 0.0
+        contacts = d.contact
+        geom1, geom2 = contacts.geom1[: d.ncon], contacts.geom2[: d.ncon]
+        on_pad = (np.isin(geom1, self.pad_geoms) & (geom2 == self.bottle_geom)) | (
+            np.isin(geom2, self.pad_geoms) & (geom1 == self.bottle_geom)
+        )
+        addresses = contacts.efc_address[: d.ncon][on_pad]
+        # With elliptic cones the first row of a contact's block is its normal force.
+        return float(np.abs(d.efc_force[addresses[addresses >= 0]]).sum())
 
     def tactile(self) -> np.ndarray:
         """6 × 13 × 6 raw 12-bit taxel values from the contact pressure on each pad."""

@@ -51,8 +51,10 @@ class World(Service):
         camera_rate: float = 30.0,
         feedback_rate: float = 1000.0,
         seed: int = 0,
+        free_run: bool = False,
     ) -> None:
         super().__init__("world", [robot], settings)
+        self.free_run = free_run  # as fast as it goes (benchmarks), stamps still on sim time
         self.robot = robot
         self.lab = Lab(seed=seed, camera_size=camera_size)
         self.camera_rate = camera_rate if camera_size else 0.0
@@ -127,10 +129,14 @@ class World(Service):
     def _on_reset(self, query: zenoh.Query) -> None:
         with self.lock:
             self._reset()
-        self._reply(query, {"ok": True, "object": self.lab.object_holder})
+        # The grasp settles in real time; answer once it has, so a trial may follow at once.
+        deadline = time.monotonic() + 5.0
+        while not self.lab.settled and time.monotonic() < deadline:
+            time.sleep(0.01)
+        self._reply(query, {"ok": self.lab.settled, "object": self.lab.object_holder})
 
     def _reset(self) -> None:
-        self.lab.reset()
+        self.lab.reset(step=False)
         # The hand's set points, not its angles: the squeeze is the difference between them.
         fingers = np.degrees(self.lab.data.ctrl[self.lab.sdh_actuators])
         self.sdh = hardware.SdhEmulator(fingers)
@@ -153,8 +159,13 @@ class World(Service):
             self._reply(query, {"ok": False, "error": str(error)})
             return
         with self.lock:
-            if self.lab.object_holder != "robot":
-                self._reply(query, {"ok": False, "error": "the robot does not hold the object"})
+            if self.lab.object_holder != "robot" or not self.lab.settled:
+                reason = (
+                    "the grasp is settling"
+                    if not self.lab.settled
+                    else "the robot does not hold the object"
+                )
+                self._reply(query, {"ok": False, "error": reason})
                 return
             self.run_ = TrialRun(self.lab, trial)
             self.peak_force = self.pull_impulse = 0.0
@@ -264,6 +275,8 @@ class World(Service):
         last_holder = self.lab.object_holder
         while not self.stop_event.is_set():
             due = time.monotonic() - started
+            if self.free_run:
+                due = self.lab.time - self.lab_start + 0.05
             while self.lab.time - self.lab_start < due and not self.stop_event.is_set():
                 with self.lock:
                     self._advance()
@@ -280,7 +293,8 @@ class World(Service):
                         last_holder = self.lab.object_holder
             wall = time.monotonic() - started
             self.real_time_factor = (self.lab.time - self.lab_start) / max(wall, 1e-9)
-            time.sleep(max(0.0, STEP_S - (wall - (self.lab.time - self.lab_start))))
+            if not self.free_run:
+                time.sleep(max(0.0, STEP_S - (wall - (self.lab.time - self.lab_start))))
 
     def status_extra(self) -> dict[str, Any]:
         return {
@@ -307,6 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--camera-rate", type=float, default=30.0)
     parser.add_argument("--feedback-rate", type=float, default=1000.0, help="arm feedback (Hz)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--free-run", action="store_true", help="not paced to the wall clock")
     args, robots, settings = parse_service_arguments(parser, argv)
     if len(robots) != 1:
         parser.error("one world simulates one robot")
@@ -317,5 +332,6 @@ def main(argv: list[str] | None = None) -> int:
         camera_rate=args.camera_rate,
         feedback_rate=args.feedback_rate,
         seed=args.seed,
+        free_run=args.free_run,
     )
     return world.run()
