@@ -73,8 +73,10 @@ HAND_DIAGONAL = (0.004, 0.004, 0.003)
 BOTTLE_MASS = 0.5
 BOTTLE_RADIUS = 0.0325
 BOTTLE_HEIGHT = 0.200
-# The bottle's axis is vertical in the handover pose; its centre lies on the tool axis here.
-BOTTLE_CENTRE_TOOL = (0.0, 0.0, 0.155)
+# The bottle's axis is vertical in the handover pose; its centre lies on the tool axis, where
+# each grasp holds it: wrapped by both phalanges (power), or between the distal pads (pinch).
+GRASP_CENTRES_TOOL = {"power": (0.0, 0.0, 0.155), "pinch": (0.0, 0.0, 0.212)}
+BOTTLE_CENTRE_TOOL = GRASP_CENTRES_TOOL["power"]
 
 
 def _origin(xyz: tuple[float, ...], rpy: tuple[float, ...]) -> str:
@@ -89,7 +91,7 @@ def _inertial_urdf(inertial: Inertial) -> str:
     )
 
 
-def urdf(payload_mass: float = HAND_MASS, with_bottle: bool = True) -> str:
+def urdf(payload_mass: float = HAND_MASS, with_bottle: bool = True, grasp: str = "power") -> str:
     """The arm, the hand and (optionally) the bottle as one URDF, for pinocchio."""
     links = [f'<link name="{name}">{_inertial_urdf(i)}</link>' for name, i in INERTIALS.items()]
     joints = []
@@ -119,7 +121,7 @@ def urdf(payload_mass: float = HAND_MASS, with_bottle: bool = True) -> str:
         links.append(f'<link name="bottle">{_inertial_urdf(bottle)}</link>')
         joints.append(
             '<joint name="bottle_fixed" type="fixed"><parent link="tool"/><child link="bottle"/>'
-            f"{_origin(BOTTLE_CENTRE_TOOL, (0, 0, 0))}</joint>"
+            f"{_origin(GRASP_CENTRES_TOOL[grasp], (0, 0, 0))}</joint>"
         )
     return f'<robot name="gen3">{"".join(links)}{"".join(joints)}</robot>'
 
@@ -127,11 +129,13 @@ def urdf(payload_mass: float = HAND_MASS, with_bottle: bool = True) -> str:
 class Gen3Kinematics:
     """Gravity, Jacobians and force estimates from pinocchio, built from the tables above."""
 
-    def __init__(self, with_bottle: bool = True) -> None:
+    def __init__(self, with_bottle: bool = True, grasp: str = "power") -> None:
         import pinocchio
 
+        if grasp not in GRASP_CENTRES_TOOL:
+            raise ValueError(f"grasp {grasp!r} must be one of {sorted(GRASP_CENTRES_TOOL)}")
         self._pin = pinocchio
-        self.model = pinocchio.buildModelFromXML(urdf(with_bottle=with_bottle))
+        self.model = pinocchio.buildModelFromXML(urdf(with_bottle=with_bottle, grasp=grasp))
         self.data = self.model.createData()
         frame = "bottle" if with_bottle else "tool"
         self.object_frame = self.model.getFrameId(frame)

@@ -26,9 +26,14 @@ TAXEL_ROWS, TAXEL_COLS = 13, 6
 FULL_SCALE_PA = 250e3
 # The grasp holds while the pads press with at least this much normal force in total.
 GRASP_HOLD_MIN_N = 1.0
-# Fingers closed onto the bottle (rad): flexion at contact of (proximal, distal), power grasp.
-GRASP_POSE = {"proximal": -0.012, "distal": 1.118}
-GRASP_SQUEEZE_RAD = 0.025
+# Fingers closed onto the bottle (rad): flexion at contact of (proximal, distal) per grasp,
+# and how far the set points lead them (the squeeze).
+GRASP_POSES = {
+    "power": {"proximal": -0.012, "distal": 1.118},
+    "pinch": {"proximal": 0.0, "distal": 0.0},
+}
+GRASP_SQUEEZE_RAD = {"power": {"proximal": 0.025, "distal": 0.025},
+                     "pinch": {"proximal": 0.03, "distal": -0.03}}  # fmt: skip
 FLOOR_REST_Z = gen3.BOTTLE_HEIGHT / 2 + 0.01
 # Whether the pads still hold the bottle is checked this often (physics steps): the SDH
 # takes about a second to open, so 5 ms is fine-grained and spares most of the checks.
@@ -82,6 +87,7 @@ class Lab:
         self._phase = self.rng.uniform(0, 2 * math.pi, (7, 2))
         self._periods = self.rng.uniform(*TORQUE_BIAS_PERIOD_S, (7, 2))
         self._bias_scale = self.rng.uniform(0.3, 1.0, 7) * np.asarray(TORQUE_BIAS_NM)
+        self.grasp = "power"
         self.receiver_force = np.zeros(3)
         self.receiver_holding = False  # the receiver's hand is closed around the bottle
         self.object_holder = "robot"  # "robot" | "human" | "falling" | "dropped"
@@ -93,22 +99,27 @@ class Lab:
         self.reset()
 
     # ---- state ------------------------------------------------------------------------------
-    def reset(self, settle_s: float = 0.6, step: bool = True) -> None:
+    def reset(self, settle_s: float = 0.6, step: bool = True, grasp: str = "power") -> None:
         """Arm at the handover pose, the bottle grasped, the receiver away.
 
         The grasp settles for ``settle_s``: here and now when ``step``, else in the caller's
         own stepping (a real-time world), the pads' hold being judged only afterwards. The
-        lab's clock never goes back: a reset continues from the time it happened.
+        lab's clock never goes back: a reset continues from the time it happened. ``grasp``
+        is how the hand holds it: ``power`` (both phalanges wrap it) or ``pinch`` (it sits
+        further out, between the distal pads).
         """
+        if grasp not in GRASP_POSES:
+            raise ValueError(f"grasp {grasp!r} must be one of {sorted(GRASP_POSES)}")
+        self.grasp = grasp
         m, d = self.model, self.data
         now = d.time
         mujoco.mj_resetData(m, d)
         d.time = now
         d.qpos[self.arm_qpos] = gen3.Q_HANDOVER
         self.set_finger_targets(self.grasp_targets())
-        d.qpos[self.sdh_qpos] = self.grasp_targets()
+        d.qpos[self.sdh_qpos] = self.grasp_targets(squeeze=False)
         mujoco.mj_forward(m, d)
-        centre = d.site("grasp_centre").xpos.copy()
+        centre = d.site(f"grasp_centre_{grasp}").xpos.copy()
         d.qpos[self.bottle_qpos : self.bottle_qpos + 3] = centre
         d.qpos[self.bottle_qpos + 3 : self.bottle_qpos + 7] = (1.0, 0.0, 0.0, 0.0)
         d.eq_active[self.robot_weld] = 1
@@ -153,13 +164,14 @@ class Lab:
         kp = m.actuator_gainprm[: len(q), 0]
         d.ctrl[: len(q)] = q + gravity / kp
 
-    def grasp_targets(self, squeeze: float = GRASP_SQUEEZE_RAD) -> np.ndarray:
+    def grasp_targets(self, squeeze: bool = True) -> np.ndarray:
+        """The finger set points that hold the bottle in the current grasp."""
+        pose, lead = GRASP_POSES[self.grasp], GRASP_SQUEEZE_RAD[self.grasp]
         targets = np.zeros(len(SDH_JOINTS))
         for index, name in enumerate(SDH_JOINTS):
-            if name.endswith("proximal"):
-                targets[index] = GRASP_POSE["proximal"] + squeeze
-            elif name.endswith("distal"):
-                targets[index] = GRASP_POSE["distal"] + squeeze
+            for part in ("proximal", "distal"):
+                if name.endswith(part):
+                    targets[index] = pose[part] + (lead[part] if squeeze else 0.0)
         return targets
 
     def set_finger_targets(self, targets: np.ndarray) -> None:

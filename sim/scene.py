@@ -216,7 +216,8 @@ def lab_xml(appearance: Appearance | None = None, timestep: float = 0.001) -> st
       <body name="tool" pos="{_vec(gen3.TOOL_XYZ)}" euler="{_vec(gen3.TOOL_RPY)}">
         <inertial pos="0 0 {palm_com_z:.6f}" mass="{hand_base_mass}" diaginertia="{_vec(gen3.HAND_DIAGONAL)}"/>
         <site name="tool" size="0.005"/>
-        <site name="grasp_centre" pos="{_vec(gen3.BOTTLE_CENTRE_TOOL)}" size="0.004"/>
+        <site name="grasp_centre_power" pos="{_vec(gen3.GRASP_CENTRES_TOOL["power"])}" size="0.004"/>
+        <site name="grasp_centre_pinch" pos="{_vec(gen3.GRASP_CENTRES_TOOL["pinch"])}" size="0.004"/>
         <geom type="cylinder" size="0.05 0.045" pos="0 0 0.045" material="sdh"/>
         <camera name="wrist" pos="{_vec(CAMERA_POS_TOOL)}"
           xyaxes="-1 0 0 {_vec(camera_y_axis)}" fovy="{CAMERA_FOVY_DEG}"/>

@@ -8,8 +8,8 @@ acquisition times on the wall clock's scale. Ground truth goes out on
 
 Trial control (queryables, JSON replies):
 
-- ``handover/{robot}/sim/reset``: arm to the handover pose, the bottle in the hand, the
-  receiver away;
+- ``handover/{robot}/sim/reset?grasp=power|pinch``: arm to the handover pose, the bottle
+  in the hand as that grasp holds it (power by default), the receiver away;
 - ``handover/{robot}/sim/trial?subject=s07;action=pull;index=0``: the subject performs the
   action now (Zenoh separates parameters with ``;``; ``&`` works too);
 - ``handover/{robot}/sim/result``: the current trial's phase, where the object is, onset,
@@ -127,16 +127,21 @@ class World(Service):
         )
 
     def _on_reset(self, query: zenoh.Query) -> None:
+        grasp = query_parameters(query).get("grasp") or "power"
+        if grasp not in ("power", "pinch"):
+            self._reply(query, {"ok": False, "error": "grasp must be power or pinch"})
+            return
         with self.lock:
-            self._reset()
+            self._reset(grasp)
         # The grasp settles in real time; answer once it has, so a trial may follow at once.
         deadline = time.monotonic() + 5.0
         while not self.lab.settled and time.monotonic() < deadline:
             time.sleep(0.01)
-        self._reply(query, {"ok": self.lab.settled, "object": self.lab.object_holder})
+        self._reply(query, {"ok": self.lab.settled, "object": self.lab.object_holder,
+                            "grasp": grasp})  # fmt: skip
 
-    def _reset(self) -> None:
-        self.lab.reset(step=False)
+    def _reset(self, grasp: str = "power") -> None:
+        self.lab.reset(step=False, grasp=grasp)
         # The hand's set points, not its angles: the squeeze is the difference between them.
         fingers = np.degrees(self.lab.data.ctrl[self.lab.sdh_actuators])
         self.sdh = hardware.SdhEmulator(fingers)

@@ -124,3 +124,20 @@ def alive_tokens(session: zenoh.Session, expr: str, timeout: float = 2.0) -> set
         for reply in session.liveliness().get(expr, timeout=timeout)
         if reply.ok is not None
     }
+
+
+def start_loadgen(
+    spawn: Callable[..., Proc],
+    router: str,
+    *,
+    robot: str = "gen3",
+    duration: float = 10.0,
+    joint_rate: float = 1000.0,
+    camera_rate: float = 30.0,
+    extra: tuple[str, ...] = (),
+) -> Proc:
+    """``handover loadgen`` publishing one robot's joint states and camera frames."""
+    return spawn(
+        "loadgen", "--robot", robot, "--connect", router, "--duration", str(duration),
+        "--joint-rate", str(joint_rate), "--camera-rate", str(camera_rate), *extra,
+    )  # fmt: skip

@@ -9,7 +9,7 @@ import time
 
 from common import keys
 from common.session import ZenohSettings, open_session
-from tests.conftest import ROOT, alive_tokens, free_port, query_json, wait_for
+from tests.conftest import ROOT, alive_tokens, free_port, query_json, start_loadgen, wait_for
 
 
 def _handover(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
@@ -82,20 +82,8 @@ def test_experiment_runs_what_exists_and_names_what_is_missing() -> None:
 
 
 def test_json_line_logs(router, spawn) -> None:
-    proc = spawn(
-        "loadgen",
-        "--robot",
-        "gen3",
-        "--connect",
-        router,
-        "--duration",
-        "0.5",
-        "--joint-rate",
-        "10",
-        "--camera-rate",
-        "0",
-        "--log-format",
-        "json",
+    proc = start_loadgen(
+        spawn, router, duration=0.5, joint_rate=10, camera_rate=0, extra=("--log-format", "json")
     )
     assert proc.popen.wait(30) == 0
     lines = [json.loads(line) for line in proc.output().splitlines() if line.strip()]

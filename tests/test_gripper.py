@@ -7,13 +7,24 @@ import numpy as np
 import pytest
 
 from common import keys, schemas
-from services.gripper.control import CommandGate, is_holding, pad_pressure_percent
+from services.gripper.control import (
+    CommandGate,
+    clamp_targets,
+    is_holding,
+    pad_pressure_percent,
+)
 from services.gripper.sdh import SdhClient, SdhError
 from sim.hardware import SdhEmulator
 from tests.conftest import alive_tokens, query_json, wait_for
 
 NOW = 1_800_000_000_000_000_000
 MS = 1_000_000
+
+
+def test_targets_are_clamped_into_the_axis_ranges() -> None:
+    # A base rotation measured at −0.001° must not make the SDH refuse a release (E3).
+    clamped = clamp_targets(np.array([-0.001, -95.0, 20.0, 0, 0, 0, 91.0]))
+    assert list(clamped) == [0.0, -90.0, 20.0, 0.0, 0.0, 0.0, 90.0]
 
 
 def test_pad_pressure_is_the_mean_over_loaded_taxels() -> None:
@@ -95,20 +106,21 @@ def _command(seq: int, command: str, decision_seq: int, issuer: str) -> bytes:
     ))  # fmt: skip
 
 
-def test_gripper_releases_only_on_a_named_decision(router, client, spawn) -> None:
+@pytest.mark.parametrize("grasp", ["power", "pinch"])
+def test_gripper_releases_only_on_a_named_decision(router, client, spawn, grasp) -> None:
     spawn("world", "--connect", router, "--camera", "none")
     spawn("gripper", "--connect", router)
     wait_for(lambda: alive_tokens(client, "handover/gen3/alive/gripper"), 20)
     wait_for(lambda: alive_tokens(client, "handover/gen3/alive/world"), 20)
-    assert query_json(client, "handover/gen3/sim/reset", timeout=5)["ok"]
+    assert query_json(client, f"handover/gen3/sim/reset?grasp={grasp}", timeout=5)["ok"]
     states: list[schemas.GripperState] = []
     subscriber = client.declare_subscriber(
         "handover/gen3/gripper/state", lambda s: states.append(schemas.decode(s.payload.to_bytes()))
     )
     commands = client.declare_publisher(keys.topic_key("gen3", "gripper/command"))
     decisions = client.declare_publisher(keys.topic_key("gen3", "decision"))
-    commands.put(_command(0, "grasp_power", -1, "test"))
-    wait_for(lambda: states and states[-1].grasp == "power" and states[-1].holding, 15)
+    commands.put(_command(0, f"grasp_{grasp}", -1, "test"))
+    wait_for(lambda: states and states[-1].grasp == grasp and states[-1].holding, 15)
     trial = query_json(client, "handover/gen3/sim/trial?subject=s05;action=pull;index=1", 5)
     assert trial["ok"], trial
     wait_for(lambda: query_json(client, "handover/gen3/sim/result")["phase"] == "acting", 10)
@@ -133,7 +145,7 @@ def test_gripper_releases_only_on_a_named_decision(router, client, spawn) -> Non
     wait_for(lambda: states[-1].grasp == "released" and not states[-1].holding, 10)
     executed = query_json(client, "handover/gen3/status/gripper")["executed"]
     assert [(e["command"], e["decision_seq"]) for e in executed] == [
-        ("grasp_power", -1),
+        (f"grasp_{grasp}", -1),
         ("release", 41),
     ]
     subscriber.undeclare()
@@ -145,21 +157,68 @@ def test_sdh_backend_without_a_hand_fails_clearly(router, spawn) -> None:
     assert "serial port /dev/no-sdh" in proc.output() or "pyserial" in proc.output()
 
 
-def test_power_grasp_converges_and_holds_in_the_lab() -> None:
-    """The thesis's power-grasp gains on the simulated SDH: pads loaded, bottle held."""
-    from services.gripper.control import POWER, GraspController
+@pytest.mark.parametrize("grasp", ["power", "pinch"])
+def test_grasps_converge_and_hold_in_the_lab(grasp: str) -> None:
+    """The thesis's gains (Tables 3.1, 3.2) on the simulated SDH: each pad at its reference."""
+    from services.gripper.control import PINCH, POWER, GraspController
     from sim.lab import Lab
 
     lab = Lab()
-    controller = GraspController(POWER)
+    lab.reset(grasp=grasp)
+    gains = POWER if grasp == "power" else PINCH
+    controller = GraspController(gains)
     setpoint = np.degrees(lab.data.ctrl[lab.sdh_actuators])
     for _ in range(400):  # 8 s at the service's 50 Hz
-        setpoint = controller.step(lab.tactile(), setpoint, 0.02)
+        pads = lab.tactile()
+        setpoint = controller.step(pads, setpoint, 0.02)
+        if controller.done:
+            break
         lab.set_finger_targets(np.radians(setpoint))
         lab.step(0.02)
         assert lab.object_holder == "robot"
-        if controller.done:
-            break
-    pressure = pad_pressure_percent(lab.tactile())
-    assert controller.done, pressure
-    assert np.abs(pressure - 12.0).max() <= 1.0 + 1e-9  # P_ref 12 %, threshold 1 % (Table 3.1)
+    halted_at = pad_pressure_percent(pads)
+    assert controller.done, halted_at
+    controlled = [1, 3, 5] if gains.coupled else range(6)  # pinch: the distal pads
+    for pad in controlled:
+        assert abs(halted_at[pad] - gains.p_ref[pad]) <= gains.threshold[pad] + 1e-9, halted_at
+    lab.step(1.0)  # halted, the hand holds its set points and the object
+    assert lab.object_holder == "robot"
+    held = pad_pressure_percent(lab.tactile())
+    for pad in controlled:
+        assert abs(held[pad] - gains.p_ref[pad]) <= 2 * gains.threshold[pad] + 0.5, held
+
+
+class FlakyTransport(EmulatorTransport):
+    """An SDH whose link drops the first target line it is sent."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.failures = 0
+
+    def exchange(self, line: str) -> str:
+        if line.startswith("p=") and self.failures == 0:
+            self.failures += 1
+            raise SdhError("link dropped")
+        return super().exchange(line)
+
+
+def test_a_release_that_meets_an_sdh_fault_is_retried_while_fresh(router) -> None:
+    from common.session import ZenohSettings
+    from services.gripper.service import Gripper
+
+    flaky = FlakyTransport()
+    gripper = Gripper("gen3", ZenohSettings(connect=[router]),
+                      client_factory=lambda _session: SdhClient(flaky))  # fmt: skip
+    gripper.start()
+    try:
+        gripper.gate.note_decision(5, True, time.time_ns())
+        gripper.commands.put(schemas.GripperCommand(
+            stamp_ns=time.time_ns(), seq=0, robot="gen3", command="release", decision_seq=5,
+            issuer="fusion",
+        ))  # fmt: skip
+        wait_for(lambda: gripper.grasp == "releasing", 5)
+        assert flaky.failures == 1
+        assert [e["decision_seq"] for e in gripper.executed] == [5]
+        assert "link dropped" in gripper.counters.snapshot()["last_error"]
+    finally:
+        gripper.close()

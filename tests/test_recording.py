@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 
 from common import keys, schemas
 from common.mcap_io import read_recording, recording_summary, salvage_recording
-from tests.conftest import alive_tokens, query_json, wait_for
+from tests.conftest import alive_tokens, query_json, start_loadgen, wait_for
 
 
 def _start_recorder(spawn, client, router, path: Path, *extra: str):
@@ -30,20 +30,13 @@ def test_ten_seconds_of_camera_and_1khz_joints_recorded_completely(
     out = tmp_path / "session.mcap"
     recorder = _start_recorder(spawn, client, router, out)
     manifest_path = tmp_path / "sent.jsonl"
-    gen = spawn(
-        "loadgen",
-        "--robot",
-        "gen3",
-        "--connect",
+    gen = start_loadgen(
+        spawn,
         router,
-        "--duration",
-        "10",
-        "--joint-rate",
-        "1000",
-        "--camera-rate",
-        "30",
-        "--manifest",
-        str(manifest_path),
+        duration=10,
+        joint_rate=1000,
+        camera_rate=30,
+        extra=("--manifest", str(manifest_path)),
     )
     assert gen.popen.wait(60) == 0, gen.output()
     sent = _manifest(manifest_path)
@@ -84,19 +77,7 @@ def test_ten_seconds_of_camera_and_1khz_joints_recorded_completely(
 def test_sigterm_while_recording_leaves_a_complete_file(router, client, spawn, tmp_path) -> None:
     out = tmp_path / "term.mcap"
     recorder = _start_recorder(spawn, client, router, out)
-    gen = spawn(
-        "loadgen",
-        "--robot",
-        "gen3",
-        "--connect",
-        router,
-        "--duration",
-        "30",
-        "--joint-rate",
-        "1000",
-        "--camera-rate",
-        "30",
-    )
+    gen = start_loadgen(spawn, router, duration=30, joint_rate=1000, camera_rate=30)
     wait_for(lambda: query_json(client, keys.RECORDER_STATUS)["recorded"] > 2000, 20)
     assert recorder.terminate(timeout=10) == 0
     gen.terminate()
@@ -110,19 +91,7 @@ def test_sigkill_leaves_a_file_readable_up_to_the_last_chunk(
 ) -> None:
     out = tmp_path / "killed.mcap"
     recorder = _start_recorder(spawn, client, router, out)
-    gen = spawn(
-        "loadgen",
-        "--robot",
-        "gen3",
-        "--connect",
-        router,
-        "--duration",
-        "30",
-        "--joint-rate",
-        "1000",
-        "--camera-rate",
-        "30",
-    )
+    gen = start_loadgen(spawn, router, duration=30, joint_rate=1000, camera_rate=30)
     wait_for(lambda: query_json(client, keys.RECORDER_STATUS)["recorded"] > 3000, 20)
     time.sleep(1.5)  # at least one time-based chunk flush since
     recorded_before_kill = query_json(client, keys.RECORDER_STATUS)["recorded"]
@@ -147,19 +116,7 @@ def test_start_stop_and_status_queryables(router, client, spawn, tmp_path) -> No
     started = query_json(client, f"{keys.RECORDER_START}?file=one.mcap")
     assert started == {"ok": True, "file": str(tmp_path / "one.mcap")}
     assert query_json(client, f"{keys.RECORDER_START}?file=two.mcap")["ok"] is False
-    gen = spawn(
-        "loadgen",
-        "--robot",
-        "gen3",
-        "--connect",
-        router,
-        "--duration",
-        "1",
-        "--joint-rate",
-        "100",
-        "--camera-rate",
-        "0",
-    )
+    gen = start_loadgen(spawn, router, duration=1, joint_rate=100, camera_rate=0)
     assert gen.popen.wait(30) == 0
     wait_for(lambda: query_json(client, keys.RECORDER_STATUS)["recorded"] >= 95, 10)
     stopped = query_json(client, keys.RECORDER_STOP, timeout=10)

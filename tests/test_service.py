@@ -9,7 +9,7 @@ import msgpack
 import zenoh
 
 from common import keys, schemas
-from tests.conftest import alive_tokens, query_json, wait_for
+from tests.conftest import alive_tokens, query_json, start_loadgen, wait_for
 from tests.examples import examples
 
 JOINT_KEY = "handover/gen3/joint_states"
@@ -24,22 +24,13 @@ def test_typed_messages_between_two_processes(router, client, spawn) -> None:
             got.append((str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes()))
 
     subscriber = client.declare_subscriber("handover/gen3/**", on_sample)
-    proc = spawn(
-        "loadgen",
-        "--robot",
-        "gen3",
-        "--connect",
+    proc = start_loadgen(
+        spawn,
         router,
-        "--joint-rate",
-        "200",
-        "--camera-rate",
-        "10",
-        "--width",
-        "64",
-        "--height",
-        "48",
-        "--duration",
-        "2",
+        duration=2,
+        joint_rate=200,
+        camera_rate=10,
+        extra=("--width", "64", "--height", "48"),
     )
     assert proc.popen.wait(30) == 0, proc.output()
     time.sleep(0.3)
@@ -114,19 +105,7 @@ def test_malformed_payloads_are_counted_and_the_service_stays_up(
 
 
 def test_sigterm_stops_a_service_within_two_seconds(router, client, spawn) -> None:
-    proc = spawn(
-        "loadgen",
-        "--robot",
-        "arm-1",
-        "--connect",
-        router,
-        "--duration",
-        "60",
-        "--joint-rate",
-        "500",
-        "--camera-rate",
-        "0",
-    )
+    proc = start_loadgen(spawn, router, robot="arm-1", duration=60, joint_rate=500, camera_rate=0)
     wait_for(lambda: alive_tokens(client, "handover/arm-1/alive/loadgen"), 15)
     status = query_json(client, "handover/arm-1/status/loadgen")
     assert status["service"] == "loadgen" and status["version"]

@@ -38,11 +38,13 @@ def test_gravity_torques_agree_with_pinocchio(lab: Lab, kinematics: gen3.Gen3Kin
     assert np.abs(measured[~loaded] - expected[~loaded]).max() < 0.1
 
 
+@pytest.mark.parametrize("grasp", ["power", "pinch"])
 @pytest.mark.parametrize("force", [(10.0, 0.0, 0.0), (0.0, -8.0, 0.0), (6.0, 4.0, 12.0)])
 def test_a_known_force_changes_torques_by_minus_jt_f(
-    lab: Lab, kinematics: gen3.Gen3Kinematics, force: tuple[float, float, float]
+    lab: Lab, force: tuple[float, float, float], grasp: str
 ) -> None:
-    lab.reset()
+    kinematics = gen3.Gen3Kinematics(grasp=grasp)
+    lab.reset(grasp=grasp)
     before = lab.joint_torques(noisy=False)
     lab.receiver_force[:] = force
     lab.step(1.5)

@@ -24,6 +24,16 @@ import numpy as np
 TACTILE_FULL_SCALE = 4095
 # Finger joints (axes 1…6): proximal, distal of fingers 1, 2, 3.
 OPEN_POSE_DEG = np.array([0.0, -20.0, -20.0, -20.0, -20.0, -20.0, -20.0])
+# The SDH refuses a whole `p=` line if any axis is out of range (E3): targets are clamped.
+AXIS_MIN_DEG = np.array([0.0] + [-90.0] * 6)
+AXIS_MAX_DEG = np.array([90.0] * 7)
+
+
+def clamp_targets(degrees: np.ndarray) -> np.ndarray:
+    """Targets inside the SDH's axis ranges (measured angles can sit just outside them)."""
+    return np.clip(np.asarray(degrees, dtype=float), AXIS_MIN_DEG, AXIS_MAX_DEG)
+
+
 RELEASE_SPEED_DEG_S = 30.0
 HOLDING_MIN_PERCENT = 2.0  # a pad this loaded means the hand holds the object
 LOADED_FLOOR = 0.02 * TACTILE_FULL_SCALE  # taxels below this carry no contact
@@ -102,7 +112,7 @@ class GraspController:
                     speed = GAIN_SCALE * gains.kp[joint] * error
                     targets[1 + joint] += np.degrees(speed * dt)
                     break
-        return np.clip(targets, [0.0] + [-90.0] * 6, [90.0] * 7)
+        return clamp_targets(targets)
 
 
 @dataclass

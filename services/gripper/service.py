@@ -16,6 +16,7 @@ from services.gripper.control import (
     RELEASE_SPEED_DEG_S,
     CommandGate,
     GraspController,
+    clamp_targets,
     is_holding,
 )
 from services.gripper.sdh import SdhClient, SdhError
@@ -33,6 +34,7 @@ class Gripper(Service):
         self._client_factory = client_factory
         self.gate = gate or CommandGate()
         self.commands: queue.SimpleQueue[schemas.GripperCommand] = queue.SimpleQueue()
+        self._pending: list[schemas.GripperCommand] = []
         self.grasp = "open"
         self.holding = False
         self.controller: GraspController | None = None
@@ -74,7 +76,8 @@ class Gripper(Service):
             self.controller = None
             self.released_holding = self.holding
             target = OPEN_POSE_DEG.copy()
-            target[0] = angles[0]
+            target[0] = angles[0]  # the base rotation stays where it is
+            target = clamp_targets(target)
             self.sdh.set_speeds(np.full(7, RELEASE_SPEED_DEG_S))  # constant-speed release
             self.sdh.set_targets(target)
             self.sdh.move()
@@ -99,7 +102,19 @@ class Gripper(Service):
         stamp = time.time_ns()
         self.holding = is_holding(pads)
         while not self.commands.empty():
-            self._execute(self.commands.get(), angles)
+            self._pending.append(self.commands.get())
+        while self._pending:
+            command = self._pending[0]
+            # Checked again here: a command that waited out an SDH fault may have gone stale.
+            reason = self.gate.refuse(command.command, command.decision_seq, command.stamp_ns,
+                                      time.time_ns(), self.holding)  # fmt: skip
+            if reason is not None:
+                self._pending.pop(0)
+                self.reject(keys.topic_key(self.robot, "gripper/command"), "command",
+                            f"{command.command} from {command.issuer}: {reason}")  # fmt: skip
+                continue
+            self._execute(command, angles)  # an SdhError leaves it pending for the next tick
+            self._pending.pop(0)
         if self.controller is not None and self.setpoint_deg is not None:
             targets = self.controller.step(pads, self.setpoint_deg, 1.0 / LOOP_HZ)
             self.setpoint_deg = targets
