@@ -155,6 +155,11 @@ class Gen3Kinematics:
         """g(q): the torques that hold the arm, hand and bottle still (N·m)."""
         return np.asarray(self._pin.computeGeneralizedGravity(self.model, self.data, self._q(q)))
 
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """RNEA: the joint torques for motion (q, v, a) of arm, hand and bottle (N·m)."""
+        return np.asarray(self._pin.rnea(self.model, self.data, self._q(q), np.asarray(v),
+                                         np.asarray(a)))  # fmt: skip
+
     def linear_jacobian(self, q: np.ndarray, point_world: np.ndarray | None = None) -> np.ndarray:
         """3 × 7 Jacobian of the bottle's centre (or of ``point_world`` on the bottle)."""
         pin = self._pin

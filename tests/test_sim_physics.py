@@ -31,7 +31,9 @@ def test_gravity_torques_agree_with_pinocchio(lab: Lab, kinematics: gen3.Gen3Kin
     lab.reset()
     lab.step(0.5)
     measured = lab.joint_torques(noisy=False)
-    expected = kinematics.gravity(lab.joint_positions())
+    q = lab.joint_positions()
+    expected = kinematics.inverse_dynamics(q, np.zeros(7), np.zeros(7))  # RNEA at rest
+    assert np.allclose(expected, kinematics.gravity(q))
     loaded = np.abs(expected) > 1.0
     assert loaded.sum() >= 3
     assert np.allclose(measured[loaded], expected[loaded], rtol=0.05)
