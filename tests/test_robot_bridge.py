@@ -106,7 +106,11 @@ def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn
     world = query_json(client, "handover/gen3/status/world")
     detail = f"(count, rate) per topic {counts}; world RTF {world['real_time_factor']}"
     assert _rate(got["joint_states"]) == pytest.approx(rate, rel=0.05), detail
-    assert len(got["joint_states"]) == pytest.approx(4.0 * rate, rel=0.05), detail
+    # Every sample in its place: no gaps, no doubles (a count in a wall-clock window would
+    # measure the VM's scheduling instead: a stalled world catches up in a burst).
+    intervals = np.diff([m.stamp_ns for m in got["joint_states"]]) / 1e9
+    assert intervals.min() >= 0.5 / rate and intervals.max() <= 1.5 / rate, detail
+    assert len(got["joint_states"]) >= 0.9 * 4.0 * rate, detail
     for camera in ("camera/color", "camera/depth"):
         assert _rate(got[camera]) == pytest.approx(30.0, rel=0.05), detail
     colour, depth, info = got["camera/color"][-1], got["camera/depth"][-1], got["camera/info"][-1]
