@@ -43,9 +43,24 @@ def batch(trials: int) -> tuple[int, float]:
     out = tempfile.mkdtemp(prefix="bench-batch-")
     started = time.monotonic()
     run = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "collect", "--batch", "--trials", str(trials),
-         "--workers", "2", "-o", out], cwd=ROOT, capture_output=True, text=True, check=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "collect",
+            "--batch",
+            "--trials",
+            str(trials),
+            "--workers",
+            "2",
+            "-o",
+            out,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     elapsed = time.monotonic() - started
     count = int(re.search(r"(\d+) trials in", run.stdout)[1])
     return count, elapsed

@@ -157,8 +157,9 @@ class Gen3Kinematics:
 
     def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         """RNEA: the joint torques for motion (q, v, a) of arm, hand and bottle (N·m)."""
-        return np.asarray(self._pin.rnea(self.model, self.data, self._q(q), np.asarray(v),
-                                         np.asarray(a)))  # fmt: skip
+        return np.asarray(
+            self._pin.rnea(self.model, self.data, self._q(q), np.asarray(v), np.asarray(a))
+        )
 
     def linear_jacobian(self, q: np.ndarray, point_world: np.ndarray | None = None) -> np.ndarray:
         """3 × 7 Jacobian of the bottle's centre (or of ``point_world`` on the bottle)."""

@@ -72,8 +72,9 @@ class SdhEmulator:
         self.speed_deg_s = np.full(SDH_AXES, 40.0)
         self.goal_deg = np.array(initial_deg, dtype=float)  # what the axes are moving to
 
-    def command(self, line: str, actual_deg: np.ndarray, actual_vel: np.ndarray,
-                tactile: np.ndarray) -> str:  # fmt: skip
+    def command(
+        self, line: str, actual_deg: np.ndarray, actual_vel: np.ndarray, tactile: np.ndarray
+    ) -> str:
         text = line.strip()
         name, _, argument = text.partition("=")
         name = name.strip().lower()

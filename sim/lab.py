@@ -32,8 +32,10 @@ GRASP_POSES = {
     "power": {"proximal": -0.012, "distal": 1.118},
     "pinch": {"proximal": 0.0, "distal": 0.0},
 }
-GRASP_SQUEEZE_RAD = {"power": {"proximal": 0.025, "distal": 0.025},
-                     "pinch": {"proximal": 0.03, "distal": -0.03}}  # fmt: skip
+GRASP_SQUEEZE_RAD = {
+    "power": {"proximal": 0.025, "distal": 0.025},
+    "pinch": {"proximal": 0.03, "distal": -0.03},
+}
 FLOOR_REST_Z = gen3.BOTTLE_HEIGHT / 2 + 0.01
 # Whether the pads still hold the bottle is checked this often (physics steps): the SDH
 # takes about a second to open, so 5 ms is fine-grained and spares most of the checks.
@@ -62,7 +64,7 @@ class Lab:
     ) -> None:
         self.model = mujoco.MjModel.from_xml_string(lab_xml(appearance, timestep))
         self.data = mujoco.MjData(self.model)
-        self.rng = np.random.default_rng(seed)
+        self.reseed(seed)
         m = self.model
         self.arm_qpos = np.array([m.joint(j.name).qposadr[0] for j in gen3.JOINTS])
         self.arm_dof = np.array([m.joint(j.name).dofadr[0] for j in gen3.JOINTS])
@@ -84,9 +86,6 @@ class Lab:
         }
         self.hand = "right"  # the receiver's hand in use
         self.robot_weld = m.equality("robot_grasp").id
-        self._phase = self.rng.uniform(0, 2 * math.pi, (7, 2))
-        self._periods = self.rng.uniform(*TORQUE_BIAS_PERIOD_S, (7, 2))
-        self._bias_scale = self.rng.uniform(0.3, 1.0, 7) * np.asarray(TORQUE_BIAS_NM)
         self.grasp = "power"
         self.receiver_force = np.zeros(3)
         self.receiver_holding = False  # the receiver's hand is closed around the bottle
@@ -97,6 +96,14 @@ class Lab:
         self.renderer: mujoco.Renderer | None = None
         self.camera_size = camera_size
         self.reset()
+
+    def reseed(self, seed: int) -> None:
+        """The sensors' noise and bias drift from ``seed``: the same seed, the same readings."""
+        self.rng = np.random.default_rng(seed)
+        self._noise_epoch = self.data.time if hasattr(self, "data") else 0.0
+        self._phase = self.rng.uniform(0, 2 * math.pi, (7, 2))
+        self._periods = self.rng.uniform(*TORQUE_BIAS_PERIOD_S, (7, 2))
+        self._bias_scale = self.rng.uniform(0.3, 1.0, 7) * np.asarray(TORQUE_BIAS_NM)
 
     # ---- state ------------------------------------------------------------------------------
     def reset(self, settle_s: float = 0.6, step: bool = True, grasp: str = "power") -> None:
@@ -254,7 +261,7 @@ class Lab:
         """What the Gen3's torque sensors read now (N·m, LAB.md §1 sign convention)."""
         torque = self.data.qfrc_actuator[self.arm_dof].copy()
         if noisy:
-            t = self.time
+            t = self.time - self._noise_epoch
             drift = np.sin(2 * math.pi * t / self._periods[:, 0] + self._phase[:, 0])
             drift += 0.5 * np.sin(2 * math.pi * t / self._periods[:, 1] + self._phase[:, 1])
             torque += self._bias_scale * drift / 1.5

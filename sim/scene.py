@@ -35,10 +35,13 @@ FINGER_COM_Z_GRASPED = (
 ) / 2
 SDH_JOINTS = (
     "sdh_rotation",
-    "sdh_f1_proximal", "sdh_f1_distal",
-    "sdh_f2_proximal", "sdh_f2_distal",
-    "sdh_f3_proximal", "sdh_f3_distal",
-)  # fmt: skip
+    "sdh_f1_proximal",
+    "sdh_f1_distal",
+    "sdh_f2_proximal",
+    "sdh_f2_distal",
+    "sdh_f3_proximal",
+    "sdh_f3_distal",
+)
 PAD_NAMES = tuple(f"pad_f{f}_{part}" for f in (1, 2, 3) for part in ("proximal", "distal"))
 
 # Position-mode stiffness of the Gen3's joints (N·m/rad) and damping (N·m·s/rad).

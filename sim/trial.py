@@ -128,9 +128,17 @@ class TrialRun:
         return self.lab.to_camera(self.lab.receiver_fingertips_world())
 
 
-def run_batch_trial(lab: Lab, trial: Trial, rate_hz: float = 40.0) -> list[Sample]:
-    """One whole trial as fast as the physics runs, sampled at ``rate_hz`` (no camera)."""
+def run_batch_trial(
+    lab: Lab, trial: Trial, rate_hz: float = 40.0, seed: int | None = None
+) -> list[Sample]:
+    """One whole trial as fast as the physics runs, sampled at ``rate_hz`` (no camera).
+
+    With ``seed``, the sensors' noise restarts from it, so the trial's readings depend on
+    nothing but the trial (not on what the lab ran before).
+    """
     lab.reset()
+    if seed is not None:
+        lab.reseed(seed)
     run = TrialRun(lab, trial)
     samples: list[Sample] = []
     period = 1.0 / rate_hz

@@ -137,8 +137,9 @@ class World(Service):
         deadline = time.monotonic() + 5.0
         while not self.lab.settled and time.monotonic() < deadline:
             time.sleep(0.01)
-        self._reply(query, {"ok": self.lab.settled, "object": self.lab.object_holder,
-                            "grasp": grasp})  # fmt: skip
+        self._reply(
+            query, {"ok": self.lab.settled, "object": self.lab.object_holder, "grasp": grasp}
+        )
 
     def _reset(self, grasp: str = "power") -> None:
         self.lab.reset(step=False, grasp=grasp)
@@ -177,10 +178,13 @@ class World(Service):
             start_ns = self.stamp_ns()
             onset_ns = start_ns + round(trial.onset_s * 1e9)
             self.trial_info = {
-                "subject": who, "action": action, "index": index, "start_ns": start_ns,
+                "subject": who,
+                "action": action,
+                "index": index,
+                "start_ns": start_ns,
                 "onset_ns": None if action == "no-action" else onset_ns,
                 "ends_ns": start_ns + round(TRIAL_S * 1e9),
-            }  # fmt: skip
+            }
         self._reply(query, {"ok": True, **self.trial_info})
 
     def _on_result(self, query: zenoh.Query) -> None:
@@ -194,11 +198,12 @@ class World(Service):
             **self.trial_info,
             "phase": run.phase() if run else "idle",
             "object": self.lab.object_holder,
-            "released_ns": None if released is None else
-            self.wall_start_ns + round((released - self.lab_start) * 1e9),
+            "released_ns": None
+            if released is None
+            else self.wall_start_ns + round((released - self.lab_start) * 1e9),
             "peak_force_n": round(self.peak_force, 3),
             "pull_impulse_ns": round(self.pull_impulse, 4),
-        }  # fmt: skip
+        }
 
     # ---- the real-time loop --------------------------------------------------------------
     def _advance(self) -> None:

@@ -138,6 +138,16 @@ def start_loadgen(
 ) -> Proc:
     """``handover loadgen`` publishing one robot's joint states and camera frames."""
     return spawn(
-        "loadgen", "--robot", robot, "--connect", router, "--duration", str(duration),
-        "--joint-rate", str(joint_rate), "--camera-rate", str(camera_rate), *extra,
-    )  # fmt: skip
+        "loadgen",
+        "--robot",
+        robot,
+        "--connect",
+        router,
+        "--duration",
+        str(duration),
+        "--joint-rate",
+        str(joint_rate),
+        "--camera-rate",
+        str(camera_rate),
+        *extra,
+    )

@@ -15,10 +15,28 @@ from tests.conftest import ROOT, alive_tokens, query_json, wait_for
 
 def test_batch_collection_writes_one_labelled_file_per_trial(tmp_path) -> None:
     run = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "collect", "--batch", "--subjects", "d01,d02",
-         "--actions", "pull,bump,no-action", "--trials", "2", "--workers", "2",
-         "-o", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "collect",
+            "--batch",
+            "--subjects",
+            "d01,d02",
+            "--actions",
+            "pull,bump,no-action",
+            "--trials",
+            "2",
+            "--workers",
+            "2",
+            "-o",
+            str(tmp_path),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode == 0, run.stderr
     files = sorted(tmp_path.rglob("*.mcap"))
     assert len(files) == 2 * 3 * 2
@@ -71,10 +89,27 @@ def test_live_collection_through_the_world(router, client, spawn, tmp_path, acti
     wait_for(lambda: alive_tokens(client, "handover/gen3/alive/robot_bridge"), 20)
     wait_for(lambda: alive_tokens(client, "handover/gen3/alive/world"), 20)
     run = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "collect", "--action", action, "--subject", "s11",
-         "--trials", "2", "--connect", router, "-o", str(tmp_path)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "collect",
+            "--action",
+            action,
+            "--subject",
+            "s11",
+            "--trials",
+            "2",
+            "--connect",
+            router,
+            "-o",
+            str(tmp_path),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     for index in (0, 1):
         path = tmp_path / action / f"s11_{action}_{index:03d}.mcap"

@@ -100,10 +100,16 @@ def test_sdh_line_protocol_round_trip() -> None:
 
 
 def _command(seq: int, command: str, decision_seq: int, issuer: str) -> bytes:
-    return schemas.encode(schemas.GripperCommand(
-        stamp_ns=time.time_ns(), seq=seq, robot="gen3", command=command,
-        decision_seq=decision_seq, issuer=issuer,
-    ))  # fmt: skip
+    return schemas.encode(
+        schemas.GripperCommand(
+            stamp_ns=time.time_ns(),
+            seq=seq,
+            robot="gen3",
+            command=command,
+            decision_seq=decision_seq,
+            issuer=issuer,
+        )
+    )
 
 
 @pytest.mark.parametrize("grasp", ["power", "pinch"])
@@ -131,11 +137,23 @@ def test_gripper_releases_only_on_a_named_decision(router, client, spawn, grasp)
     assert query_json(client, "handover/gen3/sim/result")["object"] == "robot"
     status = query_json(client, "handover/gen3/status/gripper")
     assert status["rejected_by_reason"] == {"command": 2}
-    decisions.put(schemas.encode(schemas.ReleaseDecision(
-        stamp_ns=time.time_ns(), seq=41, robot="gen3", release=True, policy="fusion",
-        reason="test", action="pull", grasped=True, evidence_stamps={}, onset_ns=1,
-        latency_ms=1.0,
-    )))  # fmt: skip
+    decisions.put(
+        schemas.encode(
+            schemas.ReleaseDecision(
+                stamp_ns=time.time_ns(),
+                seq=41,
+                robot="gen3",
+                release=True,
+                policy="fusion",
+                reason="test",
+                action="pull",
+                grasped=True,
+                evidence_stamps={},
+                onset_ns=1,
+                latency_ms=1.0,
+            )
+        )
+    )
     time.sleep(0.2)
     commands.put(_command(3, "release", 41, "fusion"))
     wait_for(lambda: query_json(client, "handover/gen3/sim/result")["object"] != "robot", 5)
@@ -207,15 +225,22 @@ def test_a_release_that_meets_an_sdh_fault_is_retried_while_fresh(router) -> Non
     from services.gripper.service import Gripper
 
     flaky = FlakyTransport()
-    gripper = Gripper("gen3", ZenohSettings(connect=[router]),
-                      client_factory=lambda _session: SdhClient(flaky))  # fmt: skip
+    gripper = Gripper(
+        "gen3", ZenohSettings(connect=[router]), client_factory=lambda _session: SdhClient(flaky)
+    )
     gripper.start()
     try:
         gripper.gate.note_decision(5, True, time.time_ns())
-        gripper.commands.put(schemas.GripperCommand(
-            stamp_ns=time.time_ns(), seq=0, robot="gen3", command="release", decision_seq=5,
-            issuer="fusion",
-        ))  # fmt: skip
+        gripper.commands.put(
+            schemas.GripperCommand(
+                stamp_ns=time.time_ns(),
+                seq=0,
+                robot="gen3",
+                command="release",
+                decision_seq=5,
+                issuer="fusion",
+            )
+        )
         wait_for(lambda: gripper.grasp == "releasing", 5)
         assert flaky.failures == 1
         assert [e["decision_seq"] for e in gripper.executed] == [5]

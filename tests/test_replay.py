@@ -84,8 +84,11 @@ def test_replay_reproduces_payloads_order_and_timing(router, client, spawn, tmp_
     recorded_gaps = [(b[2] - a[2]) / 1e9 for a, b in itertools.pairwise(written)]
     replayed_gaps = [b[2] - a[2] for a, b in itertools.pairwise(got)]
     errors = sorted(abs(r - g) for r, g in zip(replayed_gaps, recorded_gaps, strict=True))
-    median, p99, worst = (errors[len(errors) // 2] * 1e3, errors[int(0.99 * len(errors))] * 1e3,
-                          errors[-1] * 1e3)  # fmt: skip
+    median, p99, worst = (
+        errors[len(errors) // 2] * 1e3,
+        errors[int(0.99 * len(errors))] * 1e3,
+        errors[-1] * 1e3,
+    )
     print(f"inter-arrival error p50 {median:.3f} ms, p99 {p99:.3f} ms, max {worst:.3f} ms")
     # This VM's scheduler now and then stalls a sleeping thread by tens of ms (a plain
     # 1 ms sleep loop shows it too): 99 % of gaps within 5 ms, and no drift at all.

@@ -18,6 +18,8 @@ TOOLS: dict[str, tuple[str, str]] = {
     "status": ("tools.status", "every service's status and liveliness in a table"),
     "echo": ("tools.echo", "print decoded messages of a key expression"),
     "loadgen": ("tools.loadgen", "synthetic joint-state and camera traffic for N robots"),
+    "dataset": ("tools.dataset", "build a training set from recorded trials"),
+    "train": ("tools.train", "train a model on a dataset"),
     "collect": ("tools.collect", "record labelled trials (live, or the batch torque dataset)"),
     "experiment": ("tools.experiment", "the thesis's study on the simulated lab"),
 }

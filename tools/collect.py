@@ -13,6 +13,7 @@ record naming subject, action, trial, source and (in sim) the true onset.
 """
 
 import argparse
+import hashlib
 import json
 import multiprocessing
 import os
@@ -42,6 +43,11 @@ def trial_path(out: Path, subject: str, action: str, trial: int) -> Path:
 _lab: Any = None
 
 
+def trial_seed(subject_id: str, action: str, index: int) -> int:
+    digest = hashlib.sha256(f"sensors/{subject_id}/{action}/{index}".encode()).digest()
+    return int.from_bytes(digest[:8], "little")
+
+
 def _batch_trial(task: tuple[str, str, int, str, float, str]) -> tuple[str, int]:
     """One trial in a worker process (the Lab is built once per worker)."""
     global _lab
@@ -51,9 +57,10 @@ def _batch_trial(task: tuple[str, str, int, str, float, str]) -> tuple[str, int]
     from sim.trial import run_batch_trial
 
     if _lab is None:
-        _lab = Lab(seed=os.getpid())
+        _lab = Lab()
     trial = plan_trial(subject(subject_id), action, index)
-    samples = run_batch_trial(_lab, trial, rate_hz)
+    # Seeded by the trial itself, so the data set is the same whichever worker runs what.
+    samples = run_batch_trial(_lab, trial, rate_hz, seed=trial_seed(subject_id, action, index))
     start_ns = BASE_STAMP_NS + index * 10_000_000_000
     onset_ns = None if action == "no-action" else start_ns + round(trial.onset_s * 1e9)
     path = trial_path(Path(out), subject_id, action, index)
@@ -62,30 +69,57 @@ def _batch_trial(task: tuple[str, str, int, str, float, str]) -> tuple[str, int]
     for seq, sample in enumerate(samples):
         stamp = start_ns + round(sample.t * 1e9)
         message = schemas.JointState(
-            stamp_ns=stamp, seq=seq, robot=robot, name=list(schemas.JOINT_NAMES),
-            position=sample.position.tolist(), velocity=sample.velocity.tolist(),
+            stamp_ns=stamp,
+            seq=seq,
+            robot=robot,
+            name=list(schemas.JOINT_NAMES),
+            position=sample.position.tolist(),
+            velocity=sample.velocity.tolist(),
             effort=sample.effort.tolist(),
-        )  # fmt: skip
+        )
         writer.write(key, schemas.encode(message), stamp)
-    writer.add_trial_metadata(subject=subject_id, action=action, trial=index,
-                              source="sim-batch", onset_ns=onset_ns, rate_hz=rate_hz)  # fmt: skip
+    writer.add_trial_metadata(
+        subject=subject_id,
+        action=action,
+        trial=index,
+        source="sim-batch",
+        onset_ns=onset_ns,
+        rate_hz=rate_hz,
+    )
     writer.close()
     return str(path), len(samples)
 
 
-def run_batch(out: Path, subjects: list[str], actions: list[str], trials: int,
-              workers: int, rate_hz: float, robot: str) -> int:  # fmt: skip
-    tasks = [(s, a, i, str(out), rate_hz, robot) for s in subjects for a in actions
-             for i in range(trials)]  # fmt: skip
+def run_batch(
+    out: Path,
+    subjects: list[str],
+    actions: list[str],
+    trials: int,
+    workers: int,
+    rate_hz: float,
+    robot: str,
+) -> int:
+    tasks = [
+        (s, a, i, str(out), rate_hz, robot)
+        for s in subjects
+        for a in actions
+        for i in range(trials)
+    ]
     started = time.monotonic()
     context = multiprocessing.get_context("spawn")  # MuJoCo state never crosses a fork
     with context.Pool(workers) as pool:
-        for _ in tqdm(pool.imap_unordered(_batch_trial, tasks, chunksize=4), total=len(tasks),
-                      desc="trials", unit="trial"):  # fmt: skip
+        for _ in tqdm(
+            pool.imap_unordered(_batch_trial, tasks, chunksize=4),
+            total=len(tasks),
+            desc="trials",
+            unit="trial",
+        ):
             pass
     elapsed = time.monotonic() - started
-    print(f"{len(tasks)} trials in {elapsed:.1f} s ({len(tasks) / elapsed:.2f} trials/s) "
-          f"with {workers} workers → {out}")  # fmt: skip
+    print(
+        f"{len(tasks)} trials in {elapsed:.1f} s ({len(tasks) / elapsed:.2f} trials/s) "
+        f"with {workers} workers → {out}"
+    )
     return 0
 
 
@@ -97,11 +131,18 @@ def _query(session: zenoh.Session, selector: str, timeout: float = 5.0) -> dict[
     raise RuntimeError(f"no answer on {selector} (is `handover world` running?)")
 
 
-def run_live(session: zenoh.Session, robot: str, out: Path, subject_id: str, action: str,
-             trials: int, first: int, sim: bool) -> int:  # fmt: skip
+def run_live(
+    session: zenoh.Session,
+    robot: str,
+    out: Path,
+    subject_id: str,
+    action: str,
+    trials: int,
+    first: int,
+    sim: bool,
+) -> int:
     prefix = keys.robot_prefix(robot)
-    for index in tqdm(range(first, first + trials), desc=f"{subject_id} {action}",
-                      unit="trial"):  # fmt: skip
+    for index in tqdm(range(first, first + trials), desc=f"{subject_id} {action}", unit="trial"):
         path = trial_path(out, subject_id, action, index)
         if sim:
             _query(session, f"{prefix}/sim/reset")
@@ -115,21 +156,32 @@ def run_live(session: zenoh.Session, robot: str, out: Path, subject_id: str, act
         ) -> None:
             received = time.time_ns()
             with lock:
-                writer.write(str(sample.key_expr), sample.payload.to_bytes(), received,
-                             str(sample.encoding))  # fmt: skip
+                writer.write(
+                    str(sample.key_expr), sample.payload.to_bytes(), received, str(sample.encoding)
+                )
 
         subscriber = session.declare_subscriber(f"{prefix}/**", on_sample)
-        info = _query(session, f"{prefix}/sim/trial?subject={subject_id};action={action};"
-                      f"index={index}") if sim else {}  # fmt: skip
+        info = (
+            _query(
+                session, f"{prefix}/sim/trial?subject={subject_id};action={action};index={index}"
+            )
+            if sim
+            else {}
+        )
         if sim and not info.get("ok"):
             subscriber.undeclare()
             raise RuntimeError(f"the world refused the trial: {info.get('error')}")
         time.sleep(TRIAL_S)
         subscriber.undeclare()
         with lock:
-            writer.add_trial_metadata(subject=subject_id, action=action, trial=index,
-                                      source="sim-live" if sim else "live",
-                                      onset_ns=info.get("onset_ns"), rate_hz=None)  # fmt: skip
+            writer.add_trial_metadata(
+                subject=subject_id,
+                action=action,
+                trial=index,
+                source="sim-live" if sim else "live",
+                onset_ns=info.get("onset_ns"),
+                rate_hz=None,
+            )
             writer.close()
     return 0
 
@@ -164,14 +216,23 @@ def main(argv: list[str] | None = None) -> int:
         unknown = [a for a in actions if a not in schemas.ACTION_LABELS]
         if unknown:
             parser.error(f"unknown actions {unknown}")
-        return run_batch(args.out, subjects, actions, args.trials or 100, args.workers,
-                         args.rate, args.robot)  # fmt: skip
+        return run_batch(
+            args.out, subjects, actions, args.trials or 100, args.workers, args.rate, args.robot
+        )
     if not args.action or not args.subject:
         parser.error("live collection needs --action and --subject (or use --batch)")
     session = open_session(settings_from_args(args))
     try:
-        return run_live(session, args.robot, args.out, args.subject, args.action,
-                        args.trials or 1, args.first, sim=not args.real)  # fmt: skip
+        return run_live(
+            session,
+            args.robot,
+            args.out,
+            args.subject,
+            args.action,
+            args.trials or 1,
+            args.first,
+            sim=not args.real,
+        )
     except RuntimeError as error:
         print(f"handover collect: {error}", file=sys.stderr)
         return 2

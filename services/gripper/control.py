@@ -48,11 +48,16 @@ class GraspGains:
     coupled: bool  # pinch: the distal error drives both joints of a finger
 
 
-POWER = GraspGains("power", (0.005, 0.01, 0.005, 0.01, 0.005, 0.01), (12.0,) * 6, (1.0,) * 6,
-                   coupled=False)  # fmt: skip
-PINCH = GraspGains("pinch", (-0.005, 0.005, -0.01, 0.01, -0.01, 0.01),
-                   (0.0, 30.0, 0.0, 10.0, 0.0, 10.0), (0.0, 2.0, 0.0, 1.0, 0.0, 1.0),
-                   coupled=True)  # fmt: skip
+POWER = GraspGains(
+    "power", (0.005, 0.01, 0.005, 0.01, 0.005, 0.01), (12.0,) * 6, (1.0,) * 6, coupled=False
+)
+PINCH = GraspGains(
+    "pinch",
+    (-0.005, 0.005, -0.01, 0.01, -0.01, 0.01),
+    (0.0, 30.0, 0.0, 10.0, 0.0, 10.0),
+    (0.0, 2.0, 0.0, 1.0, 0.0, 1.0),
+    coupled=True,
+)
 # The thesis gives no unit for its gains. Read as rad/s per % of pressure error, scaled by
 # this factor, an unloaded power-grasp distal joint closes at about 0.5 rad/s and settles
 # within a second of contact; the ratios between joints and grasps are the thesis's.
@@ -130,8 +135,9 @@ class CommandGate:
             while len(self.releases) > self.decision_memory:
                 self.releases.pop(next(iter(self.releases)))
 
-    def refuse(self, command: str, decision_seq: int, stamp_ns: int, now_ns: int,
-               holding: bool) -> str | None:  # fmt: skip
+    def refuse(
+        self, command: str, decision_seq: int, stamp_ns: int, now_ns: int, holding: bool
+    ) -> str | None:
         """None if the command may run, else why not."""
         if stamp_ns < now_ns - self.max_age_ns:
             return f"stale: {(now_ns - stamp_ns) / 1e6:.0f} ms old"

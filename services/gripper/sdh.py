@@ -61,8 +61,9 @@ class SerialLineTransport:
         while True:
             raw = self.port.readline()
             if not raw:
-                raise SdhError(f"no answer from the SDH to {line!r} (is it powered and on "
-                               f"{self.port.port}?)")  # fmt: skip
+                raise SdhError(
+                    f"no answer from the SDH to {line!r} (is it powered and on {self.port.port}?)"
+                )
             text = raw.decode("ascii", "replace").strip()
             if text and not text.startswith("@"):  # '@' lines are the firmware's debug output
                 return text

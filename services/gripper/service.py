@@ -27,8 +27,9 @@ OPEN_TOLERANCE_DEG = 3.0
 
 
 class Gripper(Service):
-    def __init__(self, robot: str, settings: Any, *, client_factory: Any,
-                 gate: CommandGate | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, robot: str, settings: Any, *, client_factory: Any, gate: CommandGate | None = None
+    ) -> None:
         super().__init__("gripper", [robot], settings)
         self.robot = robot
         self._client_factory = client_factory
@@ -58,8 +59,9 @@ class Gripper(Service):
         self.gate.note_decision(decision.seq, decision.release, decision.stamp_ns)
 
     def _on_command(self, key: str, command: schemas.GripperCommand) -> None:
-        reason = self.gate.refuse(command.command, command.decision_seq, command.stamp_ns,
-                                  time.time_ns(), self.holding)  # fmt: skip
+        reason = self.gate.refuse(
+            command.command, command.decision_seq, command.stamp_ns, time.time_ns(), self.holding
+        )
         if reason is not None:
             self.reject(key, "command", f"{command.command} from {command.issuer}: {reason}")
             return
@@ -93,8 +95,9 @@ class Gripper(Service):
                 "stamp_ns": command.stamp_ns,
             }
         )
-        self.log.info("executing %s (decision %d, from %s)", name, command.decision_seq,
-                      command.issuer)  # fmt: skip
+        self.log.info(
+            "executing %s (decision %d, from %s)", name, command.decision_seq, command.issuer
+        )
 
     def _tick(self) -> None:
         pads = self.sdh.tactile()
@@ -106,12 +109,20 @@ class Gripper(Service):
         while self._pending:
             command = self._pending[0]
             # Checked again here: a command that waited out an SDH fault may have gone stale.
-            reason = self.gate.refuse(command.command, command.decision_seq, command.stamp_ns,
-                                      time.time_ns(), self.holding)  # fmt: skip
+            reason = self.gate.refuse(
+                command.command,
+                command.decision_seq,
+                command.stamp_ns,
+                time.time_ns(),
+                self.holding,
+            )
             if reason is not None:
                 self._pending.pop(0)
-                self.reject(keys.topic_key(self.robot, "gripper/command"), "command",
-                            f"{command.command} from {command.issuer}: {reason}")  # fmt: skip
+                self.reject(
+                    keys.topic_key(self.robot, "gripper/command"),
+                    "command",
+                    f"{command.command} from {command.issuer}: {reason}",
+                )
                 continue
             self._execute(command, angles)  # an SdhError leaves it pending for the next tick
             self._pending.pop(0)
@@ -129,8 +140,12 @@ class Gripper(Service):
         ):
             self.grasp = "released" if self.released_holding else "open"
         self.tactile_pub.publish(stamp_ns=stamp, pads=pads.tolist())
-        self.state_pub.publish(stamp_ns=stamp, joints=np.radians(angles).tolist(),
-                               grasp=self.grasp, holding=self.holding)  # fmt: skip
+        self.state_pub.publish(
+            stamp_ns=stamp,
+            joints=np.radians(angles).tolist(),
+            grasp=self.grasp,
+            holding=self.holding,
+        )
 
     def _control_loop(self) -> None:
         period = 1.0 / LOOP_HZ

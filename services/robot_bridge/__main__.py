@@ -28,10 +28,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"handover robot_bridge: {error}", file=sys.stderr)
         return 2
     bridge = RobotBridge(
-        robots[0], settings, backend=args.backend, rate_hz=args.rate,
-        kortex={"ip": args.kortex_ip, "username": args.kortex_user,
-                "password": args.kortex_password},
-    )  # fmt: skip
+        robots[0],
+        settings,
+        backend=args.backend,
+        rate_hz=args.rate,
+        kortex={
+            "ip": args.kortex_ip,
+            "username": args.kortex_user,
+            "password": args.kortex_password,
+        },
+    )
     try:
         return bridge.run()
     except BackendError as error:

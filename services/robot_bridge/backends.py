@@ -40,9 +40,12 @@ class SimBackend:
         self._subscribers: list[Any] = []
 
     def start(
-        self, on_feedback: FeedbackHandler, on_color: FrameHandler, on_depth: FrameHandler,
+        self,
+        on_feedback: FeedbackHandler,
+        on_color: FrameHandler,
+        on_depth: FrameHandler,
         on_bad: Callable[[str, str], None],
-    ) -> None:  # fmt: skip
+    ) -> None:
         def feedback(sample: zenoh.Sample) -> None:
             try:
                 body = msgpack.unpackb(sample.payload.to_bytes())
@@ -129,9 +132,12 @@ class KortexBackend:
         self._vision_pb2 = VisionConfig_pb2
 
     def start(
-        self, on_feedback: FeedbackHandler, on_color: FrameHandler, on_depth: FrameHandler,
+        self,
+        on_feedback: FeedbackHandler,
+        on_color: FrameHandler,
+        on_depth: FrameHandler,
         on_bad: Callable[[str, str], None],
-    ) -> None:  # fmt: skip
+    ) -> None:
         def poll_feedback() -> None:
             period = 1.0 / self.rate_hz
             next_due = time.monotonic()
@@ -175,10 +181,15 @@ class KortexBackend:
         sensor = pb2.SensorIdentifier()
         sensor.sensor = pb2.SENSOR_COLOR
         parameters = self._vision.GetIntrinsicParameters(sensor)
-        return {"width": parameters.width, "height": parameters.height,
-                "fx": parameters.focal_length_x, "fy": parameters.focal_length_y,
-                "cx": parameters.principal_point_x, "cy": parameters.principal_point_y,
-                "depth_scale": 0.001}  # fmt: skip
+        return {
+            "width": parameters.width,
+            "height": parameters.height,
+            "fx": parameters.focal_length_x,
+            "fy": parameters.focal_length_y,
+            "cx": parameters.principal_point_x,
+            "cy": parameters.principal_point_y,
+            "depth_scale": 0.001,
+        }
 
     def close(self) -> None:
         self._stop.set()

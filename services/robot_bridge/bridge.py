@@ -16,9 +16,14 @@ JPEG_QUALITY = 90
 
 class RobotBridge(Service):
     def __init__(
-        self, robot: str, settings: Any, *, backend: str, rate_hz: float,
+        self,
+        robot: str,
+        settings: Any,
+        *,
+        backend: str,
+        rate_hz: float,
         kortex: dict[str, str] | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         super().__init__("robot_bridge", [robot], settings)
         self.robot = robot
         self.backend_name = backend
@@ -40,9 +45,11 @@ class RobotBridge(Service):
             self.backend: Any = SimBackend(self.session, self.robot)
         else:
             self.backend = KortexBackend(
-                self.kortex["ip"], self.kortex["username"], self.kortex["password"],
+                self.kortex["ip"],
+                self.kortex["username"],
+                self.kortex["password"],
                 max(self.rate_hz, 100.0),
-            )  # fmt: skip
+            )
         self.backend.start(self._on_feedback, self._on_color, self._on_depth, self._on_bad)
         # Intrinsics are a request to the device: asked from a thread of our own, never
         # from inside a data callback.
@@ -109,12 +116,16 @@ class RobotBridge(Service):
                 self.log.info("camera intrinsics %s", intrinsics)
                 self._intrinsics = intrinsics
             self.info.publish(
-                stamp_ns=stamp_ns, width=int(intrinsics["width"]),
-                height=int(intrinsics["height"]), fx=float(intrinsics["fx"]),
-                fy=float(intrinsics["fy"]), cx=float(intrinsics["cx"]),
-                cy=float(intrinsics["cy"]), depth_scale=float(intrinsics["depth_scale"]),
+                stamp_ns=stamp_ns,
+                width=int(intrinsics["width"]),
+                height=int(intrinsics["height"]),
+                fx=float(intrinsics["fx"]),
+                fy=float(intrinsics["fy"]),
+                cx=float(intrinsics["cx"]),
+                cy=float(intrinsics["cy"]),
+                depth_scale=float(intrinsics["depth_scale"]),
                 frame=f"{self.robot}_wrist_camera",
-            )  # fmt: skip
+            )
 
     def teardown(self) -> None:
         if self._info_thread is not None:

@@ -1,0 +1,119 @@
+"""The torque_classifier service: joint states in, onset windows and actions out."""
+
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common import keys, schemas
+from common.service import Service
+from services.torque_classifier.model import Classifier
+from services.torque_classifier.stream import RobotStream, WindowReady
+
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "fcn.pt"
+RESTART_BACKWARDS_NS = 1_000_000_000  # a stamp this far back with seq 0: a new stream
+
+
+class TorqueClassifier(Service):
+    def __init__(
+        self,
+        robots: list[str],
+        settings: Any,
+        *,
+        model_path: Path = DEFAULT_MODEL,
+        epsilon: float | None = None,
+    ) -> None:
+        super().__init__("torque_classifier", robots, settings)
+        self.classifier = Classifier.load(model_path)
+        self.model_name = f"{self.classifier.config.name}-{self.classifier.config.layout}"
+        from services.torque_classifier.onset import EPSILON_NM_S
+
+        self.epsilon = EPSILON_NM_S if epsilon is None else epsilon
+        self.streams = {
+            robot: RobotStream(
+                self.epsilon, self.classifier.config.rate_hz, self.classifier.config.window
+            )
+            for robot in robots
+        }
+        self.locks = {robot: threading.Lock() for robot in robots}
+        self.last_stamp: dict[str, int] = {}
+        self.windows = 0
+        self.inference_ms: list[float] = []
+
+    def setup(self) -> None:
+        self.window_pubs = {r: self.publisher(r, "torque/window") for r in self.robots}
+        self.action_pubs = {r: self.publisher(r, "action") for r in self.robots}
+        for robot in self.robots:
+            self.subscribe(
+                keys.topic_key(robot, "joint_states"),
+                lambda key, m, r=robot: self._on_joint_state(r, key, m),
+                check_stamps=False,
+            )
+
+    def _on_joint_state(self, robot: str, key: str, state: schemas.JointState) -> None:
+        with self.locks[robot]:
+            last = self.last_stamp.get(robot)
+            stream = self.streams[robot]
+            if last is not None and state.stamp_ns <= last:
+                if state.seq == 0 and last - state.stamp_ns > RESTART_BACKWARDS_NS:
+                    self.log.info("%s: joint states restarted (seq 0, clock back)", robot)
+                    stream.restart()
+                else:
+                    what = "repeats" if state.stamp_ns == last else "goes back from"
+                    self.reject(key, "stamp", f"stamp {state.stamp_ns} {what} {last}")
+                    return
+            self.last_stamp[robot] = state.stamp_ns
+            ready = stream.push(state.stamp_ns, np.asarray(state.effort))
+        for window in ready:
+            self._classify(robot, window)
+
+    def _classify(self, robot: str, ready: WindowReady) -> None:
+        started = time.perf_counter()
+        probabilities = self.classifier.probabilities(ready.window[None])[0]
+        self.inference_ms.append((time.perf_counter() - started) * 1e3)
+        del self.inference_ms[:-1000]
+        labels = self.classifier.config.labels
+        best = int(np.argmax(probabilities))
+        self.window_pubs[robot].publish(
+            stamp_ns=ready.end_ns,
+            onset_ns=ready.onset_ns,
+            rate_hz=self.classifier.config.rate_hz,
+            joints=list(schemas.JOINT_NAMES),
+            effort=ready.window.tolist(),
+            complete=True,
+        )
+        # Normalised so the probabilities sum to one exactly on the wire.
+        probs = {
+            label: float(p)
+            for label, p in zip(labels, probabilities / probabilities.sum(), strict=True)
+        }
+        self.action_pubs[robot].publish(
+            stamp_ns=ready.end_ns,
+            onset_ns=ready.onset_ns,
+            window_end_ns=ready.end_ns,
+            label=labels[best],
+            probs=probs,
+            complete=True,
+            model=self.model_name,
+            latency_ms=max(0.0, (time.time_ns() - ready.end_ns) / 1e6),
+        )
+        self.windows += 1
+        self.log.info(
+            "%s: %s (p=%.2f) for the onset at %d",
+            robot,
+            labels[best],
+            probabilities[best],
+            ready.onset_ns,
+        )
+
+    def status_extra(self) -> dict[str, Any]:
+        recent = sorted(self.inference_ms)
+        return {
+            "model": self.model_name,
+            "epsilon": self.epsilon,
+            "windows": self.windows,
+            "restarts": {r: s.restarts for r, s in self.streams.items()},
+            "inference_ms_p99": round(recent[int(0.99 * (len(recent) - 1))], 3) if recent else None,
+        }

@@ -1,0 +1,91 @@
+"""One robot's live torque stream: resampling, onset, window. Pure logic, no I/O.
+
+Samples arrive at any rate from 40 Hz to 1 kHz, with jitter; they are interpolated onto
+the model's 40 Hz grid. A gap longer than ``MAX_GAP_S`` restarts the stream (no window
+spans a gap, and the onset rule starts afresh), so a pause or a restarted publisher never
+yields a window stitched from two pieces.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.torque_classifier.onset import RATE_HZ, WINDOW, StreamingOnset
+
+MAX_GAP_S = 0.25
+
+
+@dataclass
+class WindowReady:
+    onset_ns: int
+    end_ns: int
+    window: np.ndarray  # 7 × WINDOW, baseline (the torque at the onset) removed
+
+
+@dataclass
+class RobotStream:
+    epsilon: float
+    rate_hz: float = RATE_HZ
+    window: int = WINDOW
+    onset: StreamingOnset = field(init=False)
+    restarts: int = 0
+
+    def __post_init__(self) -> None:
+        self.onset = StreamingOnset(self.epsilon, self.rate_hz)
+        self.period_ns = round(1e9 / self.rate_hz)
+        self.restart()
+        self.restarts = 0
+
+    def restart(self) -> None:
+        self.last_stamp: int | None = None
+        self.last_effort: np.ndarray | None = None
+        self.next_grid: int | None = None
+        self.collecting: list[np.ndarray] = []
+        self.collect_start: int | None = None
+        self.onset.reset()
+        self.restarts += 1
+
+    def push(self, stamp_ns: int, effort: np.ndarray) -> list[WindowReady]:
+        """Add one sample (stamps strictly increasing); return windows completed by it."""
+        effort = np.asarray(effort, dtype=float)
+        if self.last_stamp is not None and stamp_ns - self.last_stamp > MAX_GAP_S * 1e9:
+            self.restart()
+        ready: list[WindowReady] = []
+        if self.last_stamp is None:
+            self.next_grid = stamp_ns
+            self.last_stamp, self.last_effort = stamp_ns, effort
+        assert self.next_grid is not None and self.last_effort is not None
+        while self.next_grid <= stamp_ns:
+            span = stamp_ns - self.last_stamp
+            share = 1.0 if span == 0 else (self.next_grid - self.last_stamp) / span
+            sample = self.last_effort + share * (effort - self.last_effort)
+            done = self._grid_sample(self.next_grid, sample)
+            if done is not None:
+                ready.append(done)
+            self.next_grid += self.period_ns
+        self.last_stamp, self.last_effort = stamp_ns, effort
+        return ready
+
+    def _grid_sample(self, stamp_ns: int, sample: np.ndarray) -> WindowReady | None:
+        if self.collect_start is None:
+            if not self.onset.push(sample):
+                return None
+            # The onset was SMOOTH samples ago: the window starts there.
+            self.collecting = list(self.onset.recent)
+            self.collect_start = stamp_ns - (len(self.collecting) - 1) * self.period_ns
+        else:
+            self.collecting.append(sample)
+        if len(self.collecting) < self.window:
+            return None
+        values = np.asarray(self.collecting)
+        start, self.collect_start, self.collecting = self.collect_start, None, []
+        self.onset.reset()  # the act in progress must not fire again at once
+        return WindowReady(start, stamp_ns, (values - values[0]).T.copy())
+
+    @property
+    def prefix(self) -> np.ndarray | None:
+        """The window so far (7 × n, baseline removed), for early decisions."""
+        if not self.collecting:
+            return None
+        values = np.asarray(self.collecting)
+        return (values - values[0]).T.copy()

@@ -1,0 +1,265 @@
+"""``handover train torque``: the FCN on onset windows, subjects left out, reproducibly.
+
+Defaults are the thesis's (Table 3.4): Adam, learning rate 1e-4, batch 32, 500 epochs,
+sparse categorical cross-entropy, a validation split of 0.2. Splits are by subject, never
+within one: ``--test-subjects`` (default the last two) are held out for the report, and a
+fifth of the remaining subjects validates (the epoch with the best validation accuracy is
+kept). Seeded and deterministic on the CPU. Writes ``model.pt``, ``checkpoints/``,
+``metrics.json``, ``training_curve.png``, ``confusion.png`` and ``MODEL_CARD.md``.
+"""
+
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from services.torque_classifier.model import LAYOUTS, Classifier, ModelConfig, arrange, build
+
+RECEIVE = ("hold", "pull", "pull-up")
+
+
+def split_subjects(
+    subjects: np.ndarray, test: list[str] | None, validation_share: float, seed: int
+) -> tuple[list[str], list[str], list[str]]:
+    everyone = sorted(set(subjects.tolist()))
+    test = test or everyone[-2:]
+    unknown = set(test) - set(everyone)
+    if unknown:
+        raise ValueError(f"test subjects {sorted(unknown)} are not in the dataset")
+    rest = [s for s in everyone if s not in test]
+    rng = np.random.default_rng(seed)
+    count = max(1, round(validation_share * len(rest))) if len(rest) > 1 else 0
+    validation = sorted(rng.choice(rest, size=count, replace=False).tolist()) if count else []
+    training = [s for s in rest if s not in validation]
+    return training, validation, sorted(test)
+
+
+def evaluate(classifier: Classifier, windows: np.ndarray, labels: np.ndarray) -> dict[str, Any]:
+    names = classifier.config.labels
+    predicted = classifier.probabilities(windows).argmax(axis=1)
+    confusion = np.zeros((len(names), len(names)), dtype=int)
+    for truth, guess in zip(labels, predicted, strict=True):
+        confusion[truth, guess] += 1
+    per_class = {}
+    for index, name in enumerate(names):
+        true_positive = confusion[index, index]
+        precision = true_positive / max(confusion[:, index].sum(), 1)
+        recall = true_positive / max(confusion[index].sum(), 1)
+        per_class[name] = {
+            "precision": round(float(precision), 4),
+            "recall": round(float(recall), 4),
+            "support": int(confusion[index].sum()),
+        }
+    receive = np.array([names[i] in RECEIVE for i in range(len(names))])
+    return {
+        "accuracy": round(float((predicted == labels).mean()), 4),
+        "receive_accuracy": round(float((receive[predicted] == receive[labels]).mean()), 4),
+        "per_class": per_class,
+        "confusion": confusion.tolist(),
+        "windows": len(labels),
+    }
+
+
+def _plot(history: list[dict], result: dict, labels: list[str], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, (loss_axis, accuracy_axis) = plt.subplots(1, 2, figsize=(10, 4))
+    epochs = [h["epoch"] for h in history]
+    loss_axis.plot(epochs, [h["train_loss"] for h in history], label="training")
+    loss_axis.plot(epochs, [h["validation_loss"] for h in history], label="validation")
+    loss_axis.set(xlabel="epoch", ylabel="cross-entropy", title="loss")
+    accuracy_axis.plot(epochs, [h["train_accuracy"] for h in history], label="training")
+    accuracy_axis.plot(epochs, [h["validation_accuracy"] for h in history], label="validation")
+    accuracy_axis.set(xlabel="epoch", ylabel="accuracy", title="accuracy", ylim=(0, 1.01))
+    for axis in (loss_axis, accuracy_axis):
+        axis.legend()
+        axis.grid(alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(out / "training_curve.png", dpi=110)
+    plt.close(figure)
+    confusion = np.asarray(result["confusion"])
+    figure, axis = plt.subplots(figsize=(6, 5))
+    axis.imshow(confusion, cmap="Blues")
+    for (row, column), count in np.ndenumerate(confusion):
+        axis.text(
+            column,
+            row,
+            str(count),
+            ha="center",
+            va="center",
+            color="white" if count > confusion.max() / 2 else "black",
+        )
+    axis.set(
+        xticks=range(len(labels)),
+        yticks=range(len(labels)),
+        xlabel="predicted",
+        ylabel="true",
+        title=f"held-out subjects: accuracy {result['accuracy']:.3f}",
+    )
+    axis.set_xticklabels(labels, rotation=30)
+    axis.set_yticklabels(labels)
+    figure.tight_layout()
+    figure.savefig(out / "confusion.png", dpi=110)
+    plt.close(figure)
+
+
+def train(
+    data: dict[str, np.ndarray],
+    out: Path,
+    *,
+    layout: str = "channels",
+    epochs: int = 500,
+    batch: int = 32,
+    learning_rate: float = 1e-4,
+    seed: int = 0,
+    test_subjects: list[str] | None = None,
+    validation_share: float = 0.2,
+    checkpoint_every: int = 100,
+    threads: int = 1,
+    filters: tuple[int, ...] = (64, 64, 64),
+    kernels: tuple[int, ...] = (3, 3, 3),
+    quiet: bool = False,
+) -> dict[str, Any]:
+    """Train, keep the best validation epoch, report on the held-out subjects."""
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True)
+    torch.set_num_threads(threads)
+    windows, labels, subjects = data["windows"], data["labels"], data["subjects"]
+    names = [str(n) for n in data["label_names"]]
+    training, validation, test = split_subjects(subjects, test_subjects, validation_share, seed)
+    pick = {
+        name: np.isin(subjects, group)
+        for name, group in (("train", training), ("validation", validation), ("test", test))
+    }
+    scale = windows[pick["train"]].std(axis=(0, 2)) + 1e-3
+    config = ModelConfig(
+        layout=layout,
+        labels=names,
+        joint_scale=scale.tolist(),
+        rate_hz=float(data.get("rate_hz", 40.0)),
+        window=windows.shape[2],
+        filters=filters,
+        kernels=kernels,
+    )
+    model = build(config)
+    optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate)
+    loss_function = nn.CrossEntropyLoss()
+    x_train = arrange(windows[pick["train"]], config)
+    y_train = torch.from_numpy(labels[pick["train"]])
+    check = "validation" if pick["validation"].any() else "train"
+    x_check, y_check = arrange(windows[pick[check]], config), torch.from_numpy(labels[pick[check]])
+    generator = torch.Generator().manual_seed(seed)
+    history, best = [], (-1.0, math.inf)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    for epoch in tqdm(range(1, epochs + 1), desc="epochs", unit="epoch", disable=quiet):
+        model.train()
+        order = torch.randperm(len(x_train), generator=generator)
+        total, correct = 0.0, 0
+        for start in range(0, len(order), batch):
+            index = order[start : start + batch]
+            if len(index) < 2:  # batch norm needs two
+                continue
+            optimiser.zero_grad()
+            logits = model(x_train[index])
+            loss = loss_function(logits, y_train[index])
+            loss.backward()
+            optimiser.step()
+            total += loss.item() * len(index)
+            correct += int((logits.argmax(1) == y_train[index]).sum())
+        model.eval()
+        with torch.no_grad():
+            logits = model(x_check)
+            check_loss = float(loss_function(logits, y_check))
+            check_accuracy = float((logits.argmax(1) == y_check).float().mean())
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": total / len(x_train),
+                "train_accuracy": correct / len(x_train),
+                "validation_loss": check_loss,
+                "validation_accuracy": check_accuracy,
+            }
+        )
+        if (check_accuracy, -check_loss) > (best[0], -best[1]):
+            best = (check_accuracy, check_loss)
+            Classifier(model, config).save(out / "model.pt")
+        if epoch % checkpoint_every == 0 or epoch == epochs:
+            Classifier(model, config).save(out / "checkpoints" / f"epoch_{epoch:04d}.pt")
+    elapsed = time.monotonic() - started
+    classifier = Classifier.load(out / "model.pt")
+    result = evaluate(classifier, windows[pick["test"]], labels[pick["test"]])
+    metrics = {
+        "test": result,
+        "best_validation_accuracy": best[0],
+        "best_epoch": max(history, key=lambda h: (h["validation_accuracy"], -h["validation_loss"]))[
+            "epoch"
+        ],
+        "subjects": {"train": training, "validation": validation, "test": test},
+        "config": asdict(config),
+        "hyper_parameters": {
+            "epochs": epochs,
+            "batch": batch,
+            "learning_rate": learning_rate,
+            "seed": seed,
+            "optimiser": "Adam",
+            "threads": threads,
+        },
+        "training_s": round(elapsed, 1),
+        "history": history,
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    _plot(history, result, names, out)
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="handover train torque",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--data", type=Path, required=True, help="from `handover dataset torque`")
+    parser.add_argument("-o", "--out", type=Path, required=True)
+    parser.add_argument("--layout", choices=LAYOUTS, default="channels")
+    parser.add_argument("--epochs", type=int, default=500)
+    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--lr", type=float, default=1e-4)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--test-subjects", help="comma separated (default: the last two)")
+    parser.add_argument("--validation", type=float, default=0.2)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    data = dict(np.load(args.data, allow_pickle=False))
+    metrics = train(
+        data,
+        args.out,
+        layout=args.layout,
+        epochs=args.epochs,
+        batch=args.batch,
+        learning_rate=args.lr,
+        seed=args.seed,
+        threads=args.threads,
+        test_subjects=args.test_subjects.split(",") if args.test_subjects else None,
+        validation_share=args.validation,
+    )
+    test = metrics["test"]
+    print(
+        f"held-out subjects {metrics['subjects']['test']}: accuracy {test['accuracy']:.4f}, "
+        f"receive-vs-not {test['receive_accuracy']:.4f} ({test['windows']} windows); "
+        f"best epoch {metrics['best_epoch']}; {metrics['training_s']} s → {args.out}"
+    )
+    for name, scores in test["per_class"].items():
+        print(f"  {name:10s} precision {scores['precision']:.3f} recall {scores['recall']:.3f}")
+    return 0

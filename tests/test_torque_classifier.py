@@ -1,0 +1,306 @@
+"""torque_classifier: onset, windows, resampling, bag import, model, training, service."""
+
+import numpy as np
+import pytest
+
+from common.mcap_io import read_metadata
+from services.torque_classifier.onset import (
+    EPSILON_NM_S,
+    RATE_HZ,
+    SMOOTH,
+    WINDOW,
+    StreamingOnset,
+    onset_index,
+    resample,
+    window_at,
+)
+from services.torque_classifier.stream import MAX_GAP_S, RobotStream
+
+NOISE_NM = 0.06  # the simulated lab's largest sensor noise
+
+
+def _quiet(samples: int = 180, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).normal(0.0, NOISE_NM, (samples, 7))
+
+
+class TestOnset:
+    def test_a_step_is_found_just_before_it_happens(self) -> None:
+        effort = _quiet()
+        effort[70:, 1] += 2.0
+        onset = onset_index(effort)
+        assert 67 <= onset <= 69  # the last quiet sample: the step is inside the window
+        assert window_at(effort, onset)[1, -1] == pytest.approx(2.0, abs=0.3)
+
+    def test_a_steep_ramp_is_found_soon_after_it_starts(self) -> None:
+        effort = _quiet()
+        effort[70:, 3] += np.minimum(np.arange(110) * 0.25, 10.0)  # 10 N·m/s
+        assert 66 <= onset_index(effort) <= 71
+
+    def test_a_slow_drift_is_no_onset(self) -> None:
+        effort = _quiet()
+        # 0.5 N·m/s: 25 times the simulated sensors' bias drift
+        effort[:, 0] += np.arange(180) * 0.0125
+        assert onset_index(effort) is None
+
+    def test_sensor_noise_alone_rarely_fires(self) -> None:
+        fired = sum(onset_index(_quiet(seed=seed)) is not None for seed in range(200))
+        assert fired <= 10  # ≤ 5 % of 4.5 s trials
+
+    def test_the_threshold_is_configurable(self) -> None:
+        effort = _quiet() / 6  # a quieter sensor
+        effort[70:, 1] += np.minimum(np.arange(110) * 0.1, 3.0)  # 4 N·m/s
+        assert onset_index(effort, epsilon=EPSILON_NM_S) is None
+        assert onset_index(effort, epsilon=3.0) is not None
+
+    def test_streaming_and_offline_agree(self) -> None:
+        effort = _quiet(seed=3)
+        effort[90:, 5] += 1.5
+        streaming = StreamingOnset()
+        fired = [i for i, sample in enumerate(effort) if streaming.push(sample)]
+        onset = onset_index(effort)
+        assert 87 <= onset <= 89 and fired[0] == onset + 3  # known live 75 ms later
+
+
+class TestWindows:
+    def test_window_is_relative_to_the_onset(self) -> None:
+        effort = np.arange(100 * 7, dtype=float).reshape(100, 7)
+        window = window_at(effort, 10)
+        assert window.shape == (7, WINDOW)
+        assert np.allclose(window[:, 0], 0.0)
+        assert np.allclose(window[:, 5], effort[15] - effort[10])
+
+    @pytest.mark.parametrize("onset", [0, 60])
+    def test_windows_at_the_edges(self, onset: int) -> None:
+        effort = np.ones((100, 7))
+        assert window_at(effort, onset) is not None
+        assert window_at(effort, 61) is None  # runs past the recording
+        assert window_at(effort, -1) is None
+
+    @pytest.mark.parametrize("rate", [40.0, 100.0, 250.0, 1000.0])
+    def test_resampling_any_rate_to_the_models(self, rate: float) -> None:
+        stamps = (np.arange(int(4.5 * rate)) * 1e9 / rate).astype(np.int64)
+        signal = np.sin(stamps / 1e9)[:, None] * np.arange(1, 8)
+        grid, values = resample(stamps, signal)
+        assert np.allclose(np.diff(grid), 1e9 / RATE_HZ)
+        assert np.allclose(values, np.sin(grid / 1e9)[:, None] * np.arange(1, 8), atol=1e-3)
+
+
+class TestRobotStream:
+    def _feed(self, stream: RobotStream, stamps: np.ndarray, effort: np.ndarray) -> list:
+        ready = []
+        for stamp, sample in zip(stamps, effort, strict=True):
+            ready += stream.push(int(stamp), sample)
+        return ready
+
+    @pytest.mark.parametrize("rate", [40.0, 1000.0])
+    def test_one_window_per_act_at_any_rate(self, rate: float) -> None:
+        stamps = (1_000_000_000 + np.arange(int(4.5 * rate)) * 1e9 / rate).astype(np.int64)
+        effort = np.zeros((len(stamps), 7))
+        effort[stamps >= 2_000_000_000, 3] += 3.0  # a step at 1.0 s after the start
+        jitter = np.random.default_rng(0).integers(-200_000, 200_000, len(stamps))
+        stamps = np.sort(stamps + np.where(rate > 100, jitter, 0))
+        ready = self._feed(RobotStream(EPSILON_NM_S), stamps, effort)
+        assert len(ready) == 1
+        # The first 75 ms span holding the step starts up to SMOOTH samples before it.
+        assert 0 < 2_000_000_000 - ready[0].onset_ns <= SMOOTH * 1e9 / RATE_HZ + 1e6
+        assert ready[0].window.shape == (7, WINDOW)
+        assert ready[0].window[3, 0] == 0.0 and ready[0].window[3, -1] == pytest.approx(3.0)
+
+    def test_a_gap_restarts_the_stream(self) -> None:
+        stream = RobotStream(EPSILON_NM_S)
+        stamps = np.arange(40) * 25_000_000
+        self._feed(stream, stamps, np.zeros((40, 7)))
+        later = stamps[-1] + int(MAX_GAP_S * 1e9) + 100_000_000
+        # After the gap the torque is 5 N·m higher: a jump across a gap is no onset.
+        ready = self._feed(stream, later + np.arange(80) * 25_000_000, np.full((80, 7), 5.0))
+        assert ready == [] and stream.restarts == 1
+
+
+def _write_bag(path, kind: str, effort: np.ndarray, rate: float = 40.0) -> None:
+    """A thesis-lab style trial: sensor_msgs/JointState on /joint_states, written by rosbags."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if kind == "ros1" else Stores.ROS2_HUMBLE)
+    joint_state = store.types["sensor_msgs/msg/JointState"]
+    header, stamp = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+    if kind == "ros1":
+        from rosbags.rosbag1 import Writer
+
+        writer, serialize = Writer(path), store.serialize_ros1
+    else:
+        from rosbags.rosbag2 import Writer
+
+        writer, serialize = Writer(path, version=8), store.serialize_cdr
+    # The gripper's joints on the same topic, as a combined robot description may publish.
+    names = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6", "joint_7"]
+    with writer:
+        connection = writer.add_connection("/joint_states", joint_state.__msgtype__,
+                                           typestore=store)  # fmt: skip
+        for index, row in enumerate(effort):
+            t = 1_600_000_000_000_000_000 + int(index * 1e9 / rate)
+            order = names[::-1]  # out of order by name: the builder must map by name
+            message = joint_state(
+                header=(
+                    header(seq=index, stamp=stamp(sec=t // 10**9, nanosec=t % 10**9), frame_id="")
+                    if kind == "ros1"
+                    else header(stamp=stamp(sec=t // 10**9, nanosec=t % 10**9), frame_id="")
+                ),
+                name=order,
+                position=np.zeros(7),
+                velocity=np.zeros(7),
+                effort=np.array([row[names.index(n)] for n in order]),
+            )
+            writer.write(connection, t, serialize(message, joint_state.__msgtype__))
+
+
+@pytest.mark.parametrize("kind", ["ros1", "ros2"])
+def test_a_bag_written_by_rosbags_becomes_a_labelled_window(tmp_path, kind: str) -> None:
+    from services.torque_classifier.dataset import build
+
+    effort = _quiet()
+    effort[80:, 3] += np.minimum(np.arange(100) * 0.5, 6.0)
+    folder = tmp_path / "pull"
+    folder.mkdir()
+    path = folder / ("s07_trial_12.bag" if kind == "ros1" else "s07_trial_12")
+    _write_bag(path, kind, effort)
+    dataset = build([tmp_path])
+    assert len(dataset.rows) == 1, dataset.skipped
+    row = dataset.rows[0]
+    assert (row["subject"], row["action"], row["trial"]) == ("s07", "pull", 12)
+    assert dataset.windows[0].shape == (7, WINDOW)
+    assert dataset.windows[0][3, -1] > 5.0  # joint_4's pull, mapped by name
+
+
+def test_labels_from_names_and_unlabelled_files(tmp_path) -> None:
+    from services.torque_classifier.dataset import build, label_from_path
+
+    assert label_from_path(tmp_path / "subject3_pull-up_07.bag") == ("subject3", "pull-up", 7)
+    assert label_from_path(tmp_path / "hold" / "s12_t4.bag") == ("s12", "hold", 4)
+    (tmp_path / "mystery.bag").write_bytes(b"not a bag")
+    dataset = build([tmp_path])
+    assert dataset.rows == [] and "no action label" in dataset.skipped[0]["reason"]
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    """2 subjects × 6 actions × 4 trials through collect --batch and dataset torque."""
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    root = tmp_path_factory.mktemp("torque")
+    subprocess.run([sys.executable, "-m", "tools.cli", "collect", "--batch", "--subjects",
+                    "d01,d02,d03", "--trials", "4", "--workers", "2", "-o", str(root / "trials")],
+                   cwd=ROOT, check=True, capture_output=True, timeout=300)  # fmt: skip
+    subprocess.run([sys.executable, "-m", "tools.cli", "dataset", "torque", "--from",
+                    str(root / "trials"), "-o", str(root / "windows.npz")],
+                   cwd=ROOT, check=True, capture_output=True, timeout=300)  # fmt: skip
+    return root
+
+
+def test_the_dataset_holds_every_trial_or_says_why_not(small_dataset) -> None:
+    import json
+
+    data = np.load(small_dataset / "windows.npz")
+    skipped = json.loads(str(data["skipped"]))
+    left_out = [s for s in skipped if not s["reason"].endswith("kept")]
+    assert len(data["labels"]) + len(left_out) == 3 * 6 * 4
+    assert data["windows"].shape[1:] == (7, WINDOW)
+    assert set(data["subjects"].tolist()) == {"d01", "d02", "d03"}
+    assert np.allclose(data["windows"][:, :, 0], 0.0)  # baseline removed
+    errors = data["onset_error_ms"][~np.isnan(data["onset_error_ms"])]
+    assert np.median(np.abs(errors)) < 150
+
+
+def test_training_is_reproducible_and_reports(small_dataset, tmp_path) -> None:
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.train import train
+
+    data = dict(np.load(small_dataset / "windows.npz"))
+    first = train(data, tmp_path / "a", epochs=15, test_subjects=["d03"], quiet=True)
+    second = train(data, tmp_path / "b", epochs=15, test_subjects=["d03"], quiet=True)
+    assert first["history"] == second["history"]
+    assert first["test"] == second["test"]
+    assert first["subjects"]["test"] == ["d03"]
+    assert "d03" not in first["subjects"]["train"] + first["subjects"]["validation"]
+    for name in ("model.pt", "metrics.json", "training_curve.png", "confusion.png"):
+        assert (tmp_path / "a" / name).stat().st_size > 0
+    assert (tmp_path / "a" / "checkpoints" / "epoch_0015.pt").is_file()
+    assert set(first["test"]["per_class"]) == {"no-action", "bump", "push", "hold", "pull",
+                                               "pull-up"}  # fmt: skip
+    # Save and load give the same answers.
+    model = Classifier.load(tmp_path / "a" / "model.pt")
+    again = Classifier.load(tmp_path / "a" / "model.pt")
+    assert np.array_equal(model.probabilities(data["windows"][:10]),
+                          again.probabilities(data["windows"][:10]))  # fmt: skip
+
+
+@pytest.mark.parametrize("layout", ["thesis", "channels"])
+def test_both_input_layouts_train(small_dataset, tmp_path, layout: str) -> None:
+    from services.torque_classifier.train import train
+
+    data = dict(np.load(small_dataset / "windows.npz"))
+    metrics = train(data, tmp_path, layout=layout, epochs=2, test_subjects=["d03"], quiet=True)
+    assert metrics["config"]["layout"] == layout
+
+
+def test_the_service_classifies_replayed_trials_for_two_robots(
+    small_dataset, tmp_path, router, client, spawn
+) -> None:
+    import threading
+    import time
+
+    import msgpack
+
+    from common import schemas
+    from services.torque_classifier.train import train
+    from tests.conftest import alive_tokens, query_json, wait_for
+
+    data = dict(np.load(small_dataset / "windows.npz"))
+    train(data, tmp_path / "model", epochs=5, test_subjects=["d03"], quiet=True)
+    spawn("torque_classifier", "--robot", "gen3,gen3b", "--connect", router,
+          "--model", str(tmp_path / "model" / "model.pt"))  # fmt: skip
+    wait_for(lambda: alive_tokens(client, "handover/gen3b/alive/torque_classifier"), 30)
+    got: dict[str, list] = {}
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
+        message = schemas.decode(sample.payload.to_bytes())  # everything published validates
+        with lock:
+            got.setdefault(str(sample.key_expr), []).append(message)
+
+    subscriber = client.declare_subscriber("handover/*/action", on_sample)
+    windows = client.declare_subscriber("handover/*/torque/window", on_sample)
+    trial = small_dataset / "trials" / "pull" / "d01_pull_000.mcap"
+    for robot in ("gen3", "gen3b"):
+        replay = spawn("replay", str(trial), "--connect", router, "--speed", "3",
+                       "--robot", robot, "--settle", "0.3")  # fmt: skip
+        assert replay.popen.wait(60) == 0, replay.output()
+    # Bad input after the trial: NaN, another schema, a repeated and an earlier stamp.
+    good = msgpack.unpackb(schemas.encode(schemas.JointState(
+        stamp_ns=1_700_000_099_000_000_000, seq=9000, robot="gen3",
+        name=list(schemas.JOINT_NAMES), position=[0.0] * 7, velocity=[0.0] * 7,
+        effort=[0.0] * 7)))  # fmt: skip
+    key = "handover/gen3/joint_states"
+    client.put(key, msgpack.packb({**good, "effort": [float("nan")] * 7}))
+    client.put(key, schemas.encode(schemas.GripperCommand(
+        stamp_ns=1, seq=0, robot="gen3", command="hold", decision_seq=-1, issuer="x")))  # fmt: skip
+    client.put(key, msgpack.packb(good))
+    client.put(key, msgpack.packb(good))  # the same stamp again
+    client.put(key, msgpack.packb({**good, "stamp_ns": good["stamp_ns"] - 10_000_000}))
+    wait_for(lambda: len(got.get("handover/gen3b/action", [])) >= 1, 10)
+    time.sleep(0.5)
+    subscriber.undeclare()
+    windows.undeclare()
+    status = query_json(client, "handover/gen3/status/torque_classifier")
+    assert status["rejected_by_reason"] == {"non-finite": 1, "schema": 1, "stamp": 2}
+    meta = read_metadata(trial)
+    for robot in ("gen3", "gen3b"):
+        (estimate,) = got[f"handover/{robot}/action"]
+        (window,) = got[f"handover/{robot}/torque/window"]
+        assert estimate.robot == robot and estimate.complete and window.complete
+        assert abs(estimate.onset_ns - int(meta["onset_ns"])) < 300_000_000
+        assert estimate.window_end_ns - estimate.onset_ns == pytest.approx(39 * 25_000_000)
+        assert window.onset_ns == estimate.onset_ns and len(window.effort[0]) == WINDOW
+        assert sum(estimate.probs.values()) == pytest.approx(1.0)
