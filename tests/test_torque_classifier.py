@@ -304,3 +304,52 @@ def test_the_service_classifies_replayed_trials_for_two_robots(
         assert estimate.window_end_ns - estimate.onset_ns == pytest.approx(39 * 25_000_000)
         assert window.onset_ns == estimate.onset_ns and len(window.effort[0]) == WINDOW
         assert sum(estimate.probs.values()) == pytest.approx(1.0)
+
+
+def test_the_service_publishes_an_early_estimate_before_the_window(
+    small_dataset, tmp_path, router, client, spawn
+) -> None:
+    import threading
+
+    from common import schemas
+    from services.torque_classifier.early import MIN_PREFIX, train_early
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.train import train
+    from tests.conftest import alive_tokens, wait_for
+
+    data = dict(np.load(small_dataset / "windows.npz"))
+    train(data, tmp_path / "full", epochs=3, test_subjects=["d03"], quiet=True)
+    train_early(data, tmp_path / "early", epochs=3, test_subjects=["d03"], quiet=True)
+    early = Classifier.load(tmp_path / "early" / "model.pt")
+    assert early.config.early_threshold is not None
+    early.config.early_threshold = 0.0  # confident at once: decides on the first prefix
+    early.save(tmp_path / "early" / "eager.pt")
+    spawn("torque_classifier", "--connect", router, "--model", str(tmp_path / "full" / "model.pt"),
+          "--early-model", str(tmp_path / "early" / "eager.pt"))  # fmt: skip
+    wait_for(lambda: alive_tokens(client, "handover/gen3/alive/torque_classifier"), 30)
+    got: list = []
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
+        with lock:
+            got.append(schemas.decode(sample.payload.to_bytes()))
+
+    subscribers = [client.declare_subscriber(k, on_sample)
+                   for k in ("handover/gen3/action", "handover/gen3/torque/window")]  # fmt: skip
+    trial = small_dataset / "trials" / "push" / "d02_push_001.mcap"
+    replay = spawn("replay", str(trial), "--connect", router, "--speed", "3", "--settle", "0.3")
+    assert replay.popen.wait(60) == 0
+    wait_for(lambda: sum(isinstance(m, schemas.ActionEstimate) for m in got) >= 2, 10)
+    for subscriber in subscribers:
+        subscriber.undeclare()
+    estimates = [m for m in got if isinstance(m, schemas.ActionEstimate)]
+    windows = [m for m in got if isinstance(m, schemas.TorqueWindow)]
+    by_onset: dict[int, list] = {}
+    for estimate in estimates:
+        by_onset.setdefault(estimate.onset_ns, []).append(estimate)
+    for onset, pair in by_onset.items():
+        # Per onset: one early decision, then the full second's.
+        assert [e.complete for e in pair] == [False, True], onset
+        assert pair[0].model == "fcn-early" and pair[0].window_end_ns < pair[1].window_end_ns
+    early_window = next(w for w in windows if not w.complete)
+    assert len(early_window.effort[0]) == MIN_PREFIX

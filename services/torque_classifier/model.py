@@ -29,6 +29,7 @@ class ModelConfig:
     filters: tuple[int, ...] = (64, 64, 64)
     kernels: tuple[int, ...] = (3, 3, 3)
     name: str = "fcn"
+    early_threshold: float | None = None  # an early-decision model's calibrated confidence
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
@@ -72,7 +73,7 @@ def arrange(windows: np.ndarray, config: ModelConfig) -> torch.Tensor:
 
 
 def build(config: ModelConfig) -> FCN:
-    channels = 1 if config.layout == "thesis" else 7
+    channels = 1 if config.layout == "thesis" else len(config.joint_scale)
     return FCN(channels, len(config.labels), tuple(config.filters), tuple(config.kernels))
 
 

@@ -13,6 +13,7 @@ from services.torque_classifier.model import Classifier
 from services.torque_classifier.stream import RobotStream, WindowReady
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "fcn.pt"
+DEFAULT_EARLY_MODEL = DEFAULT_MODEL.with_name("fcn-early.pt")
 RESTART_BACKWARDS_NS = 1_000_000_000  # a stamp this far back with seq 0: a new stream
 
 
@@ -23,23 +24,30 @@ class TorqueClassifier(Service):
         settings: Any,
         *,
         model_path: Path = DEFAULT_MODEL,
+        early_model_path: Path | None = None,
         epsilon: float | None = None,
     ) -> None:
         super().__init__("torque_classifier", robots, settings)
-        self.classifier = Classifier.load(model_path)
-        self.model_name = f"{self.classifier.config.name}-{self.classifier.config.layout}"
+        from services.torque_classifier.early import MIN_PREFIX
         from services.torque_classifier.onset import EPSILON_NM_S
 
+        self.classifier = Classifier.load(model_path)
+        self.early = Classifier.load(early_model_path) if early_model_path else None
+        if self.early is not None and self.early.config.early_threshold is None:
+            raise ValueError(f"{early_model_path} is not an early-decision model")
+        config = self.classifier.config
+        self.model_name = f"{config.name}-{config.layout}"
         self.epsilon = EPSILON_NM_S if epsilon is None else epsilon
+        prefixes = MIN_PREFIX if self.early is not None else None
         self.streams = {
-            robot: RobotStream(
-                self.epsilon, self.classifier.config.rate_hz, self.classifier.config.window
-            )
+            robot: RobotStream(self.epsilon, config.rate_hz, config.window, prefixes)
             for robot in robots
         }
         self.locks = {robot: threading.Lock() for robot in robots}
         self.last_stamp: dict[str, int] = {}
+        self.decided_early: dict[str, int] = {}  # robot → the onset decided early
         self.windows = 0
+        self.early_decisions = 0
         self.inference_ms: list[float] = []
 
     def setup(self) -> None:
@@ -70,41 +78,66 @@ class TorqueClassifier(Service):
             self._classify(robot, window)
 
     def _classify(self, robot: str, ready: WindowReady) -> None:
+        if not ready.complete:
+            self._classify_early(robot, ready)
+            return
+        probabilities = self._probabilities(self.classifier, ready.window)
+        self._publish(robot, ready, probabilities, self.classifier, self.model_name)
+        self.windows += 1
+
+    def _classify_early(self, robot: str, ready: WindowReady) -> None:
+        assert self.early is not None and self.early.config.early_threshold is not None
+        if self.decided_early.get(robot) == ready.onset_ns:
+            return
+        probabilities = self._probabilities(self.early, ready.window)
+        if probabilities.max() < self.early.config.early_threshold:
+            return
+        self.decided_early[robot] = ready.onset_ns
+        self._publish(robot, ready, probabilities, self.early, "fcn-early")
+        self.early_decisions += 1
+
+    def _probabilities(self, classifier: Classifier, window: np.ndarray) -> np.ndarray:
         started = time.perf_counter()
-        probabilities = self.classifier.probabilities(ready.window[None])[0]
+        probabilities = classifier.probabilities(window[None])[0]
         self.inference_ms.append((time.perf_counter() - started) * 1e3)
         del self.inference_ms[:-1000]
-        labels = self.classifier.config.labels
+        return probabilities / probabilities.sum()  # sums to one exactly on the wire
+
+    def _publish(
+        self,
+        robot: str,
+        ready: WindowReady,
+        probabilities: np.ndarray,
+        classifier: Classifier,
+        model: str,
+    ) -> None:
+        labels = classifier.config.labels
         best = int(np.argmax(probabilities))
         self.window_pubs[robot].publish(
             stamp_ns=ready.end_ns,
             onset_ns=ready.onset_ns,
-            rate_hz=self.classifier.config.rate_hz,
+            rate_hz=classifier.config.rate_hz,
             joints=list(schemas.JOINT_NAMES),
             effort=ready.window.tolist(),
-            complete=True,
+            complete=ready.complete,
         )
-        # Normalised so the probabilities sum to one exactly on the wire.
-        probs = {
-            label: float(p)
-            for label, p in zip(labels, probabilities / probabilities.sum(), strict=True)
-        }
         self.action_pubs[robot].publish(
             stamp_ns=ready.end_ns,
             onset_ns=ready.onset_ns,
             window_end_ns=ready.end_ns,
             label=labels[best],
-            probs=probs,
-            complete=True,
-            model=self.model_name,
+            probs=dict(zip(labels, map(float, probabilities), strict=True)),
+            complete=ready.complete,
+            model=model,
             latency_ms=max(0.0, (time.time_ns() - ready.end_ns) / 1e6),
         )
-        self.windows += 1
+        kind = "window" if ready.complete else "early"
         self.log.info(
-            "%s: %s (p=%.2f) for the onset at %d",
+            "%s: %s (p=%.2f, %s) for the onset at %d",
             robot,
             labels[best],
             probabilities[best],
+            kind,
             ready.onset_ns,
         )
 
@@ -114,6 +147,8 @@ class TorqueClassifier(Service):
             "model": self.model_name,
             "epsilon": self.epsilon,
             "windows": self.windows,
+            "early_decisions": self.early_decisions,
+            "early_model": self.early is not None,
             "restarts": {r: s.restarts for r, s in self.streams.items()},
             "inference_ms_p99": round(recent[int(0.99 * (len(recent) - 1))], 3) if recent else None,
         }

@@ -19,7 +19,8 @@ MAX_GAP_S = 0.25
 class WindowReady:
     onset_ns: int
     end_ns: int
-    window: np.ndarray  # 7 × WINDOW, baseline (the torque at the onset) removed
+    window: np.ndarray  # 7 × n, baseline (the torque at the onset) removed
+    complete: bool = True  # False: a prefix, for an early decision
 
 
 @dataclass
@@ -27,6 +28,7 @@ class RobotStream:
     epsilon: float
     rate_hz: float = RATE_HZ
     window: int = WINDOW
+    prefixes_from: int | None = None  # also yield prefixes this long and longer
     onset: StreamingOnset = field(init=False)
     restarts: int = 0
 
@@ -75,17 +77,12 @@ class RobotStream:
             self.collect_start = stamp_ns - (len(self.collecting) - 1) * self.period_ns
         else:
             self.collecting.append(sample)
-        if len(self.collecting) < self.window:
-            return None
         values = np.asarray(self.collecting)
+        if len(values) < self.window:
+            if self.prefixes_from is not None and len(values) >= self.prefixes_from:
+                prefix = (values - values[0]).T.copy()
+                return WindowReady(self.collect_start, stamp_ns, prefix, complete=False)
+            return None
         start, self.collect_start, self.collecting = self.collect_start, None, []
         self.onset.reset()  # the act in progress must not fire again at once
         return WindowReady(start, stamp_ns, (values - values[0]).T.copy())
-
-    @property
-    def prefix(self) -> np.ndarray | None:
-        """The window so far (7 × n, baseline removed), for early decisions."""
-        if not self.collecting:
-            return None
-        values = np.asarray(self.collecting)
-        return (values - values[0]).T.copy()

@@ -10,7 +10,6 @@ kept). Seeded and deterministic on the CPU. Writes ``model.pt``, ``checkpoints/`
 
 import argparse
 import json
-import math
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -114,6 +113,90 @@ def _plot(history: list[dict], result: dict, labels: list[str], out: Path) -> No
     plt.close(figure)
 
 
+def fit(
+    model: nn.Module,
+    x_train: torch.Tensor,
+    y_train: torch.Tensor,
+    x_check: torch.Tensor,
+    y_check: torch.Tensor,
+    *,
+    epochs: int,
+    batch: int,
+    learning_rate: float,
+    seed: int,
+    select: str = "validation",
+    plateau: tuple[float, int, float] | None = None,
+    on_best: Any = None,
+    on_epoch: Any = None,
+    augment: Any = None,
+    quiet: bool = False,
+) -> list[dict[str, float]]:
+    """The training loop every model here uses: Adam, cross-entropy, seeded shuffles.
+
+    ``select`` keeps the epoch with the best ``validation`` accuracy (ties: lower loss) or
+    the lowest ``train_loss`` (Fawaz et al.'s rule); ``on_best(epoch)`` is called for it.
+    ``plateau`` = (factor, patience, minimum) halves the learning rate when the training
+    loss stalls, as Fawaz et al. did. ``augment(batch, generator)`` may transform each
+    training batch (the early-decision model crops it to a random prefix).
+    """
+    if select not in ("validation", "train_loss"):
+        raise ValueError("select must be validation or train_loss")
+    optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate)
+    scheduler = (
+        torch.optim.lr_scheduler.ReduceLROnPlateau(
+            optimiser, factor=plateau[0], patience=plateau[1], min_lr=plateau[2]
+        )
+        if plateau
+        else None
+    )
+    loss_function = nn.CrossEntropyLoss()
+    generator = torch.Generator().manual_seed(seed)
+    history: list[dict[str, float]] = []
+    best: tuple[float, float] | None = None
+    for epoch in tqdm(range(1, epochs + 1), desc="epochs", unit="epoch", disable=quiet):
+        model.train()
+        order = torch.randperm(len(x_train), generator=generator)
+        total, correct, seen = 0.0, 0, 0
+        for start in range(0, len(order), batch):
+            index = order[start : start + batch]
+            if len(index) < 2:  # batch norm needs two
+                continue
+            optimiser.zero_grad()
+            inputs = x_train[index] if augment is None else augment(x_train[index], generator)
+            logits = model(inputs)
+            loss = loss_function(logits, y_train[index])
+            loss.backward()
+            optimiser.step()
+            total += loss.item() * len(index)
+            correct += int((logits.argmax(1) == y_train[index]).sum())
+            seen += len(index)
+        model.eval()
+        with torch.no_grad():
+            logits = model(x_check)
+            check_loss = float(loss_function(logits, y_check))
+            check_accuracy = float((logits.argmax(1) == y_check).float().mean())
+        train_loss = total / max(seen, 1)
+        if scheduler is not None:
+            scheduler.step(train_loss)
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": train_loss,
+                "train_accuracy": correct / max(seen, 1),
+                "validation_loss": check_loss,
+                "validation_accuracy": check_accuracy,
+            }
+        )
+        score = (check_accuracy, -check_loss) if select == "validation" else (-train_loss, 0.0)
+        if best is None or score > best:
+            best = score
+            if on_best is not None:
+                on_best(epoch)
+        if on_epoch is not None:
+            on_epoch(epoch)
+    return history
+
+
 def train(
     data: dict[str, np.ndarray],
     out: Path,
@@ -138,10 +221,8 @@ def train(
     windows, labels, subjects = data["windows"], data["labels"], data["subjects"]
     names = [str(n) for n in data["label_names"]]
     training, validation, test = split_subjects(subjects, test_subjects, validation_share, seed)
-    pick = {
-        name: np.isin(subjects, group)
-        for name, group in (("train", training), ("validation", validation), ("test", test))
-    }
+    groups = (("train", training), ("validation", validation), ("test", test))
+    pick = {name: np.isin(subjects, group) for name, group in groups}
     scale = windows[pick["train"]].std(axis=(0, 2)) + 1e-3
     config = ModelConfig(
         layout=layout,
@@ -153,59 +234,40 @@ def train(
         kernels=kernels,
     )
     model = build(config)
-    optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate)
-    loss_function = nn.CrossEntropyLoss()
-    x_train = arrange(windows[pick["train"]], config)
-    y_train = torch.from_numpy(labels[pick["train"]])
     check = "validation" if pick["validation"].any() else "train"
-    x_check, y_check = arrange(windows[pick[check]], config), torch.from_numpy(labels[pick[check]])
-    generator = torch.Generator().manual_seed(seed)
-    history, best = [], (-1.0, math.inf)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    started = time.monotonic()
-    for epoch in tqdm(range(1, epochs + 1), desc="epochs", unit="epoch", disable=quiet):
-        model.train()
-        order = torch.randperm(len(x_train), generator=generator)
-        total, correct = 0.0, 0
-        for start in range(0, len(order), batch):
-            index = order[start : start + batch]
-            if len(index) < 2:  # batch norm needs two
-                continue
-            optimiser.zero_grad()
-            logits = model(x_train[index])
-            loss = loss_function(logits, y_train[index])
-            loss.backward()
-            optimiser.step()
-            total += loss.item() * len(index)
-            correct += int((logits.argmax(1) == y_train[index]).sum())
-        model.eval()
-        with torch.no_grad():
-            logits = model(x_check)
-            check_loss = float(loss_function(logits, y_check))
-            check_accuracy = float((logits.argmax(1) == y_check).float().mean())
-        history.append(
-            {
-                "epoch": epoch,
-                "train_loss": total / len(x_train),
-                "train_accuracy": correct / len(x_train),
-                "validation_loss": check_loss,
-                "validation_accuracy": check_accuracy,
-            }
-        )
-        if (check_accuracy, -check_loss) > (best[0], -best[1]):
-            best = (check_accuracy, check_loss)
-            Classifier(model, config).save(out / "model.pt")
+    best_epoch = [0]
+
+    def keep_best(epoch: int) -> None:
+        best_epoch[0] = epoch
+        Classifier(model, config).save(out / "model.pt")
+
+    def checkpoint(epoch: int) -> None:
         if epoch % checkpoint_every == 0 or epoch == epochs:
             Classifier(model, config).save(out / "checkpoints" / f"epoch_{epoch:04d}.pt")
+
+    started = time.monotonic()
+    history = fit(
+        model,
+        arrange(windows[pick["train"]], config),
+        torch.from_numpy(labels[pick["train"]]),
+        arrange(windows[pick[check]], config),
+        torch.from_numpy(labels[pick[check]]),
+        epochs=epochs,
+        batch=batch,
+        learning_rate=learning_rate,
+        seed=seed,
+        on_best=keep_best,
+        on_epoch=checkpoint,
+        quiet=quiet,
+    )
     elapsed = time.monotonic() - started
     classifier = Classifier.load(out / "model.pt")
     result = evaluate(classifier, windows[pick["test"]], labels[pick["test"]])
     metrics = {
         "test": result,
-        "best_validation_accuracy": best[0],
-        "best_epoch": max(history, key=lambda h: (h["validation_accuracy"], -h["validation_loss"]))[
-            "epoch"
-        ],
+        "best_validation_accuracy": history[best_epoch[0] - 1]["validation_accuracy"],
+        "best_epoch": best_epoch[0],
         "subjects": {"train": training, "validation": validation, "test": test},
         "config": asdict(config),
         "hyper_parameters": {
@@ -221,7 +283,51 @@ def train(
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     _plot(history, result, names, out)
+    write_model_card(metrics, out / "MODEL_CARD.md", data)
     return metrics
+
+
+def write_model_card(metrics: dict[str, Any], path: Path, data: dict[str, np.ndarray]) -> None:
+    """What a user must know before trusting the model, from its own metrics."""
+    test, config = metrics["test"], metrics["config"]
+    rows = "\n".join(
+        f"| {name} | {scores['precision']:.3f} | {scores['recall']:.3f} | {scores['support']} |"
+        for name, scores in test["per_class"].items()
+    )
+    hyper = metrics["hyper_parameters"]
+    path.write_text(f"""# Model card: {config["name"]} ({config["layout"]} layout)
+
+The thesis's FCN (LAB.md §6) classifying the receiver's action from 1 s of joint torques.
+
+- **Input**: 1 s after the onset at {config["rate_hz"]:.0f} Hz ({config["window"]} samples × 7
+  joints), the torque at the onset removed, each joint divided by its training spread
+  ({", ".join(f"{v:.3f}" for v in config["joint_scale"])} N·m); layout `{config["layout"]}`.
+- **Data**: {len(data["labels"])} windows from the simulated lab's batch collection
+  (`handover collect --batch`: LAB.md §6's 10 dataset subjects × 6 actions × 100 trials, each
+  trial's sensor noise seeded by the trial), onset ε = {float(data.get("epsilon", 5.0))} N·m/s.
+- **Subjects**: trained on {", ".join(metrics["subjects"]["train"])}; validated on
+  {", ".join(metrics["subjects"]["validation"])} (epoch {metrics["best_epoch"]} kept); tested on
+  {", ".join(metrics["subjects"]["test"])}, whom it never saw.
+- **Training**: Adam, learning rate {hyper["learning_rate"]}, batch {hyper["batch"]},
+  {hyper["epochs"]} epochs, seed {hyper["seed"]}, {hyper["threads"]} thread(s), deterministic;
+  {metrics["training_s"]:.0f} s.
+
+## Held-out subjects
+
+Accuracy **{test["accuracy"]:.4f}** over {test["windows"]} windows; receive (hold, pull,
+pull-up) versus don't-receive **{test["receive_accuracy"]:.4f}**.
+
+| class | precision | recall | windows |
+|---|---|---|---|
+{rows}
+
+## Limits
+
+Trained and tested in the handover configuration only, in the simulated lab, with the
+power grasp of the training data; a real arm's torques, another pose or another object
+need data of their own. Windows come only from detected onsets: an act too gentle to cross
+ε (some holds) yields no window at all.
+""")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -240,8 +346,32 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test-subjects", help="comma separated (default: the last two)")
     parser.add_argument("--validation", type=float, default=0.2)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--early", action="store_true", help="the early-decision model")
     args = parser.parse_args(argv)
     data = dict(np.load(args.data, allow_pickle=False))
+    test_subjects = args.test_subjects.split(",") if args.test_subjects else None
+    if args.early:
+        from services.torque_classifier.early import train_early
+
+        early = train_early(
+            data,
+            args.out,
+            epochs=args.epochs,
+            batch=args.batch,
+            learning_rate=args.lr,
+            seed=args.seed,
+            threads=args.threads,
+            test_subjects=test_subjects,
+            validation_share=args.validation,
+        )
+        report = early["test_early"]
+        print(
+            f"early decisions on {early['subjects']['test']}: accuracy "
+            f"{report['decision_accuracy']:.4f}, median {report['decision_ms_median']:.0f} ms "
+            f"after the onset (p90 {report['decision_ms_p90']:.0f} ms), threshold "
+            f"{report['threshold']:.3f}; full window {report['full_window']['accuracy']:.4f}"
+        )
+        return 0
     metrics = train(
         data,
         args.out,
