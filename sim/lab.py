@@ -106,12 +106,15 @@ class Lab:
         self._bias_scale = self.rng.uniform(0.3, 1.0, 7) * np.asarray(TORQUE_BIAS_NM)
 
     # ---- state ------------------------------------------------------------------------------
-    def reset(self, settle_s: float = 0.6, step: bool = True, grasp: str = "power") -> None:
+    def reset(
+        self, settle_s: float = 0.6, step: bool = True, grasp: str = "power", keep_clock: bool = True
+    ) -> None:
         """Arm at the handover pose, the bottle grasped, the receiver away.
 
         The grasp settles for ``settle_s``: here and now when ``step``, else in the caller's
         own stepping (a real-time world), the pads' hold being judged only afterwards. The
-        lab's clock never goes back: a reset continues from the time it happened. ``grasp``
+        lab's clock never goes back: a reset continues from the time it happened (unless not
+        ``keep_clock``: batch trials start at 0, so nothing depends on what ran before). ``grasp``
         is how the hand holds it: ``power`` (both phalanges wrap it) or ``pinch`` (it sits
         further out, between the distal pads).
         """
@@ -119,7 +122,7 @@ class Lab:
             raise ValueError(f"grasp {grasp!r} must be one of {sorted(GRASP_POSES)}")
         self.grasp = grasp
         m, d = self.model, self.data
-        now = d.time
+        now = d.time if keep_clock else 0.0
         mujoco.mj_resetData(m, d)
         d.time = now
         d.qpos[self.arm_qpos] = gen3.Q_HANDOVER

@@ -136,7 +136,7 @@ def run_batch_trial(
     With ``seed``, the sensors' noise restarts from it, so the trial's readings depend on
     nothing but the trial (not on what the lab ran before).
     """
-    lab.reset()
+    lab.reset(keep_clock=False)
     if seed is not None:
         lab.reseed(seed)
     run = TrialRun(lab, trial)

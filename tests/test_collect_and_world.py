@@ -120,3 +120,41 @@ def test_live_collection_through_the_world(router, client, spawn, tmp_path, acti
         assert len(joints) == pytest.approx(4.5 * 40, rel=0.05)
         truth = [m for m in messages if m.key == "handover/gen3/sim/truth"]
         assert truth and int(meta["onset_ns"]) > joints[0].publish_time_ns
+
+
+def test_batch_trials_depend_on_nothing_but_the_trial(tmp_path) -> None:
+    """The same trial gives the same bytes, whichever worker ran what before it."""
+    from common.mcap_io import read_recording
+
+    runs = []
+    for name, order, workers in (("a", "d01,d02", "1"), ("b", "d02,d01", "2")):
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "tools.cli",
+                "collect",
+                "--batch",
+                "--subjects",
+                order,
+                "--actions",
+                "hold,bump",
+                "--trials",
+                "2",
+                "--workers",
+                workers,
+                "-o",
+                str(tmp_path / name),
+            ],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            timeout=300,
+        )
+        runs.append(tmp_path / name)
+    files = sorted(p.relative_to(runs[0]) for p in runs[0].rglob("*.mcap"))
+    assert len(files) == 8
+    for relative in files:
+        first = [m.payload for m in read_recording(runs[0] / relative)]
+        second = [m.payload for m in read_recording(runs[1] / relative)]
+        assert first == second, relative

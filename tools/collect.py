@@ -67,7 +67,8 @@ def _batch_trial(task: tuple[str, str, int, str, float, str]) -> tuple[str, int]
     writer = RecordingWriter(path, metadata={"source": "sim-batch"})
     key = keys.topic_key(robot, "joint_states")
     for seq, sample in enumerate(samples):
-        stamp = start_ns + round(sample.t * 1e9)
+        # To the microsecond: the lab's float clock carries rounding noise of its history.
+        stamp = start_ns + round(sample.t * 1e6) * 1000
         message = schemas.JointState(
             stamp_ns=stamp,
             seq=seq,
