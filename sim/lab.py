@@ -107,7 +107,11 @@ class Lab:
 
     # ---- state ------------------------------------------------------------------------------
     def reset(
-        self, settle_s: float = 0.6, step: bool = True, grasp: str = "power", keep_clock: bool = True
+        self,
+        settle_s: float = 0.6,
+        step: bool = True,
+        grasp: str = "power",
+        keep_clock: bool = True,
     ) -> None:
         """Arm at the handover pose, the bottle grasped, the receiver away.
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from common.mcap_io import read_metadata
+from common.schemas import ACTION_LABELS
 from services.torque_classifier.onset import (
     EPSILON_NM_S,
     RATE_HZ,
@@ -260,7 +261,7 @@ def test_the_service_classifies_replayed_trials_for_two_robots(
     data = dict(np.load(small_dataset / "windows.npz"))
     train(data, tmp_path / "model", epochs=5, test_subjects=["d03"], quiet=True)
     spawn("torque_classifier", "--robot", "gen3,gen3b", "--connect", router,
-          "--model", str(tmp_path / "model" / "model.pt"))  # fmt: skip
+          "--model", str(tmp_path / "model" / "model.pt"), "--no-early")  # fmt: skip
     wait_for(lambda: alive_tokens(client, "handover/gen3b/alive/torque_classifier"), 30)
     got: dict[str, list] = {}
     lock = threading.Lock()
@@ -353,3 +354,16 @@ def test_the_service_publishes_an_early_estimate_before_the_window(
         assert pair[0].model == "fcn-early" and pair[0].window_end_ns < pair[1].window_end_ns
     early_window = next(w for w in windows if not w.complete)
     assert len(early_window.effort[0]) == MIN_PREFIX
+
+
+def test_the_committed_models_load_and_describe_themselves() -> None:
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+
+    full, early = Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL)
+    assert full.config.labels == early.config.labels == list(ACTION_LABELS)
+    assert full.config.layout == "channels" and full.config.early_threshold is None
+    assert early.config.early_threshold is not None and 0.5 <= early.config.early_threshold < 1
+    assert (DEFAULT_MODEL.parent / "MODEL_CARD.md").read_text().count("Held-out subjects") == 1
+    window = np.zeros((1, 7, WINDOW))
+    assert full.probabilities(window).sum() == pytest.approx(1.0)

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from services.torque_classifier.model import Classifier, ModelConfig, arrange, build
-from services.torque_classifier.train import evaluate, fit, split_subjects
+from services.torque_classifier.model import Classifier, arrange, build
+from services.torque_classifier.train import evaluate, fit, prepare
 
 MIN_PREFIX = 4  # 100 ms at 40 Hz
 TARGET_ACCURACY = 0.985  # on validation, so that held-out subjects keep ≥ 97 %
@@ -131,23 +131,11 @@ def train_early(
     threads: int = 1,
     quiet: bool = False,
 ) -> dict[str, Any]:
-    torch.manual_seed(seed)
-    torch.use_deterministic_algorithms(True)
-    torch.set_num_threads(threads)
-    windows, labels, subjects = data["windows"], data["labels"], data["subjects"]
-    training, validation, test = split_subjects(subjects, test_subjects, validation_share, seed)
-    pick = {
-        n: np.isin(subjects, g)
-        for n, g in (("train", training), ("validation", validation), ("test", test))
-    }
-    config = ModelConfig(
-        layout="channels",
-        labels=[str(n) for n in data["label_names"]],
-        joint_scale=(windows[pick["train"]].std(axis=(0, 2)) + 1e-3).tolist(),
-        rate_hz=float(data.get("rate_hz", 40.0)),
-        window=windows.shape[2],
-        name="fcn-early",
+    split = prepare(
+        data, test_subjects, validation_share, seed, threads, layout="channels", name="fcn-early"
     )
+    windows, labels, pick, config = split.windows, split.labels, split.pick, split.config
+    training, validation, test = split.training, split.validation, split.test
     model = build(config)
     check = "validation" if pick["validation"].any() else "train"
     half = windows.shape[2] // 2  # select on the half-second prefix: early and whole both count

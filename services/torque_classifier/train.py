@@ -11,7 +11,7 @@ kept). Seeded and deterministic on the CPU. Writes ``model.pt``, ``checkpoints/`
 import argparse
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -111,6 +111,45 @@ def _plot(history: list[dict], result: dict, labels: list[str], out: Path) -> No
     figure.tight_layout()
     figure.savefig(out / "confusion.png", dpi=110)
     plt.close(figure)
+
+
+@dataclass
+class Split:
+    """A data set cut by subject, and the model configuration its training part implies."""
+
+    windows: np.ndarray
+    labels: np.ndarray
+    pick: dict[str, np.ndarray]
+    training: list[str]
+    validation: list[str]
+    test: list[str]
+    config: ModelConfig
+
+
+def prepare(
+    data: dict[str, np.ndarray],
+    test_subjects: list[str] | None,
+    validation_share: float,
+    seed: int,
+    threads: int,
+    **config: Any,
+) -> Split:
+    """Seed torch, split by subject, and scale each joint by its training spread."""
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True)
+    torch.set_num_threads(threads)
+    windows, labels, subjects = data["windows"], data["labels"], data["subjects"]
+    training, validation, test = split_subjects(subjects, test_subjects, validation_share, seed)
+    groups = (("train", training), ("validation", validation), ("test", test))
+    pick = {name: np.isin(subjects, group) for name, group in groups}
+    model_config = ModelConfig(
+        labels=[str(n) for n in data["label_names"]],
+        joint_scale=(windows[pick["train"]].std(axis=(0, 2)) + 1e-3).tolist(),
+        rate_hz=float(data.get("rate_hz", 40.0)),
+        window=windows.shape[2],
+        **config,
+    )
+    return Split(windows, labels, pick, training, validation, test, model_config)
 
 
 def fit(
@@ -215,24 +254,19 @@ def train(
     quiet: bool = False,
 ) -> dict[str, Any]:
     """Train, keep the best validation epoch, report on the held-out subjects."""
-    torch.manual_seed(seed)
-    torch.use_deterministic_algorithms(True)
-    torch.set_num_threads(threads)
-    windows, labels, subjects = data["windows"], data["labels"], data["subjects"]
-    names = [str(n) for n in data["label_names"]]
-    training, validation, test = split_subjects(subjects, test_subjects, validation_share, seed)
-    groups = (("train", training), ("validation", validation), ("test", test))
-    pick = {name: np.isin(subjects, group) for name, group in groups}
-    scale = windows[pick["train"]].std(axis=(0, 2)) + 1e-3
-    config = ModelConfig(
+    split = prepare(
+        data,
+        test_subjects,
+        validation_share,
+        seed,
+        threads,
         layout=layout,
-        labels=names,
-        joint_scale=scale.tolist(),
-        rate_hz=float(data.get("rate_hz", 40.0)),
-        window=windows.shape[2],
         filters=filters,
         kernels=kernels,
     )
+    windows, labels, pick, config = split.windows, split.labels, split.pick, split.config
+    training, validation, test = split.training, split.validation, split.test
+    names = config.labels
     model = build(config)
     check = "validation" if pick["validation"].any() else "train"
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
