@@ -21,6 +21,7 @@ from torch import nn
 from tqdm import tqdm
 
 from services.torque_classifier.model import LAYOUTS, Classifier, ModelConfig, arrange, build
+from services.torque_classifier.report import plot_training, write_model_card
 
 RECEIVE = ("hold", "pull", "pull-up")
 
@@ -65,52 +66,6 @@ def evaluate(classifier: Classifier, windows: np.ndarray, labels: np.ndarray) ->
         "confusion": confusion.tolist(),
         "windows": len(labels),
     }
-
-
-def _plot(history: list[dict], result: dict, labels: list[str], out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, (loss_axis, accuracy_axis) = plt.subplots(1, 2, figsize=(10, 4))
-    epochs = [h["epoch"] for h in history]
-    loss_axis.plot(epochs, [h["train_loss"] for h in history], label="training")
-    loss_axis.plot(epochs, [h["validation_loss"] for h in history], label="validation")
-    loss_axis.set(xlabel="epoch", ylabel="cross-entropy", title="loss")
-    accuracy_axis.plot(epochs, [h["train_accuracy"] for h in history], label="training")
-    accuracy_axis.plot(epochs, [h["validation_accuracy"] for h in history], label="validation")
-    accuracy_axis.set(xlabel="epoch", ylabel="accuracy", title="accuracy", ylim=(0, 1.01))
-    for axis in (loss_axis, accuracy_axis):
-        axis.legend()
-        axis.grid(alpha=0.3)
-    figure.tight_layout()
-    figure.savefig(out / "training_curve.png", dpi=110)
-    plt.close(figure)
-    confusion = np.asarray(result["confusion"])
-    figure, axis = plt.subplots(figsize=(6, 5))
-    axis.imshow(confusion, cmap="Blues")
-    for (row, column), count in np.ndenumerate(confusion):
-        axis.text(
-            column,
-            row,
-            str(count),
-            ha="center",
-            va="center",
-            color="white" if count > confusion.max() / 2 else "black",
-        )
-    axis.set(
-        xticks=range(len(labels)),
-        yticks=range(len(labels)),
-        xlabel="predicted",
-        ylabel="true",
-        title=f"held-out subjects: accuracy {result['accuracy']:.3f}",
-    )
-    axis.set_xticklabels(labels, rotation=30)
-    axis.set_yticklabels(labels)
-    figure.tight_layout()
-    figure.savefig(out / "confusion.png", dpi=110)
-    plt.close(figure)
 
 
 @dataclass
@@ -316,52 +271,9 @@ def train(
         "history": history,
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    _plot(history, result, names, out)
+    plot_training(history, result, names, out)
     write_model_card(metrics, out / "MODEL_CARD.md", data)
     return metrics
-
-
-def write_model_card(metrics: dict[str, Any], path: Path, data: dict[str, np.ndarray]) -> None:
-    """What a user must know before trusting the model, from its own metrics."""
-    test, config = metrics["test"], metrics["config"]
-    rows = "\n".join(
-        f"| {name} | {scores['precision']:.3f} | {scores['recall']:.3f} | {scores['support']} |"
-        for name, scores in test["per_class"].items()
-    )
-    hyper = metrics["hyper_parameters"]
-    path.write_text(f"""# Model card: {config["name"]} ({config["layout"]} layout)
-
-The thesis's FCN (LAB.md §6) classifying the receiver's action from 1 s of joint torques.
-
-- **Input**: 1 s after the onset at {config["rate_hz"]:.0f} Hz ({config["window"]} samples × 7
-  joints), the torque at the onset removed, each joint divided by its training spread
-  ({", ".join(f"{v:.3f}" for v in config["joint_scale"])} N·m); layout `{config["layout"]}`.
-- **Data**: {len(data["labels"])} windows from the simulated lab's batch collection
-  (`handover collect --batch`: LAB.md §6's 10 dataset subjects × 6 actions × 100 trials, each
-  trial's sensor noise seeded by the trial), onset ε = {float(data.get("epsilon", 5.0))} N·m/s.
-- **Subjects**: trained on {", ".join(metrics["subjects"]["train"])}; validated on
-  {", ".join(metrics["subjects"]["validation"])} (epoch {metrics["best_epoch"]} kept); tested on
-  {", ".join(metrics["subjects"]["test"])}, whom it never saw.
-- **Training**: Adam, learning rate {hyper["learning_rate"]}, batch {hyper["batch"]},
-  {hyper["epochs"]} epochs, seed {hyper["seed"]}, {hyper["threads"]} thread(s), deterministic;
-  {metrics["training_s"]:.0f} s.
-
-## Held-out subjects
-
-Accuracy **{test["accuracy"]:.4f}** over {test["windows"]} windows; receive (hold, pull,
-pull-up) versus don't-receive **{test["receive_accuracy"]:.4f}**.
-
-| class | precision | recall | windows |
-|---|---|---|---|
-{rows}
-
-## Limits
-
-Trained and tested in the handover configuration only, in the simulated lab, with the
-power grasp of the training data; a real arm's torques, another pose or another object
-need data of their own. Windows come only from detected onsets: an act too gentle to cross
-ε (some holds) yields no window at all.
-""")
 
 
 def main(argv: list[str] | None = None) -> int:
