@@ -68,8 +68,11 @@ The thesis's FCN (LAB.md §6) classifying the receiver's action from 1 s of join
   joints), the torque at the onset removed, each joint divided by its training spread
   ({", ".join(f"{v:.3f}" for v in config["joint_scale"])} N·m); layout `{config["layout"]}`.
 - **Data**: {len(data["labels"])} windows from the simulated lab's batch collection
-  (`handover collect --batch`: LAB.md §6's 10 dataset subjects × 6 actions × 100 trials, each
-  trial's sensor noise seeded by the trial), onset ε = {float(data.get("epsilon", 5.0))} N·m/s.
+  (`handover collect --batch`: LAB.md §6's 10 dataset subjects × 6 actions × 100 trials),
+  onset ε = {float(data.get("epsilon", 5.0))} N·m/s. Data seed: nothing but names; a
+  subject's traits come from SHA-256 of its id, a trial's act from (subject, action, trial),
+  its sensors' noise from `sensors/<subject>/<action>/<trial>` (`sim/receiver.py`,
+  `tools/collect.py`), so the same command gives the same bytes.
 - **Subjects**: trained on {", ".join(metrics["subjects"]["train"])}; validated on
   {", ".join(metrics["subjects"]["validation"])} (epoch {metrics["best_epoch"]} kept); tested on
   {", ".join(metrics["subjects"]["test"])}, whom it never saw.
