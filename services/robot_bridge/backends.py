@@ -9,7 +9,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 import msgpack
 import numpy as np
@@ -29,6 +29,22 @@ KORTEX_INSTALL = (
 
 class BackendError(RuntimeError):
     pass
+
+
+class Backend(Protocol):
+    """What the bridge needs of a source of arm feedback and camera frames."""
+
+    def start(
+        self,
+        on_feedback: FeedbackHandler,
+        on_color: FrameHandler,
+        on_depth: FrameHandler,
+        on_bad: Callable[[str, str], None],
+    ) -> None: ...
+
+    def intrinsics(self) -> dict[str, float] | None: ...
+
+    def close(self) -> None: ...
 
 
 class SimBackend:

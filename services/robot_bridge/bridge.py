@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 
 from common.service import Service
-from services.robot_bridge.backends import KortexBackend, SimBackend
+from services.robot_bridge.backends import Backend, KortexBackend, SimBackend
 from services.robot_bridge.feedback import FeedbackError, RateLimiter, joint_state_fields
 
 CAMERA_INFO_PERIOD_S = 1.0  # and on change: a change is published at the next tick
@@ -42,7 +42,7 @@ class RobotBridge(Service):
         self.depth = self.publisher(self.robot, "camera/depth")
         self.info = self.publisher(self.robot, "camera/info")
         if self.backend_name == "sim":
-            self.backend: Any = SimBackend(self.session, self.robot)
+            self.backend: Backend = SimBackend(self.session, self.robot)
         else:
             self.backend = KortexBackend(
                 self.kortex["ip"],
