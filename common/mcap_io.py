@@ -57,13 +57,17 @@ class RecordingWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (owned until close)
-        kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": None}
+        kinds = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }
         if compression not in kinds:
             raise ValueError(f"compression {compression!r} must be one of {sorted(kinds)}")
         self._writer = Writer(
             self._file,
             chunk_size=chunk_size,
-            compression=kinds[compression] or CompressionType.NONE,
+            compression=kinds[compression],
         )
         self._writer.start(profile=PROFILE, library=f"handover {__version__}")
         self._writer.add_metadata(

@@ -98,7 +98,12 @@ class StampGuard:
             self._last[key] = stamp_ns
             return None
 
+    def last(self, key: str) -> int | None:
+        with self._lock:
+            return self._last.get(key)
+
     def forget(self, key: str) -> None:
+        """Start the key afresh (a publisher that restarted with a new clock)."""
         with self._lock:
             self._last.pop(key, None)
 

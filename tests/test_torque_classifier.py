@@ -135,8 +135,9 @@ def _write_bag(path, kind: str, effort: np.ndarray, rate: float = 40.0) -> None:
     # The gripper's joints on the same topic, as a combined robot description may publish.
     names = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6", "joint_7"]
     with writer:
-        connection = writer.add_connection("/joint_states", joint_state.__msgtype__,
-                                           typestore=store)  # fmt: skip
+        connection = writer.add_connection(
+            "/joint_states", joint_state.__msgtype__, typestore=store
+        )
         for index, row in enumerate(effort):
             t = 1_600_000_000_000_000_000 + int(index * 1e9 / rate)
             order = names[::-1]  # out of order by name: the builder must map by name
@@ -191,12 +192,44 @@ def small_dataset(tmp_path_factory):
     from tests.conftest import ROOT
 
     root = tmp_path_factory.mktemp("torque")
-    subprocess.run([sys.executable, "-m", "tools.cli", "collect", "--batch", "--subjects",
-                    "d01,d02,d03", "--trials", "4", "--workers", "2", "-o", str(root / "trials")],
-                   cwd=ROOT, check=True, capture_output=True, timeout=300)  # fmt: skip
-    subprocess.run([sys.executable, "-m", "tools.cli", "dataset", "torque", "--from",
-                    str(root / "trials"), "-o", str(root / "windows.npz")],
-                   cwd=ROOT, check=True, capture_output=True, timeout=300)  # fmt: skip
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "collect",
+            "--batch",
+            "--subjects",
+            "d01,d02,d03",
+            "--trials",
+            "4",
+            "--workers",
+            "2",
+            "-o",
+            str(root / "trials"),
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "dataset",
+            "torque",
+            "--from",
+            str(root / "trials"),
+            "-o",
+            str(root / "windows.npz"),
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     return root
 
 
@@ -228,13 +261,20 @@ def test_training_is_reproducible_and_reports(small_dataset, tmp_path) -> None:
     for name in ("model.pt", "metrics.json", "training_curve.png", "confusion.png"):
         assert (tmp_path / "a" / name).stat().st_size > 0
     assert (tmp_path / "a" / "checkpoints" / "epoch_0015.pt").is_file()
-    assert set(first["test"]["per_class"]) == {"no-action", "bump", "push", "hold", "pull",
-                                               "pull-up"}  # fmt: skip
+    assert set(first["test"]["per_class"]) == {
+        "no-action",
+        "bump",
+        "push",
+        "hold",
+        "pull",
+        "pull-up",
+    }
     # Save and load give the same answers.
     model = Classifier.load(tmp_path / "a" / "model.pt")
     again = Classifier.load(tmp_path / "a" / "model.pt")
-    assert np.array_equal(model.probabilities(data["windows"][:10]),
-                          again.probabilities(data["windows"][:10]))  # fmt: skip
+    assert np.array_equal(
+        model.probabilities(data["windows"][:10]), again.probabilities(data["windows"][:10])
+    )
 
 
 @pytest.mark.parametrize("layout", ["thesis", "channels"])
@@ -260,8 +300,16 @@ def test_the_service_classifies_replayed_trials_for_two_robots(
 
     data = dict(np.load(small_dataset / "windows.npz"))
     train(data, tmp_path / "model", epochs=5, test_subjects=["d03"], quiet=True)
-    spawn("torque_classifier", "--robot", "gen3,gen3b", "--connect", router,
-          "--model", str(tmp_path / "model" / "model.pt"), "--no-early")  # fmt: skip
+    spawn(
+        "torque_classifier",
+        "--robot",
+        "gen3,gen3b",
+        "--connect",
+        router,
+        "--model",
+        str(tmp_path / "model" / "model.pt"),
+        "--no-early",
+    )
     wait_for(lambda: alive_tokens(client, "handover/gen3b/alive/torque_classifier"), 30)
     got: dict[str, list] = {}
     lock = threading.Lock()
@@ -275,18 +323,43 @@ def test_the_service_classifies_replayed_trials_for_two_robots(
     windows = client.declare_subscriber("handover/*/torque/window", on_sample)
     trial = small_dataset / "trials" / "pull" / "d01_pull_000.mcap"
     for robot in ("gen3", "gen3b"):
-        replay = spawn("replay", str(trial), "--connect", router, "--speed", "3",
-                       "--robot", robot, "--settle", "0.3")  # fmt: skip
+        replay = spawn(
+            "replay",
+            str(trial),
+            "--connect",
+            router,
+            "--speed",
+            "3",
+            "--robot",
+            robot,
+            "--settle",
+            "0.3",
+        )
         assert replay.popen.wait(60) == 0, replay.output()
     # Bad input after the trial: NaN, another schema, a repeated and an earlier stamp.
-    good = msgpack.unpackb(schemas.encode(schemas.JointState(
-        stamp_ns=1_700_000_099_000_000_000, seq=9000, robot="gen3",
-        name=list(schemas.JOINT_NAMES), position=[0.0] * 7, velocity=[0.0] * 7,
-        effort=[0.0] * 7)))  # fmt: skip
+    good = msgpack.unpackb(
+        schemas.encode(
+            schemas.JointState(
+                stamp_ns=1_700_000_099_000_000_000,
+                seq=9000,
+                robot="gen3",
+                name=list(schemas.JOINT_NAMES),
+                position=[0.0] * 7,
+                velocity=[0.0] * 7,
+                effort=[0.0] * 7,
+            )
+        )
+    )
     key = "handover/gen3/joint_states"
     client.put(key, msgpack.packb({**good, "effort": [float("nan")] * 7}))
-    client.put(key, schemas.encode(schemas.GripperCommand(
-        stamp_ns=1, seq=0, robot="gen3", command="hold", decision_seq=-1, issuer="x")))  # fmt: skip
+    client.put(
+        key,
+        schemas.encode(
+            schemas.GripperCommand(
+                stamp_ns=1, seq=0, robot="gen3", command="hold", decision_seq=-1, issuer="x"
+            )
+        ),
+    )
     client.put(key, msgpack.packb(good))
     client.put(key, msgpack.packb(good))  # the same stamp again
     client.put(key, msgpack.packb({**good, "stamp_ns": good["stamp_ns"] - 10_000_000}))
@@ -325,8 +398,15 @@ def test_the_service_publishes_an_early_estimate_before_the_window(
     assert early.config.early_threshold is not None
     early.config.early_threshold = 0.0  # confident at once: decides on the first prefix
     early.save(tmp_path / "early" / "eager.pt")
-    spawn("torque_classifier", "--connect", router, "--model", str(tmp_path / "full" / "model.pt"),
-          "--early-model", str(tmp_path / "early" / "eager.pt"))  # fmt: skip
+    spawn(
+        "torque_classifier",
+        "--connect",
+        router,
+        "--model",
+        str(tmp_path / "full" / "model.pt"),
+        "--early-model",
+        str(tmp_path / "early" / "eager.pt"),
+    )
     wait_for(lambda: alive_tokens(client, "handover/gen3/alive/torque_classifier"), 30)
     got: list = []
     lock = threading.Lock()
@@ -335,8 +415,10 @@ def test_the_service_publishes_an_early_estimate_before_the_window(
         with lock:
             got.append(schemas.decode(sample.payload.to_bytes()))
 
-    subscribers = [client.declare_subscriber(k, on_sample)
-                   for k in ("handover/gen3/action", "handover/gen3/torque/window")]  # fmt: skip
+    subscribers = [
+        client.declare_subscriber(k, on_sample)
+        for k in ("handover/gen3/action", "handover/gen3/torque/window")
+    ]
     trial = small_dataset / "trials" / "push" / "d02_push_001.mcap"
     replay = spawn("replay", str(trial), "--connect", router, "--speed", "3", "--settle", "0.3")
     assert replay.popen.wait(60) == 0
@@ -367,3 +449,35 @@ def test_the_committed_models_load_and_describe_themselves() -> None:
     assert (DEFAULT_MODEL.parent / "MODEL_CARD.md").read_text().count("Held-out subjects") == 1
     window = np.zeros((1, 7, WINDOW))
     assert full.probabilities(window).sum() == pytest.approx(1.0)
+
+
+def test_stamps_going_back_are_rejected_unless_the_stream_restarted() -> None:
+    from common import schemas
+    from common.session import ZenohSettings
+    from services.torque_classifier.service import TorqueClassifier
+
+    service = TorqueClassifier(["gen3"], ZenohSettings())  # no session: input logic only
+    key = "handover/gen3/joint_states"
+
+    def state(stamp_ns: int, seq: int) -> schemas.JointState:
+        return schemas.JointState(
+            stamp_ns=stamp_ns,
+            seq=seq,
+            robot="gen3",
+            name=list(schemas.JOINT_NAMES),
+            position=[0.0] * 7,
+            velocity=[0.0] * 7,
+            effort=[0.0] * 7,
+        )
+
+    base = 1_700_000_000_000_000_000
+    for seq in range(3):
+        service._on_joint_state("gen3", key, state(base + seq * 25_000_000, seq + 10))
+    service._on_joint_state("gen3", key, state(base, 13))  # back, seq running on
+    service._on_joint_state("gen3", key, state(base + 50_000_000, 14))  # a repeat
+    assert service.counters.snapshot()["rejected_by_reason"] == {"stamp": 2}
+    restarts = service.streams["gen3"].restarts
+    service._on_joint_state("gen3", key, state(base - 5_000_000_000, 0))  # a new publisher
+    assert service.streams["gen3"].restarts == restarts + 1
+    service._on_joint_state("gen3", key, state(base - 4_975_000_000, 1))
+    assert service.counters.snapshot()["rejected"] == 2

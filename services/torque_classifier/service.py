@@ -44,7 +44,6 @@ class TorqueClassifier(Service):
             for robot in robots
         }
         self.locks = {robot: threading.Lock() for robot in robots}
-        self.last_stamp: dict[str, int] = {}
         self.decided_early: dict[str, int] = {}  # robot → the onset decided early
         self.windows = 0
         self.early_decisions = 0
@@ -62,17 +61,17 @@ class TorqueClassifier(Service):
 
     def _on_joint_state(self, robot: str, key: str, state: schemas.JointState) -> None:
         with self.locks[robot]:
-            last = self.last_stamp.get(robot)
             stream = self.streams[robot]
-            if last is not None and state.stamp_ns <= last:
-                if state.seq == 0 and last - state.stamp_ns > RESTART_BACKWARDS_NS:
-                    self.log.info("%s: joint states restarted (seq 0, clock back)", robot)
-                    stream.restart()
-                else:
-                    what = "repeats" if state.stamp_ns == last else "goes back from"
-                    self.reject(key, "stamp", f"stamp {state.stamp_ns} {what} {last}")
+            problem = self.stamps.check(key, state.stamp_ns)
+            if problem is not None:
+                last = self.stamps.last(key) or 0
+                if state.seq != 0 or last - state.stamp_ns <= RESTART_BACKWARDS_NS:
+                    self.reject(key, "stamp", problem)
                     return
-            self.last_stamp[robot] = state.stamp_ns
+                self.log.info("%s: joint states restarted (seq 0, clock back)", robot)
+                self.stamps.forget(key)
+                self.stamps.check(key, state.stamp_ns)
+                stream.restart()
             ready = stream.push(state.stamp_ns, np.asarray(state.effort))
         for window in ready:
             self._classify(robot, window)
