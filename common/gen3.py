@@ -78,6 +78,27 @@ BOTTLE_HEIGHT = 0.200
 GRASP_CENTRES_TOOL = {"power": (0.0, 0.0, 0.155), "pinch": (0.0, 0.0, 0.212)}
 BOTTLE_CENTRE_TOOL = GRASP_CENTRES_TOOL["power"]
 
+# LAB.md §4: the wrist camera's extrinsic calibration. It sits 11 cm above the tool axis
+# (tool y is up in the handover pose), looks along tool z toward the receiver, pitched down
+# by 30°, with a 58° vertical field of view. The same numbers place the simulated camera.
+CAMERA_POS_TOOL = (0.0, 0.11, 0.0)
+CAMERA_TILT_DEG = 30.0
+CAMERA_FOVY_DEG = 58.0
+
+
+def camera_rotation_tool() -> np.ndarray:
+    """The camera's optical frame (x right, y down, z forward) as columns in the tool frame."""
+    tilt = math.radians(CAMERA_TILT_DEG)
+    c, s = math.cos(tilt), math.sin(tilt)
+    return np.array([[-1.0, 0.0, 0.0], [0.0, -c, -s], [0.0, -s, c]]).T
+
+
+def tool_to_camera(points_tool: np.ndarray) -> np.ndarray:
+    """Points (…, 3) in the tool frame → the camera's optical frame."""
+    return (
+        np.asarray(points_tool, dtype=float) - np.asarray(CAMERA_POS_TOOL)
+    ) @ camera_rotation_tool()
+
 
 def _origin(xyz: tuple[float, ...], rpy: tuple[float, ...]) -> str:
     return f'<origin xyz="{" ".join(map(repr, xyz))}" rpy="{" ".join(map(repr, rpy))}"/>'

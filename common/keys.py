@@ -27,6 +27,8 @@ TOPICS: dict[str, type[schemas.Message]] = {
     "torque/window": schemas.TorqueWindow,
     "action": schemas.ActionEstimate,
     "fingertips": schemas.FingertipDetections,
+    # Not in PROTOCOL.md: the detector's optional debug view (its boxes drawn on the frame).
+    "fingertips/debug": schemas.CompressedImage,
     "decision": schemas.ReleaseDecision,
     "sim/truth": schemas.GroundTruth,
 }

@@ -82,6 +82,10 @@ class Counters:
             }
 
 
+# A stamp this far back on a sample numbered 0: its publisher restarted (a new stream).
+RESTART_BACKWARDS_NS = 1_000_000_000
+
+
 class StampGuard:
     """Refuses a sample whose ``stamp_ns`` is not after the previous one of its key."""
 
@@ -106,6 +110,23 @@ class StampGuard:
         """Start the key afresh (a publisher that restarted with a new clock)."""
         with self._lock:
             self._last.pop(key, None)
+
+    def check_or_restart(self, key: str, stamp_ns: int, seq: int) -> tuple[str | None, bool]:
+        """Like :meth:`check`, but a publisher that restarted is let through.
+
+        A restart is a sample numbered 0 whose stamp lies more than
+        :data:`RESTART_BACKWARDS_NS` before the last one (a replay that starts over, a
+        driver restarted with its clock reset). Returns (problem, restarted).
+        """
+        problem = self.check(key, stamp_ns)
+        if problem is None:
+            return None, False
+        last = self.last(key) or 0
+        if seq != 0 or last - stamp_ns <= RESTART_BACKWARDS_NS:
+            return problem, False
+        self.forget(key)
+        self.check(key, stamp_ns)
+        return None, True
 
 
 class TopicPublisher:

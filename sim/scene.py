@@ -49,20 +49,51 @@ ARM_KP = (3000.0, 3000.0, 3000.0, 3000.0, 800.0, 800.0, 800.0)
 ARM_KV = (60.0, 60.0, 60.0, 60.0, 8.0, 8.0, 8.0)
 ARM_ARMATURE = (0.4, 0.4, 0.3, 0.3, 0.1, 0.1, 0.1)
 
-CAMERA_POS_TOOL = (0.0, 0.11, 0.0)
-CAMERA_TILT_DEG = 30.0
-CAMERA_FOVY_DEG = 58.0
+CAMERA_POS_TOOL, CAMERA_TILT_DEG, CAMERA_FOVY_DEG = (
+    gen3.CAMERA_POS_TOOL,
+    gen3.CAMERA_TILT_DEG,
+    gen3.CAMERA_FOVY_DEG,
+)
+
+
+# Textures a material may wear (domain randomisation); "plain" is none. They are grey and
+# white so that a material's colour tints them.
+TEXTURES = ("plain", "checker", "speckle", "gradient", "stripes")
+# Materials whose colour and texture the lab can change at run time.
+LOOKS = ("skin", "sleeve", "bottle", "background", "wall", "occluder")
 
 
 @dataclass(frozen=True)
 class Appearance:
-    """What domain randomisation may vary; the defaults are the thesis's lab."""
+    """What domain randomisation may vary; the defaults are the thesis's lab.
+
+    Colours are RGB in [0, 1]; textures are names from :data:`TEXTURES`. The occluder is an
+    object that may come between camera and hand: ``occluder_pos`` in the camera's optical
+    frame (None: out of sight).
+    """
 
     skin_rgb: tuple[float, float, float] = (0.87, 0.68, 0.56)
     sleeve_rgb: tuple[float, float, float] = (0.15, 0.2, 0.45)
     bottle_rgb: tuple[float, float, float] = (0.95, 0.95, 0.95)
     background_rgb: tuple[float, float, float] = (0.55, 0.55, 0.5)
+    wall_rgb: tuple[float, float, float] = (0.55, 0.55, 0.5)
+    occluder_rgb: tuple[float, float, float] = (0.3, 0.3, 0.3)
+    bottle_texture: str = "plain"
+    background_texture: str = "plain"
+    wall_texture: str = "plain"
+    sleeve_texture: str = "plain"
+    occluder_texture: str = "plain"
     light_diffuse: float = 0.8
+    light_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # from above the bottle (m)
+    ambient: float = 0.35
+    occluder_pos: tuple[float, float, float] | None = None
+    occluder_size: tuple[float, float, float] = (0.02, 0.02, 0.02)
+
+    def __post_init__(self) -> None:
+        for name in LOOKS:
+            texture = getattr(self, f"{name}_texture", "plain")
+            if texture not in TEXTURES:
+                raise ValueError(f"{name}_texture {texture!r} must be one of {TEXTURES}")
 
 
 def _vec(values: tuple[float, ...] | list[float]) -> str:
@@ -140,6 +171,7 @@ def _finger(number: int, side: float, y: float, rotating: bool) -> str:
 RECEIVER_PALM_OFFSET = gen3.BOTTLE_RADIUS + 0.016  # palm centre behind the bottle's axis (m)
 # Heights on the bottle (from its centre): receivers take the free upper half above the SDH.
 RECEIVER_FINGER_Z = (0.075, 0.07, 0.05, 0.03, 0.01)  # thumb, then index … little finger
+RECEIVER_FINGER_RADIUS = 0.0085
 
 
 def _receiver_hand(hand: str) -> str:
@@ -158,7 +190,7 @@ def _receiver_hand(hand: str) -> str:
         y = mirror * (side if index == 0 else -side)
         fingers.append(
             f'<geom name="receiver_{hand}_{name}" type="capsule" '
-            f'fromto="0 {y:.4f} {z} {-reach:.4f} {y * 0.97:.4f} {z}" size="0.0085" material="skin"/>'
+            f'fromto="0 {y:.4f} {z} {-reach:.4f} {y * 0.97:.4f} {z}" size="{RECEIVER_FINGER_RADIUS}" material="skin"/>'
             f'<site name="receiver_{hand}_{name}_tip" pos="{-reach:.4f} {y * 0.97:.4f} {z}" '
             'size="0.006"/>'
         )
@@ -204,17 +236,24 @@ def lab_xml(appearance: Appearance | None = None, timestep: float = 0.001) -> st
       rgba="0.1 0.1 0.1 1" solref="0.004 1" solimp="0.9 0.97 0.002"/></default>
   </default>
   <asset>
+    <texture name="checker" type="2d" builtin="checker" rgb1="1 1 1" rgb2="0.55 0.55 0.55" width="64" height="64"/>
+    <texture name="speckle" type="2d" builtin="flat" rgb1="1 1 1" mark="random" random="0.25" markrgb="0.35 0.35 0.35" width="128" height="128"/>
+    <texture name="gradient" type="2d" builtin="gradient" rgb1="1 1 1" rgb2="0.3 0.3 0.3" width="64" height="64"/>
+    <texture name="stripes" type="2d" builtin="checker" rgb1="1 1 1" rgb2="0.45 0.45 0.45" width="8" height="256"/>
     <material name="arm" rgba="0.6 0.62 0.65 1"/>
     <material name="sdh" rgba="0.25 0.25 0.28 1"/>
     <material name="bottle" rgba="{_vec(look.bottle_rgb)} 1"/>
     <material name="skin" rgba="{_vec(look.skin_rgb)} 1"/>
     <material name="sleeve" rgba="{_vec(look.sleeve_rgb)} 1"/>
-    <material name="background" rgba="{_vec(look.background_rgb)} 1"/>
+    <material name="background" rgba="{_vec(look.background_rgb)} 1" texrepeat="8 8"/>
+    <material name="wall" rgba="{_vec(look.wall_rgb)} 1" texrepeat="6 4"/>
+    <material name="occluder" rgba="{_vec(look.occluder_rgb)} 1"/>
   </asset>
   <worldbody>
-    <light pos="0.6 0 2.0" dir="0 0 -1" diffuse="{look.light_diffuse} {look.light_diffuse} {look.light_diffuse}"/>
+    <light name="lamp" pos="0.6 0 2.0" dir="0 0 -1" diffuse="{look.light_diffuse} {look.light_diffuse} {look.light_diffuse}"/>
     <geom name="floor" type="plane" size="4 4 0.1" material="background" contype="2" conaffinity="1"/>
-    <geom name="wall" type="box" size="0.05 2 1.5" pos="2.2 0 1.5" material="background"/>
+    <geom name="wall" type="box" size="0.05 2 1.5" pos="2.2 0 1.5" material="wall"/>
+    <body name="occluder" mocap="true" pos="0 3 3"><geom name="occluder" type="box" size="{_vec(look.occluder_size)}" material="occluder"/></body>
     {arm_open}
       <body name="tool" pos="{_vec(gen3.TOOL_XYZ)}" euler="{_vec(gen3.TOOL_RPY)}">
         <inertial pos="0 0 {palm_com_z:.6f}" mass="{hand_base_mass}" diaginertia="{_vec(gen3.HAND_DIAGONAL)}"/>

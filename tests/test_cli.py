@@ -76,10 +76,18 @@ def test_experiment_runs_what_exists_and_names_what_is_missing() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     result = _handover("experiment", "--part", "a", "--subjects", "5", "--listen", endpoint)
     assert result.returncode == 3, result.stderr
-    for started in ("recorder", "world", "robot_bridge", "gripper", "torque_classifier"):
+    built = (
+        "recorder",
+        "world",
+        "robot_bridge",
+        "gripper",
+        "torque_classifier",
+        "fingertip_detector",
+    )
+    for started in built:
         assert started in result.stdout
-    assert "fingertip_detector" in result.stderr and "(issue 5)" in result.stderr
-    assert "- torque_classifier:" not in result.stderr  # built, so not listed as missing
+    assert "fusion" in result.stderr and "(issue 6)" in result.stderr
+    assert "- fingertip_detector:" not in result.stderr  # built, so not listed as missing
 
 
 def test_json_line_logs(router, spawn) -> None:

@@ -1,4 +1,4 @@
-"""fingertip_detector (so far): the grasp rule with constructed points, VOC read/write."""
+"""fingertip_detector: the grasp rule, VOC files, the planes and the simulated annotations."""
 
 import numpy as np
 import pytest
@@ -10,9 +10,10 @@ from services.fingertip_detector.grasp_rule import (
     ObjectPlanes,
     fingertip_points,
     grasped,
+    object_planes,
 )
 
-PLANES = ObjectPlanes(front_z=0.20, back_z=0.265, axis_x=0.0)
+PLANES = ObjectPlanes.facing_camera(front_z=0.20, back_z=0.265, axis_x=0.0)
 
 
 def _tips(*tips: tuple[float, float, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -57,7 +58,9 @@ def test_fingertips_without_depth_never_count() -> None:
 
 def test_planes_must_be_ordered() -> None:
     with pytest.raises(ValueError):
-        ObjectPlanes(front_z=0.3, back_z=0.2, axis_x=0.0)
+        ObjectPlanes.facing_camera(front_z=0.3, back_z=0.2, axis_x=0.0)
+    with pytest.raises(ValueError):
+        ObjectPlanes((0, 0, 0.2), (0, 0, 1), (1, 0, 0), half_depth=0.0)
 
 
 def test_fingertip_points_back_project_the_median_depth() -> None:
@@ -142,3 +145,80 @@ def test_not_an_annotation(tmp_path) -> None:
     path.write_text("<svg/>")
     with pytest.raises(ValueError, match="not a Pascal VOC"):
         voc.read(path)
+
+
+# ---- the object's planes and the simulated camera ------------------------------------------
+
+
+@pytest.mark.parametrize("grasp", ["power", "pinch"])
+def test_object_planes_come_from_the_calibration_the_lab_uses(grasp: str) -> None:
+    from sim.lab import Lab
+
+    lab = Lab(camera_size=(424, 240))
+    try:
+        lab.reset(grasp=grasp)
+        planes = object_planes(grasp)
+        bottle = lab.to_camera(lab.data.xpos[lab.bottle_body][None])[0]
+        assert np.asarray(planes.centre) == pytest.approx(bottle, abs=0.006)
+        tool = lab.data.site("tool").xmat.reshape(3, 3)
+        _, camera = lab.camera_pose()
+        assert np.asarray(planes.normal) == pytest.approx(camera.T @ tool[:, 2], abs=1e-3)
+        # The bottle's own surface lies between its planes; a point 10 cm before it does not.
+        front = np.asarray(planes.centre) - 0.03 * np.asarray(planes.normal)
+        assert abs((front - planes.centre) @ np.asarray(planes.normal)) <= planes.half_depth
+    finally:
+        lab.close()
+
+
+def test_annotations_box_the_visible_fingertips_of_the_receiver() -> None:
+    from sim.frames import FrameSource
+    from sim.receiver import plan_trial, subject
+
+    source = FrameSource()
+    try:
+        trial = plan_trial(subject("d03"), "hold", 2)
+        frames = list(source.trial_frames(trial, [trial.onset_s + 0.3, trial.onset_s + 0.6]))
+        idle = plan_trial(subject("d03"), "no-action", 2)
+        nothing = list(source.trial_frames(idle, [1.0]))
+    finally:
+        source.close()
+    intrinsics = (216.5, 216.5, 211.5, 119.5)
+    for frame in frames:
+        assert 3 <= len(frame.fingertips) <= 5
+        assert sum(tip.name == "thumb" for tip in frame.fingertips) <= 1
+        for tip in frame.fingertips:
+            x, y, z = tip.point
+            u, v = intrinsics[0] * x / z + intrinsics[2], intrinsics[1] * y / z + intrinsics[3]
+            x0, y0, x1, y1 = tip.box
+            assert x0 - 3 <= u <= x1 + 3 and y0 - 3 <= v <= y1 + 3
+            assert 6 <= x1 - x0 <= 60 and 6 <= y1 - y0 <= 60
+        boxes = np.array(
+            [[*tip.box, 1.0, THUMB if tip.name == "thumb" else FINGER] for tip in frame.fingertips]
+        )
+        points = fingertip_points(boxes, frame.depth, *intrinsics)
+        assert grasped(points, boxes[:, 5].astype(int), object_planes("power"))
+    assert nothing[0].fingertips == [] and len(nothing[0].tips_camera) == 0
+
+
+def test_the_dataset_command_writes_voc_as_labelimg_does_and_repeats_itself(tmp_path) -> None:
+    from tools.fingertip_dataset import main
+
+    arguments = ["--subjects", "d01,d02", "--test-subjects", "d02", "--trials", "1"]
+    arguments += ["--frames-per-trial", "1", "--jobs", "1"]
+    assert main([*arguments, "--out", str(tmp_path / "a")]) == 0
+    root = tmp_path / "a"
+    train = (root / "ImageSets/Main/train.txt").read_text().split()
+    test = (root / "ImageSets/Main/test.txt").read_text().split()
+    assert len(train) == len(test) == 6 and all(n.startswith("d02") for n in test)
+    boxes = 0
+    for name in train + test:
+        annotation = voc.read(root / "Annotations" / f"{name}.xml")
+        assert (root / "JPEGImages" / annotation.filename).is_file()
+        assert (annotation.width, annotation.height) == (424, 240)
+        assert {box.name for box in annotation.boxes} <= {"thumb", "finger"}
+        boxes += len(annotation.boxes)
+    assert boxes >= 6  # the receiving actions show their fingertips
+    assert main([*arguments, "--out", str(tmp_path / "b")]) == 0
+    for path in sorted(root.rglob("*.*")):
+        twin = tmp_path / "b" / path.relative_to(root)
+        assert twin.read_bytes() == path.read_bytes(), path

@@ -5,8 +5,14 @@ import sys
 
 # verb → model → the module whose main() does it, or the issue that will deliver it.
 TABLE: dict[str, dict[str, str | int]] = {
-    "dataset": {"torque": "services.torque_classifier.dataset", "fingertips": 5},
-    "train": {"torque": "services.torque_classifier.train", "fingertips": 5},
+    "dataset": {
+        "torque": "services.torque_classifier.dataset",
+        "fingertips": "tools.fingertip_dataset",
+    },
+    "train": {
+        "torque": "services.torque_classifier.train",
+        "fingertips": "services.fingertip_detector.train",
+    },
 }
 
 

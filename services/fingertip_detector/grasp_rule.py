@@ -2,30 +2,65 @@
 
 Fingertips are back-projected from their boxes with the registered depth: the median of
 the valid depth inside the box (holes, i.e. zeros, ignored), NaN when there is none. The
-object lies between a front and a back plane, both perpendicular to the camera's optical
-axis, known from the hand's grasp geometry, and its axis projects to a line ``x = axis_x``
-in the camera frame. The rule holds when at least three fingertips lie between the
-planes, the thumb on one side of the axis and at least two other fingertips on the other.
+held object lies between a front and a back plane, known from the hand's grasp geometry
+and the camera's calibration (:func:`object_planes`): both are perpendicular to the tool
+axis, the direction in which the hand holds the object out. The rule holds when at least
+three fingertips lie between the planes, the thumb on one side of the object's axis and at
+least two other fingertips on the other.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 
+from common import gen3
+
 THUMB, FINGER = 1, 0  # detection classes
+# Depth sees a fingertip's surface, up to a finger's thickness nearer than its centre line,
+# and receivers' fingertips rest on the object's flanks: the planes are the object's faces
+# moved out by this much (m).
+FINGERTIP_MARGIN = 0.025
 
 
 @dataclass(frozen=True)
 class ObjectPlanes:
-    """Where the held object is, in the camera frame (metres)."""
+    """Where the held object is, in the camera frame (metres).
 
-    front_z: float  # depth of the plane through the object's near face
-    back_z: float  # depth of the plane through its far face
-    axis_x: float  # the object's axis, as x in the camera frame at its depth
+    ``centre`` is on the object's axis, ``normal`` (unit) points from the front plane to
+    the back plane, which lie ``half_depth`` before and behind ``centre``; ``lateral``
+    (unit, across the axis) tells the object's two sides apart.
+    """
+
+    centre: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    lateral: tuple[float, float, float]
+    half_depth: float
 
     def __post_init__(self) -> None:
-        if not self.front_z < self.back_z:
+        if not self.half_depth > 0:
+            raise ValueError("the front plane must lie before the back plane (half_depth > 0)")
+        for name in ("normal", "lateral"):
+            if not np.isclose(np.linalg.norm(getattr(self, name)), 1.0, atol=1e-6):
+                raise ValueError(f"`{name}` must be a unit vector")
+
+    @classmethod
+    def facing_camera(cls, front_z: float, back_z: float, axis_x: float) -> "ObjectPlanes":
+        """Planes perpendicular to the optical axis, the object's axis at ``x = axis_x``."""
+        if not front_z < back_z:
             raise ValueError("the front plane must lie before the back plane")
+        centre = (axis_x, 0.0, (front_z + back_z) / 2)
+        return cls(centre, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (back_z - front_z) / 2)
+
+
+def object_planes(grasp: str, margin: float = FINGERTIP_MARGIN) -> ObjectPlanes:
+    """The held bottle's planes in the wrist camera's frame, for ``power`` or ``pinch``."""
+    if grasp not in gen3.GRASP_CENTRES_TOOL:
+        raise ValueError(f"grasp {grasp!r} must be one of {sorted(gen3.GRASP_CENTRES_TOOL)}")
+    to_camera = gen3.camera_rotation_tool().T
+    centre = gen3.tool_to_camera(np.array(gen3.GRASP_CENTRES_TOOL[grasp]))
+    normal = to_camera @ np.array([0.0, 0.0, 1.0])  # tool z: from the robot to the receiver
+    lateral = to_camera @ np.array([1.0, 0.0, 0.0])  # tool x: across the fingers' plane
+    return ObjectPlanes(tuple(centre), tuple(normal), tuple(lateral), gen3.BOTTLE_RADIUS + margin)
 
 
 def fingertip_points(
@@ -57,11 +92,13 @@ def fingertip_points(
 def grasped(points: np.ndarray, classes: np.ndarray, planes: ObjectPlanes) -> bool:
     """True when ≥ 3 fingertips lie between the planes, thumb on one side, ≥ 2 on the other."""
     points, classes = np.asarray(points, dtype=float).reshape(-1, 3), np.asarray(classes)
-    between = np.isfinite(points).all(axis=1)
-    between &= (points[:, 2] >= planes.front_z) & (points[:, 2] <= planes.back_z)
+    finite = np.isfinite(points).all(axis=1)
+    offsets = np.where(finite[:, None], points, 0.0) - np.asarray(planes.centre)
+    depth = offsets @ np.asarray(planes.normal)
+    between = finite & (np.abs(depth) <= planes.half_depth)
     if between.sum() < 3:
         return False
-    side = np.sign(points[:, 0] - planes.axis_x)
+    side = np.sign(offsets @ np.asarray(planes.lateral))
     thumbs = between & (classes == THUMB)
     others = between & (classes != THUMB)
     for thumb_side in (-1.0, 1.0):

@@ -14,7 +14,6 @@ from services.torque_classifier.stream import RobotStream, WindowReady
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "fcn.pt"
 DEFAULT_EARLY_MODEL = DEFAULT_MODEL.with_name("fcn-early.pt")
-RESTART_BACKWARDS_NS = 1_000_000_000  # a stamp this far back with seq 0: a new stream
 
 
 class TorqueClassifier(Service):
@@ -62,15 +61,12 @@ class TorqueClassifier(Service):
     def _on_joint_state(self, robot: str, key: str, state: schemas.JointState) -> None:
         with self.locks[robot]:
             stream = self.streams[robot]
-            problem = self.stamps.check(key, state.stamp_ns)
+            problem, restarted = self.stamps.check_or_restart(key, state.stamp_ns, state.seq)
             if problem is not None:
-                last = self.stamps.last(key) or 0
-                if state.seq != 0 or last - state.stamp_ns <= RESTART_BACKWARDS_NS:
-                    self.reject(key, "stamp", problem)
-                    return
+                self.reject(key, "stamp", problem)
+                return
+            if restarted:
                 self.log.info("%s: joint states restarted (seq 0, clock back)", robot)
-                self.stamps.forget(key)
-                self.stamps.check(key, state.stamp_ns)
                 stream.restart()
             ready = stream.push(state.stamp_ns, np.asarray(state.effort))
         for window in ready:

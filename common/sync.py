@@ -1,0 +1,117 @@
+"""Time synchronisation of streams by their stamps (pure, no I/O).
+
+:class:`StampBuffer` keeps the last few messages of one stream and finds the one nearest a
+stamp; :class:`PairMatcher` pairs two streams that describe the same instants (a camera's
+colour and registered depth) the way ROS ``message_filters``' approximate-time policy does
+for two topics: a pair is two messages whose stamps differ by at most a tolerance, and once
+a pair is made, everything older in both streams is dropped, since a newer pair exists.
+Buffers are bounded, so a stream that stops never makes memory grow.
+"""
+
+import bisect
+from collections.abc import Hashable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+T = TypeVar("T")
+
+
+class StampBuffer(Generic[T]):
+    """The newest ``capacity`` (stamp, item) of a stream, in stamp order."""
+
+    def __init__(self, capacity: int = 8) -> None:
+        if capacity < 1:
+            raise ValueError("capacity must be at least 1")
+        self.capacity = capacity
+        self._stamps: list[int] = []
+        self._items: list[T] = []
+        self.evicted = 0
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    def push(self, stamp_ns: int, item: T) -> None:
+        index = bisect.bisect_right(self._stamps, stamp_ns)
+        self._stamps.insert(index, stamp_ns)
+        self._items.insert(index, item)
+        if len(self._stamps) > self.capacity:
+            del self._stamps[0], self._items[0]
+            self.evicted += 1
+
+    def nearest(self, stamp_ns: int, tolerance_ns: int) -> tuple[int, T] | None:
+        """The entry whose stamp is nearest ``stamp_ns``, if within the tolerance."""
+        if not self._stamps:
+            return None
+        index = bisect.bisect_left(self._stamps, stamp_ns)
+        candidates = [i for i in (index - 1, index) if 0 <= i < len(self._stamps)]
+        best = min(candidates, key=lambda i: abs(self._stamps[i] - stamp_ns))
+        if abs(self._stamps[best] - stamp_ns) > tolerance_ns:
+            return None
+        return self._stamps[best], self._items[best]
+
+    def drop_through(self, stamp_ns: int) -> int:
+        """Forget every entry stamped at or before ``stamp_ns``; returns how many."""
+        index = bisect.bisect_right(self._stamps, stamp_ns)
+        del self._stamps[:index], self._items[:index]
+        return index
+
+    def drop_after(self, stamp_ns: int) -> int:
+        """Forget every entry stamped after ``stamp_ns``; returns how many."""
+        index = bisect.bisect_right(self._stamps, stamp_ns)
+        dropped = len(self._stamps) - index
+        del self._stamps[index:], self._items[index:]
+        return dropped
+
+    def newest(self) -> tuple[int, T] | None:
+        return (self._stamps[-1], self._items[-1]) if self._stamps else None
+
+
+@dataclass(frozen=True)
+class Pair(Generic[T]):
+    stamp_ns: int  # the first stream's stamp
+    first: T
+    second: T
+    skew_ns: int  # second's stamp − first's
+
+
+class PairMatcher(Generic[T]):
+    """Pairs the messages of two streams whose stamps lie within ``tolerance_ns``."""
+
+    def __init__(self, tolerance_ns: int, capacity: int = 8) -> None:
+        if tolerance_ns < 0:
+            raise ValueError("tolerance_ns must not be negative")
+        self.tolerance_ns = tolerance_ns
+        self.buffers: dict[int, StampBuffer[T]] = {
+            0: StampBuffer(capacity),
+            1: StampBuffer(capacity),
+        }
+        self.unpaired = 0  # messages dropped without ever being paired
+
+    def push(self, stream: Hashable, stamp_ns: int, item: T) -> Pair[T] | None:
+        """Add a message of stream 0 or 1; returns the pair it completes, if any."""
+        if stream not in (0, 1):
+            raise ValueError("stream must be 0 or 1")
+        mine, other = self.buffers[stream], self.buffers[1 - stream]
+        found = other.nearest(stamp_ns, self.tolerance_ns)
+        if found is None:
+            before = mine.evicted
+            mine.push(stamp_ns, item)
+            self.unpaired += mine.evicted - before
+            return None
+        other_stamp, other_item = found
+        # Both streams' older messages can no longer make a newer pair than this one.
+        self.unpaired += other.drop_through(other_stamp) - 1 + mine.drop_through(stamp_ns)
+        if stream == 0:
+            return Pair(stamp_ns, item, other_item, other_stamp - stamp_ns)
+        return Pair(other_stamp, other_item, item, stamp_ns - other_stamp)
+
+    def restart(self, stream: int, stamp_ns: int) -> None:
+        """Stream ``stream`` started over at ``stamp_ns`` with its clock set back.
+
+        Its own buffer goes, and so does what the other stream sent on the old clock (stamped
+        after the restart); what the other stream has already sent on the new clock stays.
+        """
+        capacity = self.buffers[stream].capacity
+        self.unpaired += len(self.buffers[stream])
+        self.buffers[stream] = StampBuffer(capacity)
+        self.unpaired += self.buffers[1 - stream].drop_after(stamp_ns + self.tolerance_ns)

@@ -1,0 +1,101 @@
+"""A trained SSD as a function: an RGB frame in, fingertip boxes out (pixels).
+
+Preprocessing is the one the network was trained with (:func:`to_input`): resize to the
+network's input size, scale to roughly unit range. Rows are ``x0 y0 x1 y1 score class``
+in the frame's pixels, ``class`` as in PROTOCOL.md's ``FingertipDetections`` (0 a finger,
+1 the thumb), best score first.
+"""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from services.fingertip_detector.grasp_rule import fingertip_points, grasped, object_planes
+from services.fingertip_detector.model import load
+from services.fingertip_detector.ssd import detect
+
+MODELS = Path(__file__).parent / "models"
+DEFAULT_MODEL = MODELS / "ssd-light.pt"
+SCORE_THRESHOLD = 0.5
+NMS_THRESHOLD = 0.45
+MAX_DETECTIONS = 10  # two hands' fingertips
+
+
+def to_input(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """H × W × 3 uint8 RGB → 3 × h × w float32 at the network's ``size`` (w, h)."""
+    resized = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    return ((resized.astype(np.float32) - 127.5) / 64.0).transpose(2, 0, 1)
+
+
+class FingertipDetector:
+    def __init__(
+        self,
+        path: Path = DEFAULT_MODEL,
+        score_threshold: float = SCORE_THRESHOLD,
+        nms_threshold: float = NMS_THRESHOLD,
+        max_detections: int = MAX_DETECTIONS,
+    ) -> None:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"no detector model at {path}")
+        self.model, self.extra = load(Path(path))
+        self.name = Path(path).stem
+        self.input_size = self.model.config.input_size
+        self.score_threshold = score_threshold
+        self.nms_threshold = nms_threshold
+        self.max_detections = max_detections
+
+    def __call__(self, rgb: np.ndarray) -> np.ndarray:
+        return self.batch([rgb])[0]
+
+    def batch(
+        self, frames: list[np.ndarray], score_threshold: float | None = None
+    ) -> list[np.ndarray]:
+        if not frames:
+            return []
+        for frame in frames:
+            if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+                raise ValueError(
+                    f"expected H × W × 3 uint8 RGB frames, got {frame.shape} {frame.dtype}"
+                )
+        inputs = torch.from_numpy(np.stack([to_input(f, self.input_size) for f in frames]))
+        with torch.inference_mode():
+            offsets, logits = self.model(inputs)
+            found = detect(
+                offsets,
+                logits,
+                self.model.priors,
+                self.score_threshold if score_threshold is None else score_threshold,
+                self.nms_threshold,
+                self.max_detections,
+            )
+        out = []
+        for frame, rows in zip(frames, found, strict=True):
+            height, width = frame.shape[:2]
+            rows = rows.numpy().astype(np.float64)
+            rows[:, [0, 2]] *= width
+            rows[:, [1, 3]] *= height
+            rows[:, 5] -= 1  # SSD's class 1 (finger) is PROTOCOL's 0, thumb 2 → 1
+            out.append(rows)
+        return out
+
+
+def analyse_frame(
+    detector: FingertipDetector,
+    rgb: np.ndarray,
+    depth_mm: np.ndarray | None,
+    intrinsics: tuple[float, float, float, float] | None,
+    grasp: str,
+    depth_scale: float = 0.001,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Boxes, their 3D points and the grasp verdict of one registered RGB-D frame.
+
+    Without depth or intrinsics (``None``) the points are NaN and the verdict is False: a
+    grasp is never assumed from what cannot be measured.
+    """
+    boxes = detector(rgb)
+    if depth_mm is None or intrinsics is None:
+        return boxes, np.full((len(boxes), 3), np.nan), False
+    points = fingertip_points(boxes, depth_mm, *intrinsics, depth_scale=depth_scale)
+    return boxes, points, grasped(points, boxes[:, 5].astype(int), object_planes(grasp))

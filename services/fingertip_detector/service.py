@@ -1,0 +1,223 @@
+"""The fingertip_detector service: camera frames in, fingertips and the grasp verdict out."""
+
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from common import keys, schemas
+from common.service import Service
+from common.sync import Pair, PairMatcher
+from services.fingertip_detector.detector import DEFAULT_MODEL, FingertipDetector, analyse_frame
+from services.fingertip_detector.grasp_rule import THUMB
+
+PAIR_TOLERANCE_MS = 10.0  # colour and depth of one instant (registered streams: ~0)
+GRASPS = ("power", "pinch")
+# Frames of one stream that may wait for their twin of the other: half a second at 30 fps.
+PAIR_BUFFER = 16
+
+
+def draw_detections(rgb: np.ndarray, boxes: np.ndarray, verdict: bool) -> bytes:
+    """The frame with its boxes (thumb red, fingers green) and the verdict, as JPEG."""
+    image = np.ascontiguousarray(rgb[:, :, ::-1])
+    for x0, y0, x1, y1, score, label in boxes:
+        colour = (0, 0, 255) if int(label) == THUMB else (0, 200, 0)
+        cv2.rectangle(image, (int(x0), int(y0)), (int(x1), int(y1)), colour, 1)
+        cv2.putText(
+            image, f"{score:.2f}", (int(x0), int(y0) - 2), cv2.FONT_HERSHEY_PLAIN, 0.8, colour
+        )
+    text, colour = ("grasped", (0, 200, 0)) if verdict else ("not grasped", (0, 0, 255))
+    cv2.putText(image, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1)
+    ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    if not ok:
+        raise RuntimeError("JPEG encoding of the debug image failed")
+    return jpeg.tobytes()
+
+
+class FingertipService(Service):
+    def __init__(
+        self,
+        robots: list[str],
+        settings: Any,
+        *,
+        model_path: Path = DEFAULT_MODEL,
+        grasp: str = "power",
+        pair_tolerance_ms: float = PAIR_TOLERANCE_MS,
+        debug_image: bool = False,
+        score_threshold: float | None = None,
+    ) -> None:
+        super().__init__("fingertip_detector", robots, settings)
+        if grasp not in GRASPS:
+            raise ValueError(f"grasp {grasp!r} must be one of {GRASPS}")
+        self.detector = FingertipDetector(model_path)
+        if score_threshold is not None:
+            self.detector.score_threshold = score_threshold
+        self.debug_image = debug_image
+        self.grasp = dict.fromkeys(robots, grasp)
+        self.matchers = {
+            r: PairMatcher[schemas.Message](int(pair_tolerance_ms * 1e6), PAIR_BUFFER)
+            for r in robots
+        }
+        self.info: dict[str, schemas.CameraInfo] = {}
+        self.slots: dict[str, Pair | None] = dict.fromkeys(robots)
+        self.last_published: dict[str, int] = {}
+        self.lock = threading.Lock()
+        self.frame_ready = threading.Event()
+        self.frames = 0
+        self.dropped = 0  # paired frames overtaken by a newer one before they were processed
+        self.grasped_frames = 0
+        self.process_ms: list[float] = []
+
+    # ---- input ------------------------------------------------------------------------------
+    def setup(self) -> None:
+        self.fingertip_pubs = {r: self.publisher(r, "fingertips") for r in self.robots}
+        self.debug_pubs = (
+            {r: self.publisher(r, "fingertips/debug") for r in self.robots}
+            if self.debug_image
+            else {}
+        )
+        for robot in self.robots:
+            for stream, topic in enumerate(("camera/color", "camera/depth")):
+                self.subscribe(
+                    keys.topic_key(robot, topic),
+                    lambda k, m, r=robot, i=stream: self._on_image(r, i, k, m),
+                    check_stamps=False,
+                )
+            self.subscribe(
+                keys.topic_key(robot, "camera/info"),
+                lambda k, m, r=robot: self._on_info(r, m),
+                check_stamps=False,
+            )
+            self.subscribe(
+                keys.topic_key(robot, "gripper/state"),
+                lambda k, m, r=robot: self._on_gripper(r, m),
+                check_stamps=False,
+            )
+
+    def _on_gripper(self, robot: str, state: schemas.GripperState) -> None:
+        if state.grasp in GRASPS:
+            self.grasp[robot] = state.grasp
+
+    def _on_info(self, robot: str, info: schemas.CameraInfo) -> None:
+        self.info[robot] = info
+
+    def _on_image(self, robot: str, stream: int, key: str, message: schemas.Message) -> None:
+        problem, restarted = self.stamps.check_or_restart(key, message.stamp_ns, message.seq)
+        if problem is not None:
+            self.reject(key, "stamp", problem)
+            return
+        with self.lock:
+            if restarted:
+                # A replay started over, or the camera driver restarted: a new stream.
+                self.log.info("%s restarted (seq 0, clock back)", key)
+                self.matchers[robot].restart(stream, message.stamp_ns)
+                self.last_published.pop(robot, None)
+            pair = self.matchers[robot].push(stream, message.stamp_ns, message)
+            if pair is None:
+                return
+            if self.slots[robot] is not None:
+                self.dropped += 1  # always the newest frame: the older one is stale now
+            self.slots[robot] = pair
+        self.frame_ready.set()
+
+    # ---- work -------------------------------------------------------------------------------
+    def loop(self) -> None:
+        while not self.stop_event.is_set():
+            if not self.frame_ready.wait(0.2):
+                continue
+            self.frame_ready.clear()
+            for robot in self.robots:
+                with self.lock:
+                    pair, self.slots[robot] = self.slots[robot], None
+                if pair is None:
+                    continue
+                try:
+                    self._process(robot, pair)
+                except Exception as error:
+                    self.counters.note_error(f"{robot}: frame failed: {error!r}")
+                    self.log.exception("processing a frame of %s failed", robot)
+
+    def _process(self, robot: str, pair: Pair) -> None:
+        started = time.perf_counter()
+        colour, depth = pair.first, pair.second
+        key = keys.topic_key(robot, "camera/color")
+        if pair.stamp_ns <= self.last_published.get(robot, -1):
+            self.reject(key, "stamp", f"frame {pair.stamp_ns} is not newer than the last one")
+            return
+        rgb = cv2.imdecode(np.frombuffer(colour.data, np.uint8), cv2.IMREAD_COLOR)
+        if rgb is None:
+            self.reject(key, "undecodable", f"{colour.format} data of {len(colour.data)} bytes")
+            return
+        rgb = rgb[:, :, ::-1]
+        if rgb.shape[:2] != (colour.height, colour.width):
+            self.reject(
+                key,
+                "invalid",
+                f"image is {rgb.shape[1]}×{rgb.shape[0]}, says {colour.width}×{colour.height}",
+            )
+            return
+        if (depth.height, depth.width) != rgb.shape[:2]:
+            self.reject(
+                key,
+                "invalid",
+                f"depth {depth.width}×{depth.height} is not registered to the colour image",
+            )
+            return
+        info = self.info.get(robot)
+        depth_mm, intrinsics = None, None
+        if info is not None and (info.width, info.height) == (colour.width, colour.height):
+            depth_mm = np.frombuffer(depth.data, dtype="<u2").reshape(depth.height, depth.width)
+            intrinsics = (info.fx, info.fy, info.cx, info.cy)
+        elif info is not None:
+            self.reject(
+                keys.topic_key(robot, "camera/info"), "invalid", "intrinsics for another image size"
+            )
+        # Without matching intrinsics there are no 3D fingertips, hence never a grasp.
+        boxes, points, verdict = analyse_frame(
+            self.detector,
+            rgb,
+            depth_mm,
+            intrinsics,
+            self.grasp[robot],
+            info.depth_scale if info else 0.001,
+        )
+        self.fingertip_pubs[robot].publish(
+            stamp_ns=pair.stamp_ns,
+            frame_stamp_ns=pair.stamp_ns,
+            boxes=[[float(v) for v in row[:5]] + [int(row[5])] for row in boxes],
+            points=points.tolist(),
+            grasped=bool(verdict),
+            model=self.detector.name,
+        )
+        self.last_published[robot] = pair.stamp_ns
+        if self.debug_image:
+            jpeg = draw_detections(rgb, boxes, verdict)
+            self.debug_pubs[robot].publish(
+                stamp_ns=pair.stamp_ns,
+                format="jpeg",
+                width=colour.width,
+                height=colour.height,
+                data=jpeg,
+            )
+        self.frames += 1
+        self.grasped_frames += int(verdict)
+        self.process_ms.append((time.perf_counter() - started) * 1e3)
+        del self.process_ms[:-1000]
+
+    def status_extra(self) -> dict[str, Any]:
+        recent = sorted(self.process_ms)
+        unpaired = sum(m.unpaired for m in self.matchers.values())
+        return {
+            "model": self.detector.name,
+            "frames": self.frames,
+            "grasped_frames": self.grasped_frames,
+            "dropped_stale": self.dropped,
+            "unpaired": unpaired,
+            "grasp": dict(self.grasp),
+            "camera_info": {r: r in self.info for r in self.robots},
+            "process_ms_p50": recent[len(recent) // 2] if recent else None,
+            "process_ms_p99": recent[int(len(recent) * 0.99)] if recent else None,
+        }

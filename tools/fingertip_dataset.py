@@ -1,0 +1,162 @@
+"""``handover dataset fingertips``: wrist-camera frames from the simulated lab, as Pascal VOC.
+
+Writes the layout labelImg and the VOC tools know::
+
+    OUT/JPEGImages/d03_pull_004_2.jpg
+    OUT/Annotations/d03_pull_004_2.xml      (labelImg's XML: "thumb" and "finger" boxes)
+    OUT/DepthImages/d03_pull_004_2.png      (registered depth, 16-bit millimetres)
+    OUT/ImageSets/Main/train.txt, test.txt  (split by subject: the test subjects are held out)
+    OUT/frames.jsonl                        (per frame: subject, action, grasp, time, true tips)
+
+Every frame has its own random look (skin tone, sleeve, bottle colour and texture,
+background, lighting, an occluder now and then, exposure, blur, noise; see
+:mod:`sim.looks`). The same arguments write the same files. A lab's own photos, annotated
+with labelImg, go into the same folders (and a line in train.txt) to train on them too.
+"""
+
+import argparse
+import hashlib
+import json
+import multiprocessing
+import os
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from services.fingertip_detector import voc
+from sim.receiver import ACTIONS, plan_trial, subject
+
+DATASET_SUBJECTS = tuple(f"d{n:02d}" for n in range(1, 11))
+TEST_SUBJECTS = ("d09", "d10")
+
+_source = None
+
+
+def _unit_rng(seed: int, *parts: object) -> np.random.Generator:
+    digest = hashlib.sha256(":".join(map(str, (seed, *parts))).encode()).digest()
+    return np.random.default_rng(int.from_bytes(digest[:8], "little"))
+
+
+def _render_unit(job: tuple[str, str, int, int, int, tuple[int, int], str]) -> list[dict]:
+    """All frames of one trial, written to disk; returns their records."""
+    global _source
+    subject_id, action, trial_index, frames, seed, size, out = job
+    from sim.frames import FrameSource, frame_times
+
+    if _source is None:
+        _source = FrameSource(camera_size=size)
+    rng = _unit_rng(seed, subject_id, action, trial_index)
+    trial = plan_trial(subject(subject_id), action, trial_index)
+    grasp = "power" if rng.uniform() < 0.5 else "pinch"
+    records = []
+    root = Path(out)
+    intrinsics = _source.lab.intrinsics()
+    times = frame_times(trial, frames, rng)
+    for number, frame in enumerate(_source.trial_frames(trial, times, grasp, rng=rng)):
+        stem = f"{subject_id}_{action}_{trial_index:03d}_{number}"
+        quality = int(rng.integers(75, 96))
+        ok, jpeg = cv2.imencode(
+            ".jpg", frame.colour[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality]
+        )
+        if not ok:
+            raise RuntimeError(f"JPEG encoding failed for {stem}")
+        (root / "JPEGImages" / f"{stem}.jpg").write_bytes(jpeg.tobytes())
+        cv2.imwrite(str(root / "DepthImages" / f"{stem}.png"), frame.depth)
+        height, width = frame.depth.shape
+        boxes = [
+            voc.Box(
+                tip.name,
+                round(tip.box[0]) + 1,  # VOC: 1-based, inclusive
+                round(tip.box[1]) + 1,
+                round(tip.box[2]),
+                round(tip.box[3]),
+                truncated=tip.truncated,
+            )
+            for tip in frame.fingertips
+        ]
+        annotation = voc.Annotation(
+            f"{stem}.jpg",
+            width,
+            height,
+            folder="JPEGImages",
+            path=f"JPEGImages/{stem}.jpg",
+            boxes=boxes,
+        )
+        voc.write(annotation, root / "Annotations" / f"{stem}.xml")
+        records.append(
+            {
+                "name": stem,
+                **frame.meta,
+                "trial": trial_index,
+                "tips_camera": np.round(frame.tips_camera, 5).tolist(),
+                "intrinsics": [intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy],
+            }
+        )
+    return records
+
+
+def _subjects(text: str) -> tuple[str, ...]:
+    names = tuple(name.strip() for name in text.split(",") if name.strip())
+    for name in names:
+        subject(name)  # fails clearly on an unknown id
+    return names
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="handover dataset fingertips", description=__doc__)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--subjects", type=_subjects, default=DATASET_SUBJECTS)
+    parser.add_argument("--test-subjects", type=_subjects, default=TEST_SUBJECTS)
+    parser.add_argument("--trials", type=int, default=10, help="trials per subject and action")
+    parser.add_argument("--frames-per-trial", type=int, default=4)
+    parser.add_argument("--size", default="424x240", help="camera WIDTHxHEIGHT")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    args = parser.parse_args(argv)
+    try:
+        width, height = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        parser.error(f"--size {args.size!r}: expected WIDTHxHEIGHT")
+    if not set(args.test_subjects) <= set(args.subjects):
+        parser.error("--test-subjects must be among --subjects")
+    for folder in ("JPEGImages", "Annotations", "DepthImages", "ImageSets/Main"):
+        (args.out / folder).mkdir(parents=True, exist_ok=True)
+    jobs = [
+        (name, action, index, args.frames_per_trial, args.seed, (width, height), str(args.out))
+        for name in args.subjects
+        for action in ACTIONS
+        for index in range(args.trials)
+    ]
+    from tqdm import tqdm
+
+    records: list[dict] = []
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(max(1, args.jobs)) as pool:
+        for unit in tqdm(pool.imap(_render_unit, jobs), total=len(jobs), unit="trial"):
+            records.extend(unit)
+    test = set(args.test_subjects)
+    splits = {"train": [], "test": []}
+    for record in records:
+        splits["test" if record["subject"] in test else "train"].append(record["name"])
+    for split, names in splits.items():
+        (args.out / "ImageSets" / "Main" / f"{split}.txt").write_text(
+            "".join(f"{n}\n" for n in names)
+        )
+    with open(args.out / "frames.jsonl", "w") as handle:
+        for record in records:
+            handle.write(json.dumps(record) + "\n")
+    boxes = sum(
+        1 for r in records for _ in voc.read(args.out / "Annotations" / f"{r['name']}.xml").boxes
+    )
+    print(
+        f"{len(records)} frames ({len(splits['train'])} train, {len(splits['test'])} test), "
+        f"{boxes} fingertip boxes → {args.out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
