@@ -34,7 +34,12 @@ import torch
 import zenoh
 
 from bench._harness import ROOT, percentile, result, router
-from services.fingertip_detector.detector import DEFAULT_MODEL, FingertipDetector, analyse_frame
+from services.fingertip_detector.detector import (
+    DEFAULT_MODEL,
+    SCORE_THRESHOLD,
+    FingertipDetector,
+    analyse_frame,
+)
 
 if TYPE_CHECKING:
     from sim.frames import Frame
@@ -86,12 +91,12 @@ def accuracy(model: Path, data: Path | None) -> None:
         shutil.rmtree(temporary)
 
 
-def grasp(model: Path, subjects: int, window_s: float) -> None:
+def grasp(model: Path, subjects: int, window_s: float, score_threshold: float) -> None:
     from sim.frames import FrameSource
     from sim.looks import random_appearance
     from sim.receiver import ACTIONS, plan_trial, subject
 
-    detector = FingertipDetector(model)
+    detector = FingertipDetector(model, score_threshold=score_threshold)
     source = FrameSource()
     intrinsics = source.lab.intrinsics()
     camera = (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
@@ -295,12 +300,13 @@ def main() -> None:
     parser.add_argument("--subjects", type=int, default=30, help="study subjects for grasp")
     parser.add_argument("--window", type=float, default=0.5, help="seconds after contact")
     parser.add_argument("--seconds", type=float, default=15.0, help="service feed time")
+    parser.add_argument("--score-threshold", type=float, default=SCORE_THRESHOLD)
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     if args.part in ("accuracy", "all"):
         accuracy(args.model, args.data)
     if args.part in ("grasp", "all"):
-        grasp(args.model, args.subjects, args.window)
+        grasp(args.model, args.subjects, args.window, args.score_threshold)
     if args.part in ("speed", "all"):
         speed(args.model, args.seconds)
 

@@ -84,6 +84,7 @@ class FrameSource:
         """Frames at the trial ``times`` (ascending); with ``rng``, each gets a random look."""
         lab = self.lab
         lab.reset(grasp=grasp, keep_clock=False)
+        lab.hand = trial.hand  # not the hand of whichever trial this lab ran before
         if look is not None:
             apply_appearance(lab, look)
         run = TrialRun(lab, trial)

@@ -77,7 +77,7 @@ def random_appearance(rng: np.random.Generator, occluder_share: float = 0.25) ->
 def apply_appearance(lab: Lab, look: Appearance) -> None:
     """Dress ``lab`` as ``look`` says; takes effect at its next render."""
     m = lab.model
-    texture_ids = {name: -1 if name == "plain" else m.texture(name).id for name in TEXTURES}
+    texture_ids = {name: m.texture(name).id for name in TEXTURES}
     for name in LOOKS:
         material = m.material(name).id
         m.mat_rgba[material, :3] = getattr(look, f"{name}_rgb")

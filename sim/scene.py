@@ -56,8 +56,10 @@ CAMERA_POS_TOOL, CAMERA_TILT_DEG, CAMERA_FOVY_DEG = (
 )
 
 
-# Textures a material may wear (domain randomisation); "plain" is none. They are grey and
-# white so that a material's colour tints them.
+# Textures a material may wear (domain randomisation); "plain" is flat white. They are grey
+# and white so that a material's colour tints them. A randomised material always wears one:
+# switching a material between a texture and none leaves the renderer's output depending
+# on what it drew before, which would make the dataset depend on the order of its frames.
 TEXTURES = ("plain", "checker", "speckle", "gradient", "stripes")
 # Materials whose colour and texture the lab can change at run time.
 LOOKS = ("skin", "sleeve", "bottle", "background", "wall", "occluder")
@@ -236,6 +238,7 @@ def lab_xml(appearance: Appearance | None = None, timestep: float = 0.001) -> st
       rgba="0.1 0.1 0.1 1" solref="0.004 1" solimp="0.9 0.97 0.002"/></default>
   </default>
   <asset>
+    <texture name="plain" type="2d" builtin="flat" rgb1="1 1 1" width="8" height="8"/>
     <texture name="checker" type="2d" builtin="checker" rgb1="1 1 1" rgb2="0.55 0.55 0.55" width="64" height="64"/>
     <texture name="speckle" type="2d" builtin="flat" rgb1="1 1 1" mark="random" random="0.25" markrgb="0.35 0.35 0.35" width="128" height="128"/>
     <texture name="gradient" type="2d" builtin="gradient" rgb1="1 1 1" rgb2="0.3 0.3 0.3" width="64" height="64"/>

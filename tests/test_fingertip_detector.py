@@ -218,7 +218,12 @@ def test_the_dataset_command_writes_voc_as_labelimg_does_and_repeats_itself(tmp_
         assert {box.name for box in annotation.boxes} <= {"thumb", "finger"}
         boxes += len(annotation.boxes)
     assert boxes >= 6  # the receiving actions show their fingertips
+    # In another order (a worker's earlier frames must not change later ones): the same bytes.
+    arguments[1] = "d02,d01"
     assert main([*arguments, "--out", str(tmp_path / "b")]) == 0
     for path in sorted(root.rglob("*.*")):
         twin = tmp_path / "b" / path.relative_to(root)
-        assert twin.read_bytes() == path.read_bytes(), path
+        if path.suffix in (".txt", ".jsonl"):  # listings follow the order of --subjects
+            assert sorted(twin.read_text().splitlines()) == sorted(path.read_text().splitlines())
+        else:
+            assert twin.read_bytes() == path.read_bytes(), path

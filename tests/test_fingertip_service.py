@@ -14,7 +14,7 @@ from tests.conftest import alive_tokens, query_json, wait_for
 
 ROBOT = "gen3"
 START_NS = 1_765_000_000_000_000_000
-FRAME_NS = 100_000_000
+FRAME_NS = 250_000_000  # the session spans more than the 1 s that marks a restart
 INTRINSICS = {"fx": 216.5, "fy": 216.5, "cx": 211.5, "cy": 119.5}
 
 

@@ -246,3 +246,9 @@ def test_handover_train_fingertips_writes_weights_metrics_curves_and_card(tmp_pa
     detector = FingertipDetector(out / "ssd-light.pt")
     rows = detector(np.zeros((120, 200, 3), np.uint8))
     assert rows.shape[1] == 6
+    # Fine-tuning starts from saved weights (a lab's photos on top of the committed model).
+    tuned = tmp_path / "tuned"
+    arguments = ["--data", str(tmp_path / "voc"), "--out", str(tuned), "--iterations", "2"]
+    assert main([*arguments, "--batch", "4", "--init", str(out / "ssd-light.pt")]) == 0
+    card = (tuned / "MODEL_CARD.md").read_text()
+    assert "continuing the earlier runs" in card and "1. 20 iterations" in card

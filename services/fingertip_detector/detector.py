@@ -29,6 +29,16 @@ def to_input(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return ((resized.astype(np.float32) - 127.5) / 64.0).transpose(2, 0, 1)
 
 
+def to_pixel_rows(rows: torch.Tensor, frame: np.ndarray) -> np.ndarray:
+    """Rows of :func:`~.ssd.detect` (fractions, SSD classes) → pixels, PROTOCOL classes."""
+    height, width = frame.shape[:2]
+    out = rows.numpy().astype(np.float64)
+    out[:, [0, 2]] *= width
+    out[:, [1, 3]] *= height
+    out[:, 5] -= 1  # SSD's class 1 (finger) is PROTOCOL's 0, thumb 2 → 1
+    return out
+
+
 class FingertipDetector:
     def __init__(
         self,
@@ -70,15 +80,7 @@ class FingertipDetector:
                 self.nms_threshold,
                 self.max_detections,
             )
-        out = []
-        for frame, rows in zip(frames, found, strict=True):
-            height, width = frame.shape[:2]
-            rows = rows.numpy().astype(np.float64)
-            rows[:, [0, 2]] *= width
-            rows[:, [1, 3]] *= height
-            rows[:, 5] -= 1  # SSD's class 1 (finger) is PROTOCOL's 0, thumb 2 → 1
-            out.append(rows)
-        return out
+        return [to_pixel_rows(rows, frame) for frame, rows in zip(frames, found, strict=True)]
 
 
 def analyse_frame(

@@ -64,6 +64,16 @@ def write_model_card(record: dict[str, Any], weights: Path, path: Path) -> None:
     """What a user must know before trusting the detector, from its own metrics."""
     config, hyper = record["config"], record["hyper_parameters"]
     size_kb = weights.stat().st_size / 1024
+    stages = [*record.get("lineage", []), {**hyper, "input_size": config["input_size"]}]
+    start = "continuing the earlier runs listed below" if hyper.get("init") else "from scratch"
+    history = "\n".join(
+        f"{n}. {h['iterations']} iterations at learning rate {h['lr']:g} (warm-up "
+        f"{h.get('warmup', 0)}), input {h['input_size'][0]}×{h['input_size'][1]}, seed "
+        f"{h.get('seed', 0)}"
+        + (f", {h['train_s'] / 60:.0f} min" if "train_s" in h else "")
+        + ("" if n > 1 else " (from scratch)" if not h.get("init") else "")
+        for n, h in enumerate(stages, start=1)
+    )
     rows = "\n".join(
         f"| {iou} | {record[f'mAP@{iou}']:.4f} | {record[f'AP@{iou}']['finger']:.4f} "
         f"| {record[f'AP@{iou}']['thumb']:.4f} | {thesis} |"
@@ -96,7 +106,11 @@ SGD, learning rate {hyper["lr"]:g} (warm-up {hyper["warmup"]} iterations, ×0.1 
 5/6 of the run), momentum {hyper["momentum"]:g}, weight decay {hyper["weight_decay"]:g},
 batch {hyper["batch"]}, {hyper["iterations"]} iterations, seed {hyper["seed"]}; multibox
 loss with 3:1 hard negative mining; photometric distortion, zoom-out, random crop, flip.
-{record["train_s"] / 60:.1f} min of training on this machine's CPU.
+{record["train_s"] / 60:.1f} min of training on this machine's CPU, {start}.
+
+The weights' training runs, in order:
+
+{history}
 
 ## Limits
 - Trained on simulated hands: capsule fingers in one pose family. Real hands, gloves or

@@ -11,6 +11,7 @@ Writes to ``--out``: the weights (``ssd-<backbone>.pt``), ``metrics.json``, ``lo
 """
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -22,7 +23,7 @@ from tqdm import tqdm
 
 from services.fingertip_detector import model as ssd_model
 from services.fingertip_detector.data import Sample, augment, load_split
-from services.fingertip_detector.detector import FingertipDetector, to_input
+from services.fingertip_detector.detector import FingertipDetector, to_input, to_pixel_rows
 from services.fingertip_detector.evaluate import mean_average_precision, precision_recall
 from services.fingertip_detector.report import plot_losses, plot_precision_recall, write_model_card
 from services.fingertip_detector.ssd import detect, match, multibox_loss
@@ -110,12 +111,7 @@ def predict(model: ssd_model.SSD, samples: list[Sample], batch: int = 32) -> lis
             for sample, rows in zip(
                 chunk, detect(offsets, logits, model.priors, 0.01, 0.45, 50), strict=True
             ):
-                height, width = sample.image.shape[:2]
-                rows = rows.numpy().astype(np.float64)
-                rows[:, [0, 2]] *= width
-                rows[:, [1, 3]] *= height
-                rows[:, 5] -= 1
-                out.append(rows)
+                out.append(to_pixel_rows(rows, sample.image))
     return out
 
 
@@ -141,6 +137,16 @@ def evaluate(model: ssd_model.SSD, samples: list[Sample]) -> dict[str, Any]:
     return metrics
 
 
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT") from None
+    if width < 32 or height < 32:
+        raise argparse.ArgumentTypeError(f"{text!r}: at least 32×32")
+    return width, height
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="handover train fingertips", description=__doc__)
     parser.add_argument("--data", type=Path, required=True, help="a VOC folder")
@@ -157,6 +163,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--limit", type=int, default=None, help="use only this many training frames"
     )
+    parser.add_argument(
+        "--input-size",
+        type=_size,
+        default=None,
+        help="WIDTHxHEIGHT the network sees (default: the backbone's, or --init's)",
+    )
+    parser.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        help="start from these weights (e.g. the committed model, to fine-tune on a lab's photos)",
+    )
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -166,7 +184,21 @@ def main(argv: list[str] | None = None) -> int:
     train_samples = load_split(args.data, "train", args.limit)
     test_samples = load_split(args.data, "test")
     print(f"{len(train_samples)} training frames, {len(test_samples)} held-out frames")
+    lineage: list[dict[str, Any]] = []  # the training runs these weights went through before
+    if args.init is not None:
+        initial, init_extra = ssd_model.load(args.init)
+        config = initial.config
+        lineage = [
+            *init_extra.get("lineage", []),
+            {**init_extra.get("hyper_parameters", {}), "input_size": list(config.input_size)},
+        ]
+    if args.input_size is not None:
+        config = dataclasses.replace(config, input_size=args.input_size)
     network = ssd_model.SSD(config)
+    if args.init is not None:
+        # The network is fully convolutional and its default boxes are fractions of the
+        # image: the same weights serve another input size.
+        network.load_state_dict(initial.state_dict())
     started = time.perf_counter()
     history = fit(
         network,
@@ -183,11 +215,13 @@ def main(argv: list[str] | None = None) -> int:
     metrics = evaluate(network, test_samples)
     curves = metrics.pop("curves")
     args.out.mkdir(parents=True, exist_ok=True)
-    weights = args.out / f"ssd-{args.backbone}.pt"
+    weights = args.out / f"ssd-{config.backbone}.pt"
     hyper = {
         k: getattr(args, k)
         for k in ("iterations", "batch", "lr", "momentum", "weight_decay", "warmup", "seed")
     }
+    hyper["init"] = str(args.init) if args.init else None
+    hyper["train_s"] = round(train_s, 1)
     record = {
         **metrics,
         "train_frames": len(train_samples),
@@ -195,9 +229,11 @@ def main(argv: list[str] | None = None) -> int:
         "hyper_parameters": hyper,
         "data": str(args.data),
         "config": config.to_dict(),
+        "lineage": lineage,
         "final_loss": {k: float(np.mean([h[k] for h in history[-50:]])) for k in ("loc", "conf")},
     }
-    ssd_model.save(network, weights, {"metrics": metrics, "hyper_parameters": hyper})
+    extra = {"metrics": metrics, "hyper_parameters": hyper, "lineage": lineage}
+    ssd_model.save(network, weights, extra)
     (args.out / "metrics.json").write_text(json.dumps(record, indent=2) + "\n")
     plot_losses(history, args.out / "loss.png")
     plot_precision_recall(curves, args.out / "pr.png")
