@@ -8,11 +8,15 @@
   random; the trial's verdict is the majority of its frames' verdicts, expected True for
   push, hold, pull and pull-up (hand around the object, LAB.md §5) and False for no-action
   and bump. Also the same rule on the annotated (true) fingertips. Target ≥ 98 %.
+  ``--score-thresholds 0.3,0.5`` reports each threshold from one detection pass.
+- calibrate: the same on the dataset's training subjects d01–d08, on trials the dataset
+  never rendered: where the service's score threshold is chosen, so that the study
+  subjects only ever measure it.
 - speed: one core, JPEG 424×240 decode + detection + depth back-projection + rule per
   frame, in process; then the service itself pinned to one core (taskset), fed as fast as
   it takes frames over Zenoh, its fingertips counted. Target ≥ 30 frames/s.
 
-Run: .venv/bin/python -m bench.bench_fingertips [--part accuracy|grasp|speed] [--model M]
+Run: .venv/bin/python -m bench.bench_fingertips [--part accuracy|grasp|calibrate|speed]
 """
 
 import argparse
@@ -40,6 +44,7 @@ from services.fingertip_detector.detector import (
     FingertipDetector,
     analyse_frame,
 )
+from services.fingertip_detector.grasp_rule import fingertip_points, grasped, object_planes
 
 if TYPE_CHECKING:
     from sim.frames import Frame
@@ -91,54 +96,75 @@ def accuracy(model: Path, data: Path | None) -> None:
         shutil.rmtree(temporary)
 
 
-def grasp(model: Path, subjects: int, window_s: float, score_threshold: float) -> None:
+def grasp(
+    model: Path,
+    subject_ids: list[str],
+    window_s: float,
+    thresholds: list[float],
+    trial_index: int = 0,
+    part: str = "grasp",
+) -> None:
+    """Trial verdicts at each score threshold (one detection pass, filtered per threshold)."""
     from sim.frames import FrameSource
     from sim.looks import random_appearance
     from sim.receiver import ACTIONS, plan_trial, subject
 
-    detector = FingertipDetector(model, score_threshold=score_threshold)
+    detector = FingertipDetector(model, score_threshold=min(thresholds))
     source = FrameSource()
     intrinsics = source.lab.intrinsics()
     camera = (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
     rng = np.random.default_rng(7)
-    outcomes: dict[str, list[bool]] = collections.defaultdict(list)
+    outcomes = {t: collections.defaultdict(list) for t in thresholds}
+    frame_hits = dict.fromkeys(thresholds, 0)
     oracle: list[bool] = []
-    frame_hits = frame_count = 0
+    frame_count = 0
     started = time.perf_counter()
-    for number in range(1, subjects + 1):
+    for subject_id in subject_ids:
         for action in ACTIONS:
-            trial = plan_trial(subject(f"s{number:02d}"), action, 0)
+            trial = plan_trial(subject(subject_id), action, trial_index)
             times = list(trial.onset_s + np.arange(0.0, window_s, 1 / 30))
             expected = action in GRASP_ACTIONS
             for hand_grasp in ("power", "pinch"):
                 look = random_appearance(rng, occluder_share=0.0)
-                verdicts, true_verdicts = [], []
+                verdicts: dict[float, list[bool]] = {t: [] for t in thresholds}
+                true_verdicts = []
                 for frame in source.trial_frames(trial, times, hand_grasp, look=look):
                     jpeg = cv2.imencode(
                         ".jpg", frame.colour[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90]
                     )[1]
                     rgb = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)[:, :, ::-1]
-                    _, _, verdict = analyse_frame(detector, rgb, frame.depth, camera, hand_grasp)
-                    verdicts.append(verdict)
+                    boxes = detector(rgb)
+                    for threshold in thresholds:
+                        kept = boxes[boxes[:, 4] >= threshold]
+                        points = fingertip_points(kept, frame.depth, *camera)
+                        verdict = grasped(points, kept[:, 5].astype(int), object_planes(hand_grasp))
+                        verdicts[threshold].append(verdict)
                     true_verdicts.append(_true_verdict(frame, camera, hand_grasp))
-                trial_verdict = sum(verdicts) * 2 > len(verdicts)
-                outcomes[action].append(trial_verdict == expected)
+                    frame_count += 1
+                for threshold, seen in verdicts.items():
+                    trial_verdict = sum(seen) * 2 > len(seen)
+                    outcomes[threshold][action].append(trial_verdict == expected)
+                    frame_hits[threshold] += sum(v == expected for v in seen)
                 oracle.append((sum(true_verdicts) * 2 > len(true_verdicts)) == expected)
-                frame_hits += sum(v == expected for v in verdicts)
-                frame_count += len(verdicts)
     source.close()
-    trials = sum(len(v) for v in outcomes.values())
-    correct = sum(sum(v) for v in outcomes.values())
-    per_action = {a: f"{sum(v)}/{len(v)}" for a, v in outcomes.items()}
-    print(f"per action: {per_action}; {time.perf_counter() - started:.0f} s")
-    result(
-        part="grasp",
-        trials=trials,
-        correct=correct,
-        verdict=round(correct / trials, 4),
-        oracle_verdict=round(sum(oracle) / len(oracle), 4),
-        frame_accuracy=round(frame_hits / frame_count, 4),
-    )
+    print(f"{len(subject_ids)} subjects, {time.perf_counter() - started:.0f} s")
+    for threshold in thresholds:
+        by_action = outcomes[threshold]
+        trials = sum(len(v) for v in by_action.values())
+        correct = sum(sum(v) for v in by_action.values())
+        print(
+            f"score ≥ {threshold}: "
+            + ", ".join(f"{a} {sum(v)}/{len(v)}" for a, v in by_action.items())
+        )
+        result(
+            part=part,
+            score_threshold=threshold,
+            trials=trials,
+            correct=correct,
+            verdict=round(correct / trials, 4),
+            oracle_verdict=round(sum(oracle) / len(oracle), 4),
+            frame_accuracy=round(frame_hits[threshold] / frame_count, 4),
+        )
 
 
 def _true_verdict(frame: "Frame", camera: tuple[float, ...], hand_grasp: str) -> bool:
@@ -294,19 +320,31 @@ def speed(model: Path, seconds: float) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--part", choices=("accuracy", "grasp", "speed", "all"), default="all")
+    parser.add_argument(
+        "--part", choices=("accuracy", "grasp", "calibrate", "speed", "all"), default="all"
+    )
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--data", type=Path, default=None, help="VOC folder with a test split")
     parser.add_argument("--subjects", type=int, default=30, help="study subjects for grasp")
     parser.add_argument("--window", type=float, default=0.5, help="seconds after contact")
     parser.add_argument("--seconds", type=float, default=15.0, help="service feed time")
-    parser.add_argument("--score-threshold", type=float, default=SCORE_THRESHOLD)
+    parser.add_argument(
+        "--score-thresholds",
+        type=lambda text: [float(v) for v in text.split(",")],
+        default=[SCORE_THRESHOLD],
+        help="comma separated; the grasp parts report each",
+    )
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     if args.part in ("accuracy", "all"):
         accuracy(args.model, args.data)
     if args.part in ("grasp", "all"):
-        grasp(args.model, args.subjects, args.window, args.score_threshold)
+        study = [f"s{n:02d}" for n in range(1, args.subjects + 1)]
+        grasp(args.model, study, args.window, args.score_thresholds)
+    if args.part == "calibrate":
+        # The dataset's training subjects, on trials the dataset never used.
+        training = [f"d{n:02d}" for n in range(1, 9)]
+        grasp(args.model, training, args.window, args.score_thresholds, 100, "calibrate")
     if args.part in ("speed", "all"):
         speed(args.model, args.seconds)
 

@@ -18,7 +18,10 @@ from services.fingertip_detector.ssd import detect
 
 MODELS = Path(__file__).parent / "models"
 DEFAULT_MODEL = MODELS / "ssd-light.pt"
-SCORE_THRESHOLD = 0.5
+# Chosen on the dataset's training subjects (bench_fingertips --part calibrate): a lower
+# threshold finds the thumb more often, and the grasp rule, needing the thumb and two
+# fingertips between the object's planes, keeps a stray low-score box from making a grasp.
+SCORE_THRESHOLD = 0.25
 NMS_THRESHOLD = 0.45
 MAX_DETECTIONS = 10  # two hands' fingertips
 

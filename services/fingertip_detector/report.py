@@ -5,6 +5,8 @@ from typing import Any
 
 import numpy as np
 
+from services.fingertip_detector.detector import SCORE_THRESHOLD
+
 
 def _pyplot():
     import matplotlib
@@ -118,8 +120,9 @@ The weights' training runs, in order:
   dataset folder) and a retrain.
 - Fingertips are small (10–40 px at the input size); beyond about 0.5 m from the camera
   they fall under the smallest default box and are missed.
-- The score threshold of the service (0.5) trades a missed fingertip (no release) for a
-  false one; the grasp rule needs the thumb and two fingertips between the object's
-  planes, so a single false box cannot make a grasp by itself.
+- The service's score threshold ({SCORE_THRESHOLD:g}, chosen on the training subjects with
+  `bench_fingertips --part calibrate`) trades a missed fingertip (no release) for a false
+  one; the grasp rule needs the thumb and two fingertips between the object's planes, so a
+  single false box cannot make a grasp by itself.
 """
     )
