@@ -118,8 +118,9 @@ The weights' training runs, in order:
 - Trained on simulated hands: capsule fingers in one pose family. Real hands, gloves or
   unusual grips need real annotated frames (labelImg's VOC XML drops straight into the
   dataset folder) and a retrain.
-- Fingertips are small (10–40 px at the input size); beyond about 0.5 m from the camera
-  they fall under the smallest default box and are missed.
+- The smallest default box is {config["priors"]["min_sizes"][0]:g} px at the input size:
+  fingertips much smaller than that (a hand far from the camera, mostly bumps and
+  approaches) are the ones most often missed.
 - The service's score threshold ({SCORE_THRESHOLD:g}, chosen on the training subjects with
   `bench_fingertips --part calibrate`) trades a missed fingertip (no release) for a false
   one; the grasp rule needs the thumb and two fingertips between the object's planes, so a
