@@ -109,7 +109,7 @@ def grasp(
     from sim.looks import random_appearance
     from sim.receiver import ACTIONS, plan_trial, subject
 
-    detector = FingertipDetector(model, score_threshold=min(thresholds))
+    detector = FingertipDetector.load(model, score_threshold=min(thresholds))
     source = FrameSource()
     intrinsics = source.lab.intrinsics()
     camera = (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
@@ -205,7 +205,7 @@ def speed(model: Path, seconds: float) -> None:
 
     frames = _held_out_frames(40)
     torch.set_num_threads(1)
-    detector = FingertipDetector(model)
+    detector = FingertipDetector.load(model)
     camera = (216.5, 216.5, 211.5, 119.5)
     timings = []
     for round_ in range(3):

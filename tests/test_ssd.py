@@ -243,7 +243,7 @@ def test_handover_train_fingertips_writes_weights_metrics_curves_and_card(tmp_pa
         assert (out / name).stat().st_size > 0, name
     card = (out / "MODEL_CARD.md").read_text()
     assert "held-out" in card and "| 0.7 |" in card
-    detector = FingertipDetector(out / "ssd-light.pt")
+    detector = FingertipDetector.load(out / "ssd-light.pt")
     rows = detector(np.zeros((120, 200, 3), np.uint8))
     assert rows.shape[1] == 6
     # Fine-tuning starts from saved weights (a lab's photos on top of the committed model).

@@ -6,7 +6,7 @@ Writes the layout labelImg and the VOC tools know::
     OUT/Annotations/d03_pull_004_2.xml      (labelImg's XML: "thumb" and "finger" boxes)
     OUT/DepthImages/d03_pull_004_2.png      (registered depth, 16-bit millimetres)
     OUT/ImageSets/Main/train.txt, test.txt  (split by subject: the test subjects are held out)
-    OUT/frames.jsonl                        (per frame: subject, action, grasp, time, true tips)
+    OUT/frames.jsonl                        (per frame: subject, action, grasp, t, boxes, tips)
 
 Every frame has its own random look (skin tone, sleeve, bottle colour and texture,
 background, lighting, an occluder now and then, exposure, blur, noise; see
@@ -90,6 +90,7 @@ def _render_unit(job: tuple[str, str, int, int, int, tuple[int, int], str]) -> l
                 "name": stem,
                 **frame.meta,
                 "trial": trial_index,
+                "boxes": [[box.name, box.xmin, box.ymin, box.xmax, box.ymax] for box in boxes],
                 "tips_camera": np.round(frame.tips_camera, 5).tolist(),
                 "intrinsics": [intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy],
             }
@@ -147,9 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     with open(args.out / "frames.jsonl", "w") as handle:
         for record in records:
             handle.write(json.dumps(record) + "\n")
-    boxes = sum(
-        1 for r in records for _ in voc.read(args.out / "Annotations" / f"{r['name']}.xml").boxes
-    )
+    boxes = sum(len(record["boxes"]) for record in records)
     print(
         f"{len(records)} frames ({len(splits['train'])} train, {len(splits['test'])} test), "
         f"{boxes} fingertip boxes → {args.out}",

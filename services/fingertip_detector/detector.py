@@ -7,13 +7,14 @@ in the frame's pixels, ``class`` as in PROTOCOL.md's ``FingertipDetections`` (0 
 """
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 import torch
 
 from services.fingertip_detector.grasp_rule import fingertip_points, grasped, object_planes
-from services.fingertip_detector.model import load
+from services.fingertip_detector.model import SSD, load
 from services.fingertip_detector.ssd import detect
 
 MODELS = Path(__file__).parent / "models"
@@ -45,19 +46,26 @@ def to_pixel_rows(rows: torch.Tensor, frame: np.ndarray) -> np.ndarray:
 class FingertipDetector:
     def __init__(
         self,
-        path: Path = DEFAULT_MODEL,
+        model: SSD,
+        name: str,
         score_threshold: float = SCORE_THRESHOLD,
         nms_threshold: float = NMS_THRESHOLD,
         max_detections: int = MAX_DETECTIONS,
     ) -> None:
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"no detector model at {path}")
-        self.model, self.extra = load(Path(path))
-        self.name = Path(path).stem
-        self.input_size = self.model.config.input_size
+        self.model = model.eval()
+        self.name = name
+        self.input_size = model.config.input_size
         self.score_threshold = score_threshold
         self.nms_threshold = nms_threshold
         self.max_detections = max_detections
+
+    @classmethod
+    def load(cls, path: Path = DEFAULT_MODEL, **thresholds: Any) -> "FingertipDetector":
+        """The model saved at ``path``, named after its file."""
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"no detector model at {path}")
+        model, _ = load(Path(path))
+        return cls(model, Path(path).stem, **thresholds)
 
     def __call__(self, rgb: np.ndarray) -> np.ndarray:
         return self.batch([rgb])[0]

@@ -52,7 +52,7 @@ class FingertipService(Service):
         super().__init__("fingertip_detector", robots, settings)
         if grasp not in GRASPS:
             raise ValueError(f"grasp {grasp!r} must be one of {GRASPS}")
-        self.detector = FingertipDetector(model_path)
+        self.detector = FingertipDetector.load(model_path)
         if score_threshold is not None:
             self.detector.score_threshold = score_threshold
         self.debug_image = debug_image

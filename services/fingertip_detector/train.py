@@ -23,10 +23,10 @@ from tqdm import tqdm
 
 from services.fingertip_detector import model as ssd_model
 from services.fingertip_detector.data import Sample, augment, load_split
-from services.fingertip_detector.detector import FingertipDetector, to_input, to_pixel_rows
+from services.fingertip_detector.detector import FingertipDetector, to_input
 from services.fingertip_detector.evaluate import mean_average_precision, precision_recall
 from services.fingertip_detector.report import plot_losses, plot_precision_recall, write_model_card
-from services.fingertip_detector.ssd import detect, match, multibox_loss
+from services.fingertip_detector.ssd import match, multibox_loss
 
 THESIS = {"lr": 1e-3, "momentum": 0.9, "weight_decay": 5e-4, "batch": 32, "iterations": 24000}
 
@@ -99,19 +99,10 @@ def fit(
 
 def predict(model: ssd_model.SSD, samples: list[Sample], batch: int = 32) -> list[np.ndarray]:
     """Detections at a low score threshold (as AP needs), in pixels, PROTOCOL classes."""
+    detector = FingertipDetector(model, "evaluated", score_threshold=0.01, max_detections=50)
     out = []
-    model.eval()
-    with torch.inference_mode():
-        for start in range(0, len(samples), batch):
-            chunk = samples[start : start + batch]
-            images = torch.from_numpy(
-                np.stack([to_input(s.image, model.config.input_size) for s in chunk])
-            )
-            offsets, logits = model(images)
-            for sample, rows in zip(
-                chunk, detect(offsets, logits, model.priors, 0.01, 0.45, 50), strict=True
-            ):
-                out.append(to_pixel_rows(rows, sample.image))
+    for start in range(0, len(samples), batch):
+        out += detector.batch([s.image for s in samples[start : start + batch]])
     return out
 
 
@@ -238,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     plot_losses(history, args.out / "loss.png")
     plot_precision_recall(curves, args.out / "pr.png")
     write_model_card(record, weights, args.out / "MODEL_CARD.md")
-    FingertipDetector(weights)  # the saved file loads
+    FingertipDetector.load(weights)  # the saved file loads
     print(json.dumps({k: record[k] for k in ("mAP@0.5", "mAP@0.7", "AP@0.5", "AP@0.7", "train_s")}))
     return 0
 
