@@ -199,9 +199,20 @@ class ReleaseDecision(Message, tag="handover.ReleaseDecision/1"):
     evidence_stamps: dict[str, NonNegInt]
     onset_ns: NonNegInt
     latency_ms: float
+    # Beyond PROTOCOL.md's minimum: what set the decision off ("action", "force",
+    # "vision", "input"), each evidence's age at the decision on the robot's clock, the
+    # force estimate (force policies), the handover's number and the machine's state after.
+    trigger: str = ""
+    ages_ms: dict[str, float] = msgspec.field(default_factory=dict)
+    force_n: Vector3 | None = None
+    handover: NonNegInt = 0
+    state: str = ""
 
     def __post_init__(self) -> None:
         _check_finite("latency_ms", (self.latency_ms,))
+        _check_finite("ages_ms", tuple(self.ages_ms.values()))
+        if self.force_n is not None:
+            _check_finite("force_n", self.force_n)
 
 
 class GroundTruth(Message, tag="handover.GroundTruth/1"):

@@ -219,10 +219,11 @@ class Service:
         try:
             self.teardown()
         finally:
-            for publisher in self._publishers:
-                publisher.undeclare()
+            # Subscribers first: a callback still running must not find its publisher gone.
             for declared in reversed(self._declared):
                 declared.undeclare()
+            for publisher in self._publishers:
+                publisher.undeclare()
             self._declared.clear()
             self._publishers.clear()
             self.session.close()

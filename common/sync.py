@@ -6,9 +6,17 @@ colour and registered depth) the way ROS ``message_filters``' approximate-time p
 for two topics: a pair is two messages whose stamps differ by at most a tolerance, and once
 a pair is made, everything older in both streams is dropped, since a newer pair exists.
 Buffers are bounded, so a stream that stops never makes memory grow.
+
+:class:`ApproximateTimeSynchronizer` is the N-stream policy with ``message_filters``'
+semantics (its Python ``ApproximateTimeSynchronizer``): each stream keeps its newest
+``queue_size`` messages by stamp, whatever order they arrive in; a message that arrives
+completes a set when every other stream has a message within ``slop`` of it and the whole
+set spans at most ``slop``, the candidates nearest the new message tried first; once a set
+fires, every message at or before the one used is dropped from each stream.
 """
 
 import bisect
+import itertools
 from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
@@ -115,3 +123,78 @@ class PairMatcher(Generic[T]):
         self.unpaired += len(self.buffers[stream])
         self.buffers[stream] = StampBuffer(capacity)
         self.unpaired += self.buffers[1 - stream].drop_after(stamp_ns + self.tolerance_ns)
+
+
+@dataclass(frozen=True)
+class Synced(Generic[T]):
+    stamps: tuple[int, ...]  # one per stream, in stream order
+    items: tuple[T, ...]
+
+    @property
+    def spread_ns(self) -> int:
+        return max(self.stamps) - min(self.stamps)
+
+
+class ApproximateTimeSynchronizer(Generic[T]):
+    """Sets of one message per stream, stamped within ``slop_ns`` of each other."""
+
+    def __init__(self, streams: int, queue_size: int, slop_ns: int) -> None:
+        if streams < 2:
+            raise ValueError("synchronising needs at least two streams")
+        if queue_size < 1:
+            raise ValueError("queue_size must be at least 1")
+        if slop_ns < 0:
+            raise ValueError("slop_ns must not be negative")
+        self.queue_size = queue_size
+        self.slop_ns = slop_ns
+        self.queues: list[dict[int, T]] = [{} for _ in range(streams)]
+        self.dropped = 0  # messages that left a queue without being part of a set
+        self.synced = 0
+
+    def push(self, stream: int, stamp_ns: int, item: T) -> Synced[T] | None:
+        """Add one message of ``stream``; returns the set it completes, if any."""
+        if not 0 <= stream < len(self.queues):
+            raise ValueError(f"stream must be 0…{len(self.queues) - 1}")
+        queue = self.queues[stream]
+        if stamp_ns in queue:
+            self.dropped += 1  # the same instant again: the newer message replaces it
+        queue[stamp_ns] = item
+        while len(queue) > self.queue_size:
+            del queue[min(queue)]
+            self.dropped += 1
+        if stamp_ns not in queue:
+            return None  # older than everything the full queue keeps
+        candidates: list[list[int]] = []
+        for index, other in enumerate(self.queues):
+            if index == stream:
+                candidates.append([stamp_ns])
+                continue
+            near = [s for s in other if abs(s - stamp_ns) <= self.slop_ns]
+            if not near:
+                return None
+            candidates.append(sorted(near, key=lambda s: (abs(s - stamp_ns), s)))
+        for stamps in itertools.product(*candidates):
+            if max(stamps) - min(stamps) <= self.slop_ns:
+                return self._fire(stamps)
+        return None
+
+    def _fire(self, stamps: tuple[int, ...]) -> Synced[T]:
+        items = tuple(queue[stamp] for queue, stamp in zip(self.queues, stamps, strict=True))
+        for queue, used in zip(self.queues, stamps, strict=True):
+            older = [s for s in queue if s <= used]
+            for s in older:
+                del queue[s]
+            self.dropped += len(older) - 1
+        self.synced += 1
+        return Synced(stamps, items)
+
+    def pending(self, stream: int) -> list[tuple[int, T]]:
+        """The messages of ``stream`` waiting for partners, oldest first."""
+        return sorted(self.queues[stream].items(), key=lambda entry: entry[0])
+
+    def discard(self, stream: int, stamp_ns: int) -> bool:
+        """Withdraw one waiting message (its partners will not come in time)."""
+        if self.queues[stream].pop(stamp_ns, None) is None:
+            return False
+        self.dropped += 1
+        return True

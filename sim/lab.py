@@ -32,9 +32,12 @@ GRASP_POSES = {
     "power": {"proximal": -0.012, "distal": 1.118},
     "pinch": {"proximal": 0.0, "distal": 0.0},
 }
+# (proximal, distal) lead per finger. The pinch's are where the thesis's pinch controller
+# (Table 3.2, distal pads at 30 / 10 / 10 %) settles from contact in this lab, so a reset
+# leaves the hand as a finished grasp does and a grasp command has next to nothing to do.
 GRASP_SQUEEZE_RAD = {
-    "power": {"proximal": 0.025, "distal": 0.025},
-    "pinch": {"proximal": 0.03, "distal": -0.03},
+    "power": {"f1": (0.025, 0.025), "f2": (0.025, 0.025), "f3": (0.025, 0.025)},
+    "pinch": {"f1": (0.306, -0.306), "f2": (0.0925, -0.0925), "f3": (0.0925, -0.0925)},
 }
 FLOOR_REST_Z = gen3.BOTTLE_HEIGHT / 2 + 0.01
 # Whether the pads still hold the bottle is checked this often (physics steps): the SDH
@@ -183,9 +186,10 @@ class Lab:
         pose, lead = GRASP_POSES[self.grasp], GRASP_SQUEEZE_RAD[self.grasp]
         targets = np.zeros(len(SDH_JOINTS))
         for index, name in enumerate(SDH_JOINTS):
-            for part in ("proximal", "distal"):
+            for which, part in enumerate(("proximal", "distal")):
                 if name.endswith(part):
-                    targets[index] = pose[part] + (lead[part] if squeeze else 0.0)
+                    finger = name.split("_")[1]
+                    targets[index] = pose[part] + (lead[finger][which] if squeeze else 0.0)
         return targets
 
     def set_finger_targets(self, targets: np.ndarray) -> None:

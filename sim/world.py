@@ -9,7 +9,9 @@ acquisition times on the wall clock's scale. Ground truth goes out on
 Trial control (queryables, JSON replies):
 
 - ``handover/{robot}/sim/reset?grasp=power|pinch``: arm to the handover pose, the bottle
-  in the hand as that grasp holds it (power by default), the receiver away;
+  in the hand as that grasp holds it (power by default), the receiver away; the arm's
+  feedback pauses while the grasp settles (0.6 s), and the clock re-anchors to the wall
+  clock (time lost to a stalled CPU does not carry over to the next trial);
 - ``handover/{robot}/sim/trial?subject=s07;action=pull;index=0``: the subject performs the
   action now (Zenoh separates parameters with ``;``; ``&`` works too);
 - ``handover/{robot}/sim/result``: the current trial's phase, where the object is, onset,
@@ -71,6 +73,7 @@ class World(Service):
         self.peak_force = 0.0
         self.pull_impulse = 0.0
         self.real_time_factor = 0.0
+        self._reanchor = False
 
     # ---- clocks ------------------------------------------------------------------------
     def stamp_ns(self) -> int:
@@ -150,6 +153,7 @@ class World(Service):
         self.run_ = None
         self.trial_info = {}
         self.peak_force = self.pull_impulse = 0.0
+        self._reanchor = True
 
     def _on_trial(self, query: zenoh.Query) -> None:
         params = query_parameters(query)
@@ -183,6 +187,7 @@ class World(Service):
                 "index": index,
                 "start_ns": start_ns,
                 "onset_ns": None if action == "no-action" else onset_ns,
+                "planned_onset_ns": onset_ns,  # when a no-action trial's receiver would act
                 "ends_ns": start_ns + round(TRIAL_S * 1e9),
             }
         self._reply(query, {"ok": True, **self.trial_info})
@@ -278,12 +283,29 @@ class World(Service):
             fingertips=[list(map(float, p)) for p in tips],
         )
 
+    def _anchor_clock(self) -> float:
+        """Tie the lab's clock to the wall clock now; returns the monotonic start.
+
+        At start and at every reset (no receiver acting), so that time the world lost to a
+        stalled CPU never accumulates from trial to trial: stamps jump ahead by the lag, never
+        back.
+        """
+        previous = self.stamp_ns() if self.frame_id else 0
+        self.wall_start_ns = max(time.time_ns(), previous + 1_000_000)
+        self.lab_start = self.lab.time
+        self._reanchor = False
+        return time.monotonic()
+
     def loop(self) -> None:
-        started = time.monotonic()
-        self.wall_start_ns, self.lab_start = time.time_ns(), self.lab.time
+        started = run_started = self._anchor_clock()
+        run_lab_start = self.lab.time
         next_feedback = next_frame = next_truth = 0.0
         last_holder = self.lab.object_holder
         while not self.stop_event.is_set():
+            if self._reanchor and not self.free_run:
+                with self.lock:
+                    started = self._anchor_clock()
+                    next_feedback = next_frame = next_truth = 0.0
             due = time.monotonic() - started
             if self.free_run:
                 due = self.lab.time - self.lab_start + 0.05
@@ -292,7 +314,11 @@ class World(Service):
                     self._advance()
                     elapsed = self.lab.time - self.lab_start
                     if elapsed >= next_feedback:
-                        self._publish_feedback()
+                        # A reset teleports arm and bottle: not an act of anyone's. The arm's
+                        # stream pauses while the grasp settles, so consumers see a gap (a new
+                        # stream) rather than a jolt they would take for a receiver's touch.
+                        if self.lab.settled:
+                            self._publish_feedback()
                         next_feedback += self.feedback_period
                     if self.camera_rate and elapsed >= next_frame:
                         self._publish_frames()
@@ -302,7 +328,9 @@ class World(Service):
                         next_truth = elapsed + 1.0 / TRUTH_RATE_HZ
                         last_holder = self.lab.object_holder
             wall = time.monotonic() - started
-            self.real_time_factor = (self.lab.time - self.lab_start) / max(wall, 1e-9)
+            self.real_time_factor = (self.lab.time - run_lab_start) / max(
+                time.monotonic() - run_started, 1e-9
+            )
             if not self.free_run:
                 time.sleep(max(0.0, STEP_S - (wall - (self.lab.time - self.lab_start))))
 

@@ -29,10 +29,12 @@ def test_help_lists_tools_and_services() -> None:
         assert name in result.stdout
 
 
-def test_unknown_command_and_unbuilt_service_fail_clearly() -> None:
+def test_unknown_command_and_bad_arguments_fail_clearly() -> None:
     assert "unknown command" in _handover("frobnicate").stderr
-    result = _handover("fusion", "--robot", "gen3")
-    assert result.returncode == 2 and "not built yet (issue 6)" in result.stderr
+    result = _handover("fusion", "--robot", "gen3", "--policy", "magic")
+    assert result.returncode == 2 and "invalid choice: 'magic'" in result.stderr
+    result = _handover("experiment", "--subjects", "31")
+    assert result.returncode == 2 and "s01 … s30" in result.stderr
 
 
 def test_services_run_as_python_modules() -> None:
@@ -70,24 +72,6 @@ def test_up_supervises_and_status_reports(tmp_path, spawn) -> None:
     assert up.terminate(timeout=15) == 0
     assert time.monotonic() - started < 7
     assert "all stopped" in up.output()
-
-
-def test_experiment_runs_what_exists_and_names_what_is_missing() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    result = _handover("experiment", "--part", "a", "--subjects", "5", "--listen", endpoint)
-    assert result.returncode == 3, result.stderr
-    built = (
-        "recorder",
-        "world",
-        "robot_bridge",
-        "gripper",
-        "torque_classifier",
-        "fingertip_detector",
-    )
-    for started in built:
-        assert started in result.stdout
-    assert "fusion" in result.stderr and "(issue 6)" in result.stderr
-    assert "- fingertip_detector:" not in result.stderr  # built, so not listed as missing
 
 
 def test_json_line_logs(router, spawn) -> None:

@@ -54,6 +54,21 @@ class TestCommandGate:
         assert gate.refuse("release", 5, NOW, NOW, True) is None
         assert "stale" in gate.refuse("release", 5, NOW + 600 * MS, NOW + 600 * MS, True)
 
+    def test_a_command_that_overtook_its_decision_may_wait_for_it(self) -> None:
+        gate = CommandGate()
+        assert gate.awaits_decision("release", 7, NOW)  # not seen yet: it may come
+        assert not gate.awaits_decision("release", -1, NOW)  # names nothing: refused at once
+        assert not gate.awaits_decision("grasp_pinch", 7, NOW)
+        gate.note_decision(7, True, NOW)
+        assert not gate.awaits_decision("release", 7, NOW)
+        # A restarted controller reuses seqs: an old release of that seq is no authority,
+        # and the newer decision of the seq (a keep here) replaces it.
+        assert gate.awaits_decision("release", 7, NOW + 600 * MS)
+        gate.note_decision(7, False, NOW + 600 * MS)
+        assert "not a known release" in gate.refuse(
+            "release", 7, NOW + 600 * MS, NOW + 600 * MS, True
+        )
+
     def test_open_needs_a_decision_only_while_holding(self) -> None:
         gate = CommandGate()
         assert gate.refuse("open", -1, NOW, NOW, False) is None
@@ -184,6 +199,14 @@ def test_grasps_converge_and_hold_in_the_lab(grasp: str) -> None:
     lab = Lab()
     lab.reset(grasp=grasp)
     gains = POWER if grasp == "power" else PINCH
+    if grasp == "pinch":
+        # A reset leaves the pinch as this controller finishes it; start it from a light
+        # touch (every distal pad near 4 %) so that it has its whole grasp to do.
+        contact = lab.grasp_targets(squeeze=False)
+        touch = np.where(np.arange(7) % 2 == 1, 0.03, -0.03) * (np.arange(7) > 0)
+        lab.set_finger_targets(contact + touch)
+        lab.step(0.3)
+        assert pad_pressure_percent(lab.tactile())[[1, 3, 5]].max() < 6.0
     controller = GraspController(gains)
     setpoint = np.degrees(lab.data.ctrl[lab.sdh_actuators])
     for _ in range(400):  # 8 s at the service's 50 Hz
@@ -231,16 +254,15 @@ def test_a_release_that_meets_an_sdh_fault_is_retried_while_fresh(router) -> Non
     gripper.start()
     try:
         gripper.gate.note_decision(5, True, time.time_ns())
-        gripper.commands.put(
-            schemas.GripperCommand(
-                stamp_ns=time.time_ns(),
-                seq=0,
-                robot="gen3",
-                command="release",
-                decision_seq=5,
-                issuer="fusion",
-            )
+        command = schemas.GripperCommand(
+            stamp_ns=time.time_ns(),
+            seq=0,
+            robot="gen3",
+            command="release",
+            decision_seq=5,
+            issuer="fusion",
         )
+        gripper.commands.put((time.monotonic_ns(), command))
         wait_for(lambda: gripper.grasp == "releasing", 5)
         assert flaky.failures == 1
         assert [e["decision_seq"] for e in gripper.executed] == [5]

@@ -1,65 +1,300 @@
-"""``handover experiment``: the thesis's study (LAB.md §6) through the distributed pipeline.
+"""``handover experiment``: the thesis's study (LAB.md §6) on the simulated lab.
 
-The study needs every pipeline service (world, bridges, classifier, detector, fusion). Until
-all of them are built, this brings up what exists (router, recorder and any built services,
-as separate processes, exactly as ``handover up`` does), checks that each is live and
-answering status, prints the table, and exits with code 3 naming what is still missing.
+Everything runs as separate processes talking over Zenoh, exactly as ``handover up`` starts
+them: router, world, robot_bridge, gripper, torque_classifier, fingertip_detector, and one
+``fusion`` per policy in turn. For each trial the world is reset (the bottle in the hand as
+``--grasp`` holds it; pinch, as in the thesis's experiments), the gripper grasps it, the
+subject acts, and the outcome is read from the world: success per LAB.md §5 (no-action,
+bump, push: not released; hold, pull, pull-up: released and taken by the receiver). Every
+trial is recorded to its own MCAP file (``handover/{robot}/**``, with a ``handover.trial``
+metadata record).
+
+Part A: each subject applies each of the six actions once per policy. Part B: each subject
+receives the object ``--receivings`` times from each of T, T+V, F and F+V (torque, fusion,
+force, force+vision); the objective measures are compared pairwise. The report (Markdown,
+CSV, plot) is written beside the recordings; see :mod:`tools.study`.
 """
 
 import argparse
+import json
+import logging
 import sys
-import tempfile
 import threading
 import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
 
+import zenoh
+
+from common import keys, schemas
 from common.logs import add_logging_arguments, setup_logging
+from common.mcap_io import RecordingWriter
 from common.session import ZenohSettings, open_session
-from tools.cli import SERVICES
-from tools.launcher import Supervisor, plan_children
-from tools.status import collect, render
+from tools import study
+from tools.launcher import Child, Supervisor, handover_command, plan_children
 
-EXIT_PIPELINE_INCOMPLETE = 3
+log = logging.getLogger("handover.experiment")
+PIPELINE = ("world", "robot_bridge", "gripper", "torque_classifier", "fingertip_detector")
+SETTLE_S = 2.0  # after the planned onset: a late onset's full-window decision has come by then
+TRANSFER_S = 2.5  # after a release decision: the hand has opened (30 °/s) and let go
+PART_B_POLICIES = ("torque", "fusion", "force", "force+vision")
+PART_B_ACTIONS = ("pull", "pull-up", "hold", "pull", "pull-up")  # the receivings, in turn
+
+
+class Lab:
+    """The experimenter's view of the running pipeline: trial control, state, recording."""
+
+    def __init__(self, session: zenoh.Session, robot: str) -> None:
+        self.session = session
+        self.robot = robot
+        self.prefix = keys.robot_prefix(robot)
+        self.lock = threading.Lock()
+        self.gripper: schemas.GripperState | None = None
+        self.closing_seen = 0
+        self.decisions: list[schemas.ReleaseDecision] = []
+        self.writer: RecordingWriter | None = None
+        self.command_seq = 0
+        self.commands = session.declare_publisher(keys.topic_key(robot, "gripper/command"))
+        self._subscriber = session.declare_subscriber(f"{self.prefix}/**", self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        with self.lock:
+            if self.writer is not None:
+                self.writer.write(key, payload, time.time_ns(), str(sample.encoding))
+        schema = keys.schema_for_key(key)
+        if schema not in (schemas.GripperState, schemas.ReleaseDecision):
+            return
+        try:
+            message = schemas.decode(payload, schema)
+        except schemas.SchemaError:
+            return
+        with self.lock:
+            if isinstance(message, schemas.GripperState):
+                self.gripper = message
+                self.closing_seen += message.grasp == "closing"
+            else:
+                self.decisions.append(message)
+
+    def query(self, selector: str, timeout: float = 10.0) -> dict[str, Any]:
+        for reply in self.session.get(selector, timeout=timeout):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+        raise RuntimeError(f"no answer on {selector}")
+
+    def status(self, service: str) -> dict[str, Any] | None:
+        try:
+            return self.query(keys.status_key(self.robot, service), timeout=2.0)
+        except RuntimeError:
+            return None
+
+    def grasp(self, grasp: str, timeout_s: float = 8.0) -> None:
+        """Have the gripper grasp the bottle the world placed in the hand.
+
+        Every trial: the grasp reports ``closing`` first, so fusion sees one handover end
+        and the next begin after the reset (whose jolt to the arm then lies before it).
+        """
+        command = schemas.GripperCommand(
+            stamp_ns=time.time_ns(),
+            seq=self.command_seq,
+            robot=self.robot,
+            command=f"grasp_{grasp}",
+            decision_seq=-1,
+            issuer="experiment",
+        )
+        self.command_seq += 1
+        closing_before = self.closing_seen
+        self.commands.put(schemas.encode(command))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            state = self.gripper
+            closed = self.closing_seen > closing_before
+            if closed and state is not None and state.grasp == grasp and state.holding:
+                return
+            time.sleep(0.02)
+        raise RuntimeError(f"the gripper did not grasp ({state.grasp if state else 'no state'})")
+
+    def wait_for_holding(self, timeout_s: float = 5.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            status = self.status("fusion") or {}
+            if (status.get("state") or {}).get(self.robot) == "holding":
+                return
+            time.sleep(0.05)
+        raise RuntimeError("fusion did not reach the holding state")
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+        self.commands.undeclare()
+
+
+def run_trial(
+    lab: Lab, policy: str, subject: str, action: str, index: int, grasp: str, path: Path
+) -> dict[str, Any]:
+    for attempt in range(3):  # a grasp that does not settle is set up again
+        try:
+            reset = lab.query(f"{lab.prefix}/sim/reset?grasp={grasp}")
+            if not reset.get("ok"):
+                raise RuntimeError(f"the world did not reset: {reset}")
+            lab.grasp(grasp)
+            lab.wait_for_holding()
+            break
+        except RuntimeError as error:
+            if attempt == 2:
+                raise
+            log.warning("setting up %s %s again: %s", subject, action, error)
+    with lab.lock:
+        lab.decisions = []
+        lab.writer = RecordingWriter(path, metadata={"source": "experiment"})
+    info = lab.query(f"{lab.prefix}/sim/trial?subject={subject};action={action};index={index}")
+    if not info.get("ok"):
+        raise RuntimeError(f"the world refused the trial: {info.get('error')}")
+    started = time.monotonic()
+    planned_s = (info["planned_onset_ns"] - info["start_ns"]) / 1e9
+    trial_s = (info["ends_ns"] - info["start_ns"]) / 1e9
+    decided: float | None = None  # when the first release decision was seen
+    while True:
+        time.sleep(0.05)
+        result = lab.query(f"{lab.prefix}/sim/result")
+        elapsed = time.monotonic() - started
+        with lab.lock:
+            releasing = any(d.release for d in lab.decisions)
+        if (releasing or result.get("released_ns") is not None) and decided is None:
+            decided = elapsed
+        if result["object"] in ("human", "dropped"):
+            break
+        if decided is not None:
+            if elapsed - decided >= TRANSFER_S:
+                break  # released, and the object never left: the gripper did not open
+        elif elapsed >= planned_s + SETTLE_S:
+            break
+        if elapsed >= trial_s + TRANSFER_S:
+            break
+    with lab.lock:
+        writer, lab.writer = lab.writer, None
+        decisions = list(lab.decisions)
+    row = study.score(policy, subject, action, index, info, result, decisions)
+    assert writer is not None
+    writer.add_trial_metadata(
+        subject=subject,
+        action=action,
+        trial=index,
+        policy=policy,
+        source="sim-experiment",
+        onset_ns=info.get("onset_ns"),
+        outcome=row["outcome"],
+        success=row["success"],
+    )
+    writer.close()
+    return row
+
+
+def start_fusion(supervisor: Supervisor, robot: str, connect: str, policy: str, lab: Lab) -> Child:
+    child = Child("fusion", handover_command("fusion", "--robot", robot, "--connect", connect))
+    child.argv += ["--policy", policy]
+    child.start()
+    supervisor.children.append(child)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        status = lab.status("fusion")
+        if status and status.get("policy") == policy:
+            return child
+        time.sleep(0.2)
+    raise RuntimeError(f"fusion --policy {policy} did not come up")
+
+
+def stop_child(supervisor: Supervisor, child: Child) -> None:
+    supervisor.children.remove(child)
+    Supervisor([child], supervisor.stop).stop_all()
+
+
+def wait_for_pipeline(lab: Lab, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    missing: list[str] = list(PIPELINE)
+    while time.monotonic() < deadline:
+        missing = [name for name in PIPELINE if lab.status(name) is None]
+        if not missing and lab.gripper is not None:
+            return
+        time.sleep(0.5)
+    raise RuntimeError(f"not up after {timeout_s:.0f} s: {', '.join(missing) or 'gripper state'}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="handover experiment", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="handover experiment",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--part", choices=("a", "b"), default="a")
-    parser.add_argument("--subjects", type=int, default=30)
-    parser.add_argument("--policies", default="torque,vision,fusion,force,force+vision")
+    parser.add_argument("--subjects", type=int, default=30, help="s01 … sNN (at most 30)")
+    parser.add_argument("--policies", help="comma separated (default: all of the part's)")
+    parser.add_argument("--receivings", type=int, default=5, help="part B: per policy")
+    parser.add_argument("--grasp", choices=("pinch", "power"), default="pinch")
     parser.add_argument("--robot", default="gen3")
     parser.add_argument("--listen", default="tcp/127.0.0.1:7447")
-    parser.add_argument("--out", default=None, help="folder for recordings and the report")
+    parser.add_argument("--out", type=Path, help="folder for recordings and the report")
     add_logging_arguments(parser)
     args = parser.parse_args(argv)
     setup_logging(args.log_format, args.log_level)
-    out = args.out or tempfile.mkdtemp(prefix="handover-experiment-")
-    children, missing = plan_children(args.robot, args.listen, args.listen, record_dir=out)
+    if not 1 <= args.subjects <= 30:
+        parser.error("--subjects must be 1 … 30 (the study's subjects s01 … s30)")
+    default = study.PART_A_POLICIES if args.part == "a" else PART_B_POLICIES
+    policies = args.policies.split(",") if args.policies else list(default)
+    unknown = [p for p in policies if p not in study.PART_A_POLICIES]
+    if unknown:
+        parser.error(f"unknown policies {unknown}; known: {', '.join(study.PART_A_POLICIES)}")
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    out: Path = args.out or Path("experiments") / f"part-{args.part}-{stamp}"
+    out.mkdir(parents=True, exist_ok=True)
+    subjects = [f"s{i:02d}" for i in range(1, args.subjects + 1)]
+    if args.part == "a":
+        plan = [(s, a, 0) for s in subjects for a in schemas.ACTION_LABELS]
+    else:
+        plan = [(s, PART_B_ACTIONS[i % 5], i) for s in subjects for i in range(args.receivings)]
+    connect = args.listen.replace("0.0.0.0", "127.0.0.1")
+    children, missing = plan_children(args.robot, args.listen, connect, services=list(PIPELINE))
+    if missing:
+        print(f"handover experiment: not built: {', '.join(missing)}", file=sys.stderr)
+        return 3
     supervisor = Supervisor(children, threading.Event())
-    print(f"starting {', '.join(c.name for c in children)} on {args.listen}")
+    watcher = threading.Thread(target=supervisor.supervise, daemon=True)
+    total = len(plan) * len(policies)
+    print(f"part {args.part}: {len(subjects)} subjects, {total} trials, policies {policies}")
+    print(f"recordings and report: {out}")
+    began = time.monotonic()
+    rows: list[dict[str, Any]] = []
     supervisor.start_all()
+    watcher.start()
     try:
-        session = open_session(ZenohSettings(connect=[args.listen], connect_timeout_s=20))
+        session = open_session(ZenohSettings(connect=[connect], connect_timeout_s=30))
+        lab = Lab(session, args.robot)
         try:
-            deadline = time.monotonic() + 20
-            expected = {c.name for c in children} - {"router"}
-            rows: list[dict] = []
-            while time.monotonic() < deadline:
-                rows = collect(session, args.robot, timeout_s=1.0)
-                if expected <= {r["service"] for r in rows if r.get("alive")}:
-                    break
-            print(render(rows) if rows else "no service answered")
+            wait_for_pipeline(lab)
+            for policy in policies:
+                fusion = start_fusion(supervisor, args.robot, connect, policy, lab)
+                try:
+                    for subject, action, index in plan:
+                        name = f"{policy.replace('+', '_')}/{subject}_{action}_{index:03d}.mcap"
+                        row = run_trial(lab, policy, subject, action, index, args.grasp, out / name)
+                        rows.append(row)
+                        print(study.progress_line(row, len(rows), total), flush=True)
+                    row_status = lab.status("fusion") or {}
+                    study.note_fusion_status(rows, policy, row_status)
+                finally:
+                    stop_child(supervisor, fusion)
         finally:
+            lab.close()
             session.close()
     finally:
+        supervisor.stop.set()
         supervisor.stop_all()
-    if missing:
-        print(
-            f"\nThe study (part {args.part}, {args.subjects} subjects, policies {args.policies}) "
-            "needs the whole pipeline; not built yet:\n"
-            + "\n".join(
-                f"  - {name}: {SERVICES[name][1]} (issue {SERVICES[name][2]})" for name in missing
-            ),
-            file=sys.stderr,
-        )
-        return EXIT_PIPELINE_INCOMPLETE
-    raise RuntimeError("every service is built, but the study runner lands with issue 6")
+    elapsed = time.monotonic() - began
+    report = study.write_report(out, args.part, rows, policies, elapsed)
+    print()
+    print(report)
+    print(
+        f"\n{len(rows)} trials in {elapsed / 60:.1f} min; report {out / 'report.md'}, "
+        f"trials {out / 'trials.csv'}, recordings {out}/<policy>/*.mcap"
+    )
+    return 0

@@ -127,9 +127,13 @@ class CommandGate:
     max_age_ns: int = 500_000_000
     max_future_ns: int = 200_000_000
     decision_memory: int = 64
+    decision_wait_ns: int = 250_000_000
     releases: dict[int, int] = field(default_factory=dict)  # decision seq → stamp_ns
 
     def note_decision(self, seq: int, release: bool, stamp_ns: int) -> None:
+        # A controller that restarts numbers its decisions from 0 again: the newest
+        # decision of a seq is the one that counts, a keep included.
+        self.releases.pop(seq, None)
         if release:
             self.releases[seq] = stamp_ns
             while len(self.releases) > self.decision_memory:
@@ -153,3 +157,14 @@ class CommandGate:
             if decided < now_ns - self.max_age_ns:
                 return f"decision {decision_seq} is stale"
         return None
+
+    def awaits_decision(self, command: str, decision_seq: int, now_ns: int) -> bool:
+        """A release naming a decision not seen yet (or only an old one of that seq).
+
+        Decisions and commands travel on different keys, so a command can overtake the
+        decision it names; the gripper holds such a command for ``decision_wait_ns``.
+        """
+        if command not in ("release", "open") or decision_seq < 0:
+            return False
+        noted = self.releases.get(decision_seq)
+        return noted is None or noted < now_ns - self.max_age_ns

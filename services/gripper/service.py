@@ -34,8 +34,8 @@ class Gripper(Service):
         self.robot = robot
         self._client_factory = client_factory
         self.gate = gate or CommandGate()
-        self.commands: queue.SimpleQueue[schemas.GripperCommand] = queue.SimpleQueue()
-        self._pending: list[schemas.GripperCommand] = []
+        self.commands: queue.SimpleQueue[tuple[int, schemas.GripperCommand]] = queue.SimpleQueue()
+        self._pending: list[tuple[int, schemas.GripperCommand]] = []
         self.grasp = "open"
         self.holding = False
         self.controller: GraspController | None = None
@@ -43,6 +43,7 @@ class Gripper(Service):
         # the squeeze is the set point's lead over the blocked fingers.
         self.setpoint_deg: np.ndarray | None = None
         self.released_holding = False
+        self._grasp_started = False
         self.executed: list[dict[str, Any]] = []
         self._thread: threading.Thread | None = None
 
@@ -62,10 +63,12 @@ class Gripper(Service):
         reason = self.gate.refuse(
             command.command, command.decision_seq, command.stamp_ns, time.time_ns(), self.holding
         )
-        if reason is not None:
+        if reason is not None and not self.gate.awaits_decision(
+            command.command, command.decision_seq, time.time_ns()
+        ):
             self.reject(key, "command", f"{command.command} from {command.issuer}: {reason}")
             return
-        self.commands.put(command)
+        self.commands.put((time.monotonic_ns(), command))
 
     def _execute(self, command: schemas.GripperCommand, angles: np.ndarray) -> None:
         name = command.command
@@ -74,6 +77,9 @@ class Gripper(Service):
             self.setpoint_deg = self.sdh.targets()
             self.sdh.set_speeds(np.full(7, CLOSING_SPEED_DEG_S))
             self.grasp = "closing"
+            # A new grasp is reported as closing at least once, even one that has nothing
+            # to do: a controller downstream sees where one handover ends and the next begins.
+            self._grasp_started = True
         elif name in ("release", "open"):
             self.controller = None
             self.released_holding = self.holding
@@ -106,27 +112,10 @@ class Gripper(Service):
         self.holding = is_holding(pads)
         while not self.commands.empty():
             self._pending.append(self.commands.get())
-        while self._pending:
-            command = self._pending[0]
-            # Checked again here: a command that waited out an SDH fault may have gone stale.
-            reason = self.gate.refuse(
-                command.command,
-                command.decision_seq,
-                command.stamp_ns,
-                time.time_ns(),
-                self.holding,
-            )
-            if reason is not None:
-                self._pending.pop(0)
-                self.reject(
-                    keys.topic_key(self.robot, "gripper/command"),
-                    "command",
-                    f"{command.command} from {command.issuer}: {reason}",
-                )
-                continue
-            self._execute(command, angles)  # an SdhError leaves it pending for the next tick
-            self._pending.pop(0)
-        if self.controller is not None and self.setpoint_deg is not None:
+        self._run_pending(angles)
+        if self._grasp_started:
+            self._grasp_started = False
+        elif self.controller is not None and self.setpoint_deg is not None:
             targets = self.controller.step(pads, self.setpoint_deg, 1.0 / LOOP_HZ)
             self.setpoint_deg = targets
             self.sdh.set_targets(targets)
@@ -146,6 +135,41 @@ class Gripper(Service):
             grasp=self.grasp,
             holding=self.holding,
         )
+
+    def _run_pending(self, angles: np.ndarray) -> None:
+        waiting: list[tuple[int, schemas.GripperCommand]] = []
+        try:
+            while self._pending:
+                received, command = self._pending[0]
+                # Checked again here: a command that waited out an SDH fault may be stale.
+                reason = self.gate.refuse(
+                    command.command,
+                    command.decision_seq,
+                    command.stamp_ns,
+                    time.time_ns(),
+                    self.holding,
+                )
+                if (
+                    reason is not None
+                    and self.gate.awaits_decision(
+                        command.command, command.decision_seq, time.time_ns()
+                    )
+                    and time.monotonic_ns() - received < self.gate.decision_wait_ns
+                ):
+                    waiting.append(self._pending.pop(0))  # its decision may still come
+                    continue
+                if reason is not None:
+                    self._pending.pop(0)
+                    self.reject(
+                        keys.topic_key(self.robot, "gripper/command"),
+                        "command",
+                        f"{command.command} from {command.issuer}: {reason}",
+                    )
+                    continue
+                self._execute(command, angles)  # an SdhError leaves it pending
+                self._pending.pop(0)
+        finally:
+            self._pending = waiting + self._pending
 
     def _control_loop(self) -> None:
         period = 1.0 / LOOP_HZ

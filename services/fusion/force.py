@@ -1,0 +1,111 @@
+"""The force baseline: the receiver's force at the object from the joint torques (pure).
+
+LAB.md §1: held still, the arm reports τ = g(q) − Jᵀ(q) F, so the force is estimated as
+F ≈ −(Jᵀ)⁺ (τ − τ₀), with τ₀ the torques before the receiver acted (the mean over a window
+that ends a little before the present, taken only while the arm is untouched: under
+``quiet_n``, so neither a slow pull nor a long push becomes its own baseline). The
+controller releases when the force toward the receiver (base +x) stays above a threshold
+for a minimum time: the wrist force-sensor controllers of the literature that the thesis
+compares against, with joint torques standing in for the sensor.
+"""
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.gen3 import Gen3Kinematics
+
+TOWARD_RECEIVER = np.array([1.0, 0.0, 0.0])  # base x points from the robot to the receiver
+
+
+@dataclass(frozen=True)
+class ForceConfig:
+    threshold_n: float = 3.0
+    quiet_n: float = 1.0  # below this the arm counts as untouched: the baseline follows it
+    min_duration_ms: float = 200.0  # longer than LAB.md's longest bump (150 ms)
+    baseline_ms: float = 500.0
+    baseline_gap_ms: float = 100.0  # the baseline ends this long before the present
+
+
+@dataclass(frozen=True)
+class ForceTrigger:
+    """The force has stayed above the threshold for the minimum time."""
+
+    onset_ns: int  # the first sample above the threshold
+    stamp_ns: int  # the sample that completed the minimum time
+    force_n: tuple[float, float, float]  # the estimate at ``stamp_ns`` (base frame)
+    toward_n: float  # its component toward the receiver
+
+
+class ForceMonitor:
+    """Feed joint states in stamp order; :meth:`push` returns a trigger once per excursion."""
+
+    def __init__(self, config: ForceConfig, kinematics: dict[str, Gen3Kinematics]) -> None:
+        self.config = config
+        self.kinematics = kinematics  # by grasp: the bottle sits deeper in a pinch
+        self.grasp = next(iter(kinematics))
+        self._quiet: deque[tuple[int, np.ndarray]] = deque()
+        self.active_since: int | None = None  # first sample of the current force, any way
+        self.above_since: int | None = None  # first sample above the threshold toward them
+        self.fired = False
+        self.last_force: np.ndarray | None = None
+
+    @classmethod
+    def for_gen3(cls, config: ForceConfig) -> "ForceMonitor":
+        return cls(config, {grasp: Gen3Kinematics(grasp=grasp) for grasp in ("power", "pinch")})
+
+    def set_grasp(self, grasp: str) -> None:
+        if grasp in self.kinematics and grasp != self.grasp:
+            self.grasp = grasp
+            self.reset()
+
+    def reset(self) -> None:
+        """Start afresh (a new handover, a stream gap): the baseline is rebuilt."""
+        self._quiet.clear()
+        self.active_since = self.above_since = None
+        self.fired = False
+        self.last_force = None
+
+    def baseline(self, stamp_ns: int) -> np.ndarray | None:
+        gap_ns = round(self.config.baseline_gap_ms * 1e6)
+        window_ns = round(self.config.baseline_ms * 1e6)
+        start, end = stamp_ns - gap_ns - window_ns, stamp_ns - gap_ns
+        samples = [tau for t, tau in self._quiet if start <= t <= end]
+        if len(samples) < 2:
+            return None
+        return np.mean(samples, axis=0)
+
+    def push(self, stamp_ns: int, position: np.ndarray, effort: np.ndarray) -> ForceTrigger | None:
+        effort = np.asarray(effort, dtype=float)
+        # While any force is applied, the baseline stays the one from before it began: a
+        # sustained push must not become the reference that its own end looks like a pull to.
+        reference = stamp_ns if self.active_since is None else self.active_since
+        horizon_ns = round((self.config.baseline_ms + self.config.baseline_gap_ms) * 1e6)
+        while self._quiet and self._quiet[0][0] < reference - horizon_ns:
+            self._quiet.popleft()
+        baseline = self.baseline(reference)
+        if baseline is None:
+            self._quiet.append((stamp_ns, effort))
+            return None
+        force = self.kinematics[self.grasp].estimate_force(np.asarray(position), effort, baseline)
+        self.last_force = force
+        toward = float(force @ TOWARD_RECEIVER)
+        if float(np.linalg.norm(force)) < self.config.quiet_n:
+            self.active_since = self.above_since = None
+            self.fired = False
+            self._quiet.append((stamp_ns, effort))
+            return None
+        if self.active_since is None:
+            self.active_since = stamp_ns
+        if toward < self.config.threshold_n:
+            self.above_since = None
+            self.fired = False
+            return None
+        if self.above_since is None:
+            self.above_since = stamp_ns
+        held_ms = (stamp_ns - self.above_since) / 1e6
+        if self.fired or held_ms < self.config.min_duration_ms:
+            return None
+        self.fired = True
+        return ForceTrigger(self.above_since, stamp_ns, tuple(map(float, force)), toward)

@@ -1,0 +1,455 @@
+"""The release state machine: pure logic, no I/O, driven by stamped inputs.
+
+States: ``idle`` (the hand holds nothing it grasped) → ``holding`` (the gripper reports a
+power or pinch grasp that holds the object; a handover begins) → ``acting`` (the receiver
+acts: an action estimate, a force above threshold, a grasp seen) → a decision: ``release``
+→ ``released`` (until the gripper lets go: ``idle``), or keep → back to ``holding`` (an
+early keep stays ``acting`` until the full window's estimate). At most one release per
+handover.
+
+Time is the robot's clock: ``now`` is the newest joint-state stamp, and every piece of
+evidence must be at most ``max_age_ms`` older than it. Inputs whose stamps come from
+elsewhere (the gripper's host) and the clock itself are judged by when they arrived
+(``arrival_ns``, the caller's monotonic clock): a gripper or arm that went quiet blocks a
+release. A release also needs every service the policy depends on to be alive
+(liveliness). Anything stale, missing, malformed or contradictory means keep holding, and
+the decision says why.
+"""
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from common import schemas
+from common.sync import ApproximateTimeSynchronizer, Synced
+from services.fusion.force import ForceConfig, ForceMonitor, ForceTrigger
+
+RECEIVE_ACTIONS = frozenset({"hold", "pull", "pull-up"})
+POLICIES = ("torque", "vision", "fusion", "force", "force+vision")
+USES_TORQUE = frozenset({"torque", "fusion"})
+USES_VISION = frozenset({"vision", "fusion", "force+vision"})
+USES_FORCE = frozenset({"force", "force+vision"})
+PAIRS_WITH_VISION = frozenset({"fusion", "force+vision"})
+HOLDING_GRASPS = ("power", "pinch")
+
+
+def required_services(policy: str) -> frozenset[str]:
+    needed = {"robot_bridge", "gripper"}
+    if policy in USES_TORQUE:
+        needed.add("torque_classifier")
+    if policy in USES_VISION:
+        needed.add("fingertip_detector")
+    return frozenset(needed)
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    policy: str = "fusion"
+    max_age_ms: float = 300.0  # evidence age at the decision, robot clock
+    slop_ms: float = 50.0  # trigger ↔ fingertips frame pairing
+    queue_size: int = 64
+    pair_wait_ms: float = 300.0  # a trigger waits this long (robot clock) for its frame
+    input_timeout_ms: float = 500.0  # gripper state and joint states, by arrival
+    vision_frames: int = 3  # vision policy: consecutive grasped frames
+    early: bool = True  # act on early action estimates (else full windows only)
+    release_timeout_ms: float = 3000.0  # a release the gripper never carried out
+    acting_timeout_ms: float = 1500.0  # an early keep whose full window never came
+    force: ForceConfig = field(default_factory=ForceConfig)
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy {self.policy!r} must be one of {POLICIES}")
+        if self.vision_frames < 1 or self.queue_size < 1:
+            raise ValueError("vision_frames and queue_size must be at least 1")
+
+
+@dataclass
+class Trigger:
+    """What set a decision off: an action estimate, a force excursion, a grasp seen."""
+
+    kind: str  # "action" | "force" | "vision"
+    stamp_ns: int
+    onset_ns: int
+    action: schemas.ActionEstimate | None = None
+    force: ForceTrigger | None = None
+    frames: list[schemas.FingertipDetections] = field(default_factory=list)
+
+
+@dataclass
+class Decision:
+    release: bool
+    reason: str
+    trigger: str
+    onset_ns: int
+    stamp_ns: int  # the robot's clock when decided
+    latency_ms: float  # onset → decision, robot clock
+    action: str | None = None
+    grasped: bool | None = None
+    evidence_stamps: dict[str, int] = field(default_factory=dict)
+    ages_ms: dict[str, float] = field(default_factory=dict)
+    force_n: list[float] | None = None
+    handover: int = 0
+    state: str = "holding"
+
+    def fields(self) -> dict[str, Any]:
+        """The ``ReleaseDecision`` payload fields (without robot and seq)."""
+        return {
+            "stamp_ns": self.stamp_ns,
+            "release": self.release,
+            "reason": self.reason,
+            "action": self.action,
+            "grasped": self.grasped,
+            "evidence_stamps": self.evidence_stamps,
+            "onset_ns": self.onset_ns,
+            "latency_ms": round(self.latency_ms, 3),
+            "trigger": self.trigger,
+            "ages_ms": self.ages_ms,
+            "force_n": self.force_n,
+            "handover": self.handover,
+            "state": self.state,
+        }
+
+
+def _ms(ns: int) -> float:
+    return round(ns / 1e6, 1)
+
+
+def action_problem(action: schemas.ActionEstimate) -> str | None:
+    """A contradiction inside one action estimate, if any."""
+    if action.probs:
+        best = max(action.probs, key=lambda label: action.probs[label])
+        if best != action.label and action.probs[best] > action.probs.get(action.label, 0.0):
+            return f"action says {action.label} but its probabilities favour {best}"
+    return None
+
+
+def frame_problem(frame: schemas.FingertipDetections) -> str | None:
+    """A contradiction inside one fingertips frame, if any."""
+    if frame.grasped and len(frame.boxes) < 3:
+        return f"fingertips say grasped with {len(frame.boxes)} fingertips (the rule needs 3)"
+    return None
+
+
+class ReleaseMachine:
+    def __init__(self, config: FusionConfig, force: ForceMonitor | None = None) -> None:
+        if config.policy in USES_FORCE and force is None:
+            raise ValueError(f"policy {config.policy} needs a ForceMonitor")
+        self.config = config
+        self.force = force
+        self.needs = required_services(config.policy)
+        self.state = "idle"
+        self.handover = 0
+        self.handover_start_ns: int | None = None
+        self.now_ns: int | None = None
+        self.clock_arrival_ns: int | None = None
+        self.gripper_state: schemas.GripperState | None = None
+        self.gripper_arrival_ns: int | None = None
+        self.alive: set[str] = set()
+        self.sync: ApproximateTimeSynchronizer[Any] = ApproximateTimeSynchronizer(
+            2, config.queue_size, round(config.slop_ms * 1e6)
+        )
+        self.acting_onset_ns: int | None = None
+        self.decided_onsets: set[int] = set()
+        self.vision_run: list[schemas.FingertipDetections] = []
+        self.vision_fired = False
+        self.last_frame: schemas.FingertipDetections | None = None
+        self.released_at_ns: int | None = None
+        self.malformed_noted: set[str] = set()
+        self.counts: dict[str, int] = {"release": 0, "keep": 0, "unexecuted_release": 0}
+
+    # ---- inputs ------------------------------------------------------------------------
+    def liveliness(self, service: str, alive: bool) -> None:
+        (self.alive.add if alive else self.alive.discard)(service)
+
+    def gripper(self, state: schemas.GripperState, arrival_ns: int) -> list[Decision]:
+        self.gripper_state, self.gripper_arrival_ns = state, arrival_ns
+        grasping = state.holding and state.grasp in HOLDING_GRASPS
+        if self.force is not None and state.grasp in HOLDING_GRASPS:
+            self.force.set_grasp(state.grasp)
+        if self.state == "released" and not grasping:
+            self.state = "idle"  # the hand let go: this handover is over
+        elif self.state == "idle" and grasping:
+            self._begin_handover()
+        elif self.state in ("holding", "acting") and not grasping:
+            self.state = "idle"  # gone without our release (an operator, a drop)
+        return []
+
+    def joint_state(self, state: schemas.JointState, arrival_ns: int) -> list[Decision]:
+        if self.now_ns is None or state.stamp_ns > self.now_ns:
+            self.now_ns = state.stamp_ns
+        self.clock_arrival_ns = arrival_ns
+        decisions: list[Decision] = []
+        if self.force is not None and self.state in ("holding", "acting"):
+            fired = self.force.push(state.stamp_ns, state.position, state.effort)
+            if fired is not None:
+                trigger = Trigger("force", fired.stamp_ns, fired.onset_ns, force=fired)
+                decisions += self._triggered(trigger, arrival_ns)
+        decisions += self._expire(arrival_ns)
+        return decisions
+
+    def action(self, action: schemas.ActionEstimate, arrival_ns: int) -> list[Decision]:
+        if self.config.policy not in USES_TORQUE:
+            return []
+        if not action.complete and not self.config.early:
+            return []
+        if action.onset_ns in self.decided_onsets:
+            return []  # this act has had its final decision
+        trigger = Trigger("action", action.stamp_ns, action.onset_ns, action=action)
+        if self.state not in ("holding", "acting"):
+            return [self._keep(trigger, arrival_ns, f"the robot is {self._state_words()}")]
+        if self.handover_start_ns is not None and action.onset_ns < self.handover_start_ns:
+            return [self._keep(trigger, arrival_ns, "its onset lies before this handover began")]
+        self.state, self.acting_onset_ns = "acting", action.onset_ns
+        return self._triggered(trigger, arrival_ns)
+
+    def fingertips(self, frame: schemas.FingertipDetections, arrival_ns: int) -> list[Decision]:
+        if self.config.policy not in USES_VISION:
+            return []
+        self.last_frame = frame
+        if self.config.policy == "vision":
+            return self._vision_frame(frame, arrival_ns)
+        return self._synced(self.sync.push(1, frame.stamp_ns, frame), arrival_ns)
+
+    def malformed(self, stream: str, reason: str, arrival_ns: int) -> list[Decision]:
+        """An input that was refused; while acting on the object, say why nothing happens."""
+        if self.state not in ("holding", "acting") or stream in self.malformed_noted:
+            return []
+        self.malformed_noted.add(stream)
+        now = self.now_ns or 0
+        trigger = Trigger("input", now, self.acting_onset_ns or now)
+        return [self._keep(trigger, arrival_ns, f"a malformed {stream} was refused: {reason}")]
+
+    # ---- logic ---------------------------------------------------------------------------
+    def _begin_handover(self) -> None:
+        self.state = "holding"
+        self.handover += 1
+        self.handover_start_ns = self.now_ns
+        self.acting_onset_ns = None
+        self.decided_onsets.clear()
+        self.vision_run, self.vision_fired = [], False
+        self.malformed_noted.clear()
+        self.released_at_ns = None
+        for stream in (0, 1):
+            for stamp, _ in self.sync.pending(stream):
+                self.sync.discard(stream, stamp)
+        if self.force is not None:
+            self.force.reset()
+
+    def _state_words(self) -> str:
+        return {
+            "idle": "not holding the object",
+            "released": "releasing it already (one release per handover)",
+        }.get(self.state, self.state)
+
+    def _vision_frame(self, frame: schemas.FingertipDetections, arrival_ns: int) -> list[Decision]:
+        if self.state not in ("holding", "acting"):
+            self.vision_run = []
+            return []
+        problem = frame_problem(frame)
+        if problem is not None or not frame.grasped:
+            self.vision_run, self.vision_fired = [], False
+            if problem is not None:
+                return self.malformed("fingertips", problem, arrival_ns)
+            return []
+        self.vision_run.append(frame)
+        if self.vision_fired or len(self.vision_run) < self.config.vision_frames:
+            return []
+        self.vision_fired = True
+        run = self.vision_run[-self.config.vision_frames :]
+        trigger = Trigger("vision", frame.stamp_ns, self.vision_run[0].stamp_ns, frames=run)
+        self.state = "acting"
+        return [self._decide(trigger, None, arrival_ns)]
+
+    def _triggered(self, trigger: Trigger, arrival_ns: int) -> list[Decision]:
+        if self.config.policy not in PAIRS_WITH_VISION:
+            return [self._decide(trigger, None, arrival_ns)]
+        return self._synced(self.sync.push(0, trigger.stamp_ns, trigger), arrival_ns)
+
+    def _synced(self, synced: Synced[Any] | None, arrival_ns: int) -> list[Decision]:
+        return [] if synced is None else [self._decide(*synced.items, arrival_ns)]
+
+    def _expire(self, arrival_ns: int) -> list[Decision]:
+        """Triggers whose frame did not come in time; a release the gripper never did."""
+        decisions = []
+        now = self.now_ns
+        if now is None:
+            return decisions
+        wait_ns = round(self.config.pair_wait_ms * 1e6)
+        for stamp, trigger in self.sync.pending(0):
+            if now - stamp <= wait_ns:
+                continue
+            self.sync.discard(0, stamp)
+            decisions.append(self._decide(trigger, None, arrival_ns, unpaired=True))
+        acting_ns = round(self.config.acting_timeout_ms * 1e6)
+        if (
+            self.state == "acting"
+            and self.acting_onset_ns is not None
+            and now - self.acting_onset_ns > acting_ns
+        ):
+            self.state = "holding"  # the act's stream broke off (a gap, a restart)
+        timeout_ns = round(self.config.release_timeout_ms * 1e6)
+        if (
+            self.state == "released"
+            and self.released_at_ns is not None
+            and now - self.released_at_ns > timeout_ns
+        ):
+            self.counts["unexecuted_release"] += 1
+            self.state = "holding"
+            self.released_at_ns = None
+        return decisions
+
+    def _keep(self, trigger: Trigger, arrival_ns: int, why: str) -> Decision:
+        return self._decide(trigger, None, arrival_ns, forced_keep=why)
+
+    def _decide(
+        self,
+        trigger: Trigger,
+        frame: schemas.FingertipDetections | None,
+        arrival_ns: int,
+        *,
+        unpaired: bool = False,
+        forced_keep: str | None = None,
+    ) -> Decision:
+        config = self.config
+        now = self.now_ns if self.now_ns is not None else trigger.stamp_ns
+        problems: list[str] = []
+        findings: list[str] = []
+        evidence: dict[str, int] = {}
+        verdicts: list[bool] = []
+        action_label: str | None = None
+        grasped: bool | None = None
+        if forced_keep is not None:
+            problems.append(forced_keep)
+        if trigger.action is not None:
+            action = trigger.action
+            action_label = action.label
+            evidence["action"] = action.stamp_ns
+            kind = "full window" if action.complete else "early"
+            p = action.probs.get(action.label, 0.0)
+            receive = action.label in RECEIVE_ACTIONS
+            findings.append(
+                f"action {action.label} (p={p:.2f}, {kind}, {action.model})"
+                + ("" if receive else " is not a receive action")
+            )
+            verdicts.append(receive)
+            problem = action_problem(action)
+            if problem:
+                problems.append(f"contradictory: {problem}")
+        if trigger.force is not None:
+            force = trigger.force
+            evidence["force"] = force.stamp_ns
+            findings.append(
+                f"force toward the receiver {force.toward_n:.1f} N ≥ "
+                f"{config.force.threshold_n:g} N for {_ms(force.stamp_ns - force.onset_ns):g} ms"
+            )
+            verdicts.append(True)
+        frames = list(trigger.frames) + ([frame] if frame is not None else [])
+        if config.policy in USES_VISION:
+            if not frames:
+                missing = "no fingertips frame"
+                if unpaired:
+                    newest = self.last_frame
+                    near = (
+                        "none received"
+                        if newest is None
+                        else f"newest {_ms(newest.stamp_ns - trigger.stamp_ns):+g} ms away"
+                    )
+                    missing += f" within {config.slop_ms:g} ms of the trigger ({near})"
+                problems.append(f"missing: {missing}")
+            else:
+                grasped = all(f.grasped for f in frames)
+                evidence["fingertips"] = frames[-1].stamp_ns
+                if trigger.frames:
+                    evidence["fingertips_first"] = frames[0].stamp_ns
+                tips = len(frames[-1].boxes)
+                findings.append(
+                    f"{'grasped' if grasped else 'not grasped'} ({tips} fingertips"
+                    + (f", {len(frames)} frames" if len(frames) > 1 else "")
+                    + (f", frame {_ms(frame.stamp_ns - trigger.stamp_ns):+g} ms" if frame else "")
+                    + ")"
+                )
+                verdicts.append(grasped)
+                for f in frames:
+                    problem = frame_problem(f)
+                    if problem:
+                        problems.append(f"contradictory: {problem}")
+                        break
+        problems += self._input_problems(now, arrival_ns, evidence)
+        if self.state not in ("holding", "acting") and forced_keep is None:
+            problems.append(f"the robot is {self._state_words()}")
+        verdict = bool(verdicts) and all(verdicts)
+        release = verdict and not problems
+        ages = {stream: _ms(now - stamp) for stream, stamp in evidence.items()}
+        evidence["joint_states"] = now
+        if self.gripper_state is not None:
+            evidence["gripper/state"] = self.gripper_state.stamp_ns
+        head = "release" if release else "keep"
+        text = "; ".join(findings) if findings else "no evidence"
+        if problems:
+            text += "; " + "; ".join(problems)
+        elif release:
+            alive = ", ".join(sorted(self.needs))
+            text += f"; inputs fresh (≤ {config.max_age_ms:g} ms), {alive} alive"
+        decision = Decision(
+            release=release,
+            reason=f"{head}: {text}",
+            trigger=trigger.kind,
+            onset_ns=max(0, trigger.onset_ns),
+            stamp_ns=now,
+            latency_ms=(now - trigger.onset_ns) / 1e6,
+            action=action_label,
+            grasped=grasped,
+            evidence_stamps=evidence,
+            ages_ms=ages,
+            force_n=list(trigger.force.force_n) if trigger.force else None,
+            handover=self.handover,
+        )
+        self._after(decision, trigger)
+        decision.state = self.state
+        return decision
+
+    def _input_problems(self, now: int, arrival_ns: int, evidence: dict[str, int]) -> list[str]:
+        config = self.config
+        problems = []
+        timeout_ns = round(config.input_timeout_ms * 1e6)
+        if self.now_ns is None or self.clock_arrival_ns is None:
+            problems.append("missing: no joint states (the robot's clock is unknown)")
+        elif arrival_ns - self.clock_arrival_ns > timeout_ns:
+            problems.append(
+                f"stale: no joint state for {_ms(arrival_ns - self.clock_arrival_ns):g} ms"
+            )
+        if self.gripper_state is None or self.gripper_arrival_ns is None:
+            problems.append("missing: no gripper state")
+        elif arrival_ns - self.gripper_arrival_ns > timeout_ns:
+            problems.append(
+                f"stale: no gripper state for {_ms(arrival_ns - self.gripper_arrival_ns):g} ms"
+            )
+        max_age_ns = round(config.max_age_ms * 1e6)
+        slop_ns = round(config.slop_ms * 1e6)
+        for stream, stamp in evidence.items():
+            age = now - stamp
+            if age > max_age_ns:
+                problems.append(
+                    f"stale: {stream} is {_ms(age):g} ms old (max {config.max_age_ms:g})"
+                )
+            elif age < -slop_ns:
+                problems.append(
+                    f"clock: {stream} is stamped {_ms(-age):g} ms ahead of the robot's clock"
+                )
+        dead = sorted(self.needs - self.alive)
+        if dead:
+            problems.append(f"not alive: {', '.join(dead)}")
+        return problems
+
+    def _after(self, decision: Decision, trigger: Trigger) -> None:
+        self.counts["release" if decision.release else "keep"] += 1
+        if decision.release:
+            self.state = "released"
+            self.released_at_ns = decision.stamp_ns
+            return
+        if self.state != "acting":
+            return
+        final = trigger.action is None or trigger.action.complete or not self.config.early
+        if trigger.action is not None and final:
+            self.decided_onsets.add(trigger.action.onset_ns)
+        if final and trigger.kind != "input":
+            self.state = "holding"

@@ -1,0 +1,147 @@
+"""The fusion service: the Zenoh edge of the release state machine."""
+
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from common import keys, schemas
+from common.service import Service
+from services.fusion.force import ForceMonitor
+from services.fusion.machine import (
+    USES_FORCE,
+    USES_TORQUE,
+    USES_VISION,
+    Decision,
+    FusionConfig,
+    ReleaseMachine,
+)
+
+RECENT = 1000  # decisions kept for the overhead figures in the status
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    if not values:
+        return None
+    ordered = sorted(values)
+    return round(ordered[min(len(ordered) - 1, int(q * len(ordered)))], 3)
+
+
+class Fusion(Service):
+    def __init__(self, robots: list[str], settings: Any, config: FusionConfig) -> None:
+        super().__init__("fusion", robots, settings)
+        self.config = config
+        self.machines = {
+            robot: ReleaseMachine(
+                config,
+                ForceMonitor.for_gen3(config.force) if config.policy in USES_FORCE else None,
+            )
+            for robot in robots
+        }
+        self.locks = {robot: threading.Lock() for robot in robots}
+        self.last_reason: dict[str, str] = {}
+        self.overhead_ms: list[float] = []  # publication − newest evidence stamp (wall clock)
+        self.processing_ms: list[float] = []  # publication − arrival of the input that decided
+        self.streams = {"gripper/state", "joint_states"}
+        if config.policy in USES_TORQUE:
+            self.streams.add("action")
+        if config.policy in USES_VISION:
+            self.streams.add("fingertips")
+
+    def setup(self) -> None:
+        self.decision_pubs = {r: self.publisher(r, "decision") for r in self.robots}
+        self.command_pubs = {r: self.publisher(r, "gripper/command") for r in self.robots}
+        for robot in self.robots:
+            machine = self.machines[robot]
+            handlers = {
+                "gripper/state": machine.gripper,
+                "joint_states": machine.joint_state,
+                "action": machine.action,
+                "fingertips": machine.fingertips,
+            }
+            for topic in sorted(self.streams):
+                self.subscribe(
+                    keys.topic_key(robot, topic),
+                    lambda _key, message, r=robot, h=handlers[topic]: self._feed(r, h, message),
+                    check_stamps=topic != "joint_states",
+                )
+            self._declared.append(
+                self.session.liveliness().declare_subscriber(
+                    f"{keys.robot_prefix(robot)}/alive/*",
+                    lambda sample, r=robot: self._on_alive(r, sample),
+                    history=True,
+                )
+            )
+
+    def _on_alive(self, robot: str, sample: zenoh.Sample) -> None:
+        service = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self.locks[robot]:
+            self.machines[robot].liveliness(service, sample.kind == zenoh.SampleKind.PUT)
+
+    def _feed(self, robot: str, handler: Any, message: schemas.Message) -> None:
+        arrival = time.monotonic_ns()
+        with self.locks[robot]:
+            if isinstance(message, schemas.JointState):
+                key = keys.topic_key(robot, "joint_states")
+                problem, restarted = self.stamps.check_or_restart(
+                    key, message.stamp_ns, message.seq
+                )
+                if problem is not None:
+                    super().reject(key, "stamp", problem)
+                    return
+                if restarted:
+                    self.machines[robot].now_ns = None  # a new robot clock
+            decisions = handler(message, arrival)
+            for decision in decisions:
+                self._publish(robot, decision, arrival)
+
+    def reject(self, key: str, category: str, reason: str) -> None:
+        super().reject(key, category, reason)
+        parts = key.split("/")
+        robot, stream = (parts[1], "/".join(parts[2:])) if len(parts) > 2 else ("", "")
+        if robot not in self.machines or stream not in self.streams:
+            return
+        arrival = time.monotonic_ns()
+        with self.locks[robot]:
+            for decision in self.machines[robot].malformed(
+                stream, f"{category}: {reason}", arrival
+            ):
+                self._publish(robot, decision, arrival)
+
+    def _publish(self, robot: str, decision: Decision, arrival_ns: int) -> None:
+        message = self.decision_pubs[robot].publish(policy=self.config.policy, **decision.fields())
+        if decision.release:
+            self.command_pubs[robot].publish(
+                stamp_ns=time.time_ns(),
+                command="release",
+                decision_seq=message.seq,
+                issuer=f"fusion/{self.config.policy}",
+            )
+        published_wall, published = time.time_ns(), time.monotonic_ns()
+        evidence = [s for k, s in decision.evidence_stamps.items() if k != "gripper/state"]
+        self.overhead_ms.append((published_wall - max(evidence)) / 1e6)
+        self.processing_ms.append((published - arrival_ns) / 1e6)
+        del self.overhead_ms[:-RECENT], self.processing_ms[:-RECENT]
+        self.last_reason[robot] = decision.reason
+        log = self.log.info if decision.release or decision.trigger != "input" else self.log.debug
+        log(
+            "%s: decision %d (handover %d): %s",
+            robot,
+            message.seq,
+            decision.handover,
+            decision.reason,
+        )
+
+    def status_extra(self) -> dict[str, Any]:
+        return {
+            "policy": self.config.policy,
+            "state": {r: m.state for r, m in self.machines.items()},
+            "handover": {r: m.handover for r, m in self.machines.items()},
+            "decisions": {r: dict(m.counts) for r, m in self.machines.items()},
+            "alive": {r: sorted(m.alive) for r, m in self.machines.items()},
+            "last_reason": dict(self.last_reason),
+            "overhead_ms_p50": _percentile(self.overhead_ms, 0.5),
+            "overhead_ms_p99": _percentile(self.overhead_ms, 0.99),
+            "processing_ms_p99": _percentile(self.processing_ms, 0.99),
+        }

@@ -1,0 +1,128 @@
+"""``handover experiment`` end to end: one subject's part A through the real pipeline.
+
+Router, world, robot_bridge, gripper, torque_classifier, fingertip_detector and one fusion
+per policy run as separate processes; every trial is recorded. One trial's recording is
+then replayed into fresh fusion processes: the same decisions come out, twice alike.
+"""
+
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgspec
+import pytest
+import zenoh
+
+from common import keys, schemas
+from common.mcap_io import read_metadata, read_recording
+from tests.conftest import ROOT, free_port, query_json, wait_for
+
+ROBOT = "gen3"
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("study")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "experiment",
+            "--part",
+            "a",
+            "--subjects",
+            "1",
+            "--listen",
+            endpoint,
+            "--out",
+            str(out),
+            "--log-level",
+            "warning",
+        ],
+        cwd=ROOT,
+        text=True,
+        capture_output=True,
+        timeout=900,
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "| **total** | 6 |" in result.stdout and str(out) in result.stdout
+    return out
+
+
+@pytest.mark.timeout(900)
+def test_one_subject_part_a_is_scored_reported_and_recorded(study: Path) -> None:
+    with open(study / "trials.csv") as file:
+        rows = list(csv.DictReader(file))
+    policies = ("torque", "vision", "fusion", "force", "force+vision")
+    assert [r["policy"] for r in rows] == [p for p in policies for _ in range(6)]
+    fusion = [r for r in rows if r["policy"] == "fusion"]
+    assert all(r["success"] == "True" for r in fusion), [(r["action"], r["reason"]) for r in fusion]
+    for row in rows:
+        if row["action"] in ("no-action", "bump", "push") and row["policy"] != "vision":
+            continue
+        if row["action"] == "push" and row["policy"] == "vision":
+            assert row["released"] == "True"  # vision alone cannot tell a push (LAB.md §5)
+    report = (study / "report.md").read_text()
+    assert "thesis fusion s/f" in report and "| push | 1 |" in report
+    assert (study / "report.png").stat().st_size > 10_000
+    summary = json.loads((study / "summary.json").read_text())
+    assert summary["success"]["fusion"] == 6 and summary["false_releases"]["fusion"] == 0
+    for row in rows:
+        path = study / row["policy"].replace("+", "_") / f"s01_{row['action']}_000.mcap"
+        meta = read_metadata(path)
+        assert meta is not None and meta["policy"] == row["policy"]
+        assert meta["success"] == row["success"]
+    pull = study / "fusion" / "s01_pull_000.mcap"
+    recorded = {m.key for m in read_recording(pull)}
+    for topic in ("joint_states", "action", "fingertips", "gripper/state", "decision"):
+        assert keys.topic_key(ROBOT, topic) in recorded
+
+
+def _replay_into_fusion(spawn, router: str, client: zenoh.Session, path: Path) -> list[dict]:
+    proc = spawn("fusion", "--connect", router, "--robot", ROBOT, "--policy", "fusion")
+    wait_for(lambda: query_json(client, keys.status_key(ROBOT, "fusion")), 30)
+    decisions: list[schemas.ReleaseDecision] = []
+    sub = client.declare_subscriber(
+        keys.topic_key(ROBOT, "decision"),
+        lambda s: decisions.append(schemas.decode(s.payload.to_bytes(), schemas.ReleaseDecision)),
+    )
+    time.sleep(0.3)
+    inputs = [
+        keys.topic_key(ROBOT, t) for t in ("joint_states", "action", "fingertips", "gripper/state")
+    ]
+    replay = spawn(
+        "replay", str(path), "--connect", router, *[a for k in inputs for a in ("--key", k)]
+    )
+    assert replay.popen.wait(60) == 0, replay.output()
+    time.sleep(0.5)
+    sub.undeclare()
+    proc.terminate(5)
+    return [{k: v for k, v in msgspec.to_builtins(d).items() if k != "seq"} for d in decisions]
+
+
+@pytest.mark.timeout(900)
+def test_replaying_a_trial_into_fusion_gives_its_decisions(study, router, client, spawn) -> None:
+    path = study / "fusion" / "s01_pull_000.mcap"
+    live = [
+        schemas.decode(m.payload, schemas.ReleaseDecision)
+        for m in read_recording(path)
+        if m.key == keys.topic_key(ROBOT, "decision")
+    ]
+    tokens = [
+        client.liveliness().declare_token(keys.alive_key(ROBOT, service))
+        for service in ("robot_bridge", "gripper", "torque_classifier", "fingertip_detector")
+    ]
+    first = _replay_into_fusion(spawn, router, client, path)
+    second = _replay_into_fusion(spawn, router, client, path)
+    for token in tokens:
+        token.undeclare()
+    assert first == second
+    assert [(d["release"], d["action"], d["grasped"], d["onset_ns"]) for d in first] == [
+        (d.release, d.action, d.grasped, d.onset_ns) for d in live
+    ]
+    assert first[0]["release"] and first[0]["action"] == "pull"

@@ -1,0 +1,386 @@
+"""The release state machine, path by path, fail-safes included (pure, no Zenoh)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from common import gen3, schemas
+from services.fusion.force import ForceConfig, ForceMonitor
+from services.fusion.machine import FusionConfig, ReleaseMachine, required_services
+
+T0 = 1_800_000_000_000_000_000
+MS = 1_000_000
+ALL = ("robot_bridge", "gripper", "torque_classifier", "fingertip_detector")
+
+
+class Rig:
+    """A machine with its inputs: the robot's clock and arrivals advance together."""
+
+    def __init__(self, policy: str = "fusion", **config: object) -> None:
+        force = None
+        if policy in ("force", "force+vision"):
+            force = ForceMonitor.for_gen3(ForceConfig())
+        self.machine = ReleaseMachine(FusionConfig(policy=policy, **config), force)  # type: ignore[arg-type]
+        self.t = T0  # robot clock
+        self.arrival = 5_000 * MS  # the caller's monotonic clock
+        self.seq = 0
+        self.decisions: list = []
+        for service in ALL:
+            self.machine.liveliness(service, True)
+
+    def _head(self, stamp: int | None = None) -> dict:
+        self.seq += 1
+        return {"stamp_ns": self.t if stamp is None else stamp, "seq": self.seq, "robot": "gen3"}
+
+    def joint(self, effort: list[float] | None = None, position: list[float] | None = None):
+        message = schemas.JointState(
+            **self._head(),
+            name=list(schemas.JOINT_NAMES),
+            position=list(position or gen3.Q_HANDOVER),
+            velocity=[0.0] * 7,
+            effort=list(effort or [0.0] * 7),
+        )
+        self.decisions += self.machine.joint_state(message, self.arrival)
+
+    def gripper(self, grasp: str = "pinch", holding: bool = True) -> None:
+        state = schemas.GripperState(**self._head(), joints=[0.0] * 7, grasp=grasp, holding=holding)
+        self.decisions += self.machine.gripper(state, self.arrival)
+
+    def advance(self, ms: float, effort: list[float] | None = None) -> None:
+        """Time passes: joint states at 40 Hz and gripper states at 50 Hz keep coming."""
+        steps = max(1, round(ms / 25))
+        for _ in range(steps):
+            self.t += 25 * MS
+            self.arrival += 25 * MS
+            self.joint(effort)
+            if self.machine.gripper_state is not None:
+                last = self.machine.gripper_state
+                self.gripper(last.grasp, last.holding)
+
+    def action(self, label: str, onset_ms: float, complete: bool = True, stamp=None, probs=None):
+        probs = probs or {x: (0.95 if x == label else 0.01) for x in schemas.ACTION_LABELS}
+        total = sum(probs.values())
+        probs = {k: v / total for k, v in probs.items()}
+        end = self.t if stamp is None else stamp
+        message = schemas.ActionEstimate(
+            **self._head(end),
+            onset_ns=T0 + round(onset_ms * MS),
+            window_end_ns=end,
+            label=label,
+            probs=probs,
+            complete=complete,
+            model="fcn",
+            latency_ms=1.0,
+        )
+        out = self.machine.action(message, self.arrival)
+        self.decisions += out
+        return out
+
+    def frame(self, grasped: bool, tips: int = 3, stamp: int | None = None):
+        boxes = [[10.0, 10.0, 20.0, 20.0, 0.9, float(i == 0)] for i in range(tips)]
+        frame_stamp = self.t if stamp is None else stamp
+        message = schemas.FingertipDetections(
+            **self._head(frame_stamp),
+            frame_stamp_ns=frame_stamp,
+            boxes=boxes,
+            points=[[0.0, 0.0, 0.3]] * tips,
+            grasped=grasped,
+            model="ssd",
+        )
+        out = self.machine.fingertips(message, self.arrival)
+        self.decisions += out
+        return out
+
+    def holding(self) -> "Rig":
+        self.advance(100)
+        self.gripper("pinch", True)
+        self.advance(600)  # the force baseline fills
+        assert self.machine.state == "holding"
+        return self
+
+
+def test_a_handover_begins_when_the_gripper_holds_a_grasp() -> None:
+    rig = Rig("torque")
+    rig.advance(100)
+    assert rig.machine.state == "idle"
+    rig.gripper("released", holding=True)  # the world put it back, the gripper never grasped
+    assert rig.machine.state == "idle"
+    rig.gripper("closing", holding=True)
+    assert rig.machine.state == "idle"
+    rig.gripper("pinch", holding=True)
+    assert rig.machine.state == "holding" and rig.machine.handover == 1
+
+
+def test_torque_releases_on_a_pull_once_per_handover() -> None:
+    rig = Rig("torque").holding()
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert decision.release and rig.machine.state == "released"
+    assert decision.reason.startswith("release: action pull")
+    assert decision.evidence_stamps["action"] == rig.t and decision.handover == 1
+    rig.advance(50)
+    [again] = rig.action("hold", onset_ms=rig_onset(rig) + 10)
+    assert not again.release and "one release per handover" in again.reason
+    rig.gripper("releasing", holding=True)
+    assert rig.machine.state == "idle"
+    rig.advance(50)
+    rig.gripper("pinch", holding=True)
+    assert rig.machine.state == "holding" and rig.machine.handover == 2
+
+
+def rig_onset(rig: Rig) -> float:
+    return (rig.t - T0) / MS - 200
+
+
+@pytest.mark.parametrize("label", ["no-action", "bump", "push"])
+def test_torque_keeps_on_actions_that_are_not_receiving(label: str) -> None:
+    rig = Rig("torque").holding()
+    [decision] = rig.action(label, onset_ms=rig_onset(rig))
+    assert not decision.release and "is not a receive action" in decision.reason
+    assert rig.machine.state == "holding"
+
+
+def test_an_early_keep_waits_for_the_full_window_which_may_release() -> None:
+    rig = Rig("torque").holding()
+    onset = rig_onset(rig)
+    [early] = rig.action("bump", onset_ms=onset, complete=False)
+    assert not early.release and rig.machine.state == "acting"
+    rig.advance(800)
+    [full] = rig.action("pull", onset_ms=onset, complete=True)
+    assert full.release and "full window" in full.reason
+
+
+def test_without_early_decisions_only_full_windows_count() -> None:
+    rig = Rig("torque", early=False).holding()
+    assert rig.action("pull", onset_ms=rig_onset(rig), complete=False) == []
+    assert rig.machine.state == "holding"
+
+
+def test_an_act_with_a_final_keep_is_not_decided_again() -> None:
+    rig = Rig("torque").holding()
+    onset = rig_onset(rig)
+    rig.action("push", onset_ms=onset)
+    assert rig.action("pull", onset_ms=onset) == []
+
+
+def test_an_onset_before_the_handover_began_is_refused() -> None:
+    rig = Rig("torque").holding()
+    [decision] = rig.action("pull", onset_ms=-5_000)
+    assert not decision.release and "before this handover" in decision.reason
+
+
+def test_fusion_needs_the_action_and_a_grasped_frame_within_the_slop() -> None:
+    rig = Rig("fusion").holding()
+    rig.frame(grasped=True, stamp=rig.t - 20 * MS)
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert decision.release and decision.grasped is True and decision.action == "pull"
+    assert decision.evidence_stamps["fingertips"] == rig.t - 20 * MS
+    assert "grasped (3 fingertips" in decision.reason
+
+
+def test_fusion_waits_for_a_frame_that_comes_after_the_action() -> None:
+    rig = Rig("fusion").holding()
+    window_end = rig.t
+    assert rig.action("hold", onset_ms=rig_onset(rig)) == []  # the detector lags
+    rig.advance(25)
+    [decision] = rig.frame(grasped=True, stamp=window_end + 10 * MS)
+    assert decision.release
+
+
+@pytest.mark.parametrize(
+    ("label", "grasped", "release"),
+    [
+        ("pull", False, False),
+        ("push", True, False),
+        ("bump", False, False),
+        ("pull-up", True, True),
+    ],
+)
+def test_fusion_is_the_and_of_both(label: str, grasped: bool, release: bool) -> None:
+    rig = Rig("fusion").holding()
+    rig.frame(grasped=grasped, tips=3 if grasped else 2)
+    [decision] = rig.action(label, onset_ms=rig_onset(rig))
+    assert decision.release is release and decision.grasped is grasped
+
+
+def test_fusion_keeps_when_no_frame_comes_within_the_slop() -> None:
+    rig = Rig("fusion").holding()
+    rig.frame(grasped=True, stamp=rig.t - 80 * MS)  # too old to pair
+    assert rig.action("pull", onset_ms=rig_onset(rig)) == []
+    rig.advance(400)  # the pairing wait (300 ms) passes on the robot's clock
+    [decision] = [d for d in rig.decisions if d.trigger == "action"]
+    assert not decision.release
+    assert "missing: no fingertips frame within 50 ms of the trigger (newest -80 ms away)" in (
+        decision.reason
+    )
+
+
+def test_stale_evidence_keeps() -> None:
+    rig = Rig("torque").holding()
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig) - 400, stamp=rig.t - 400 * MS)
+    assert not decision.release and "stale: action is 400 ms old (max 300)" in decision.reason
+
+
+def test_evidence_stamped_ahead_of_the_robot_clock_keeps() -> None:
+    rig = Rig("fusion").holding()
+    ahead = rig.t + 2_000 * MS  # a camera host 2 s ahead
+    rig.frame(grasped=True, stamp=ahead)
+    rig.action("pull", onset_ms=rig_onset(rig) + 2_000, stamp=ahead)
+    [decision] = rig.decisions[-1:]
+    assert not decision.release and "ahead of the robot's clock" in decision.reason
+
+
+@pytest.mark.parametrize("service", ["torque_classifier", "fingertip_detector", "gripper"])
+def test_a_service_that_is_not_alive_blocks_a_release(service: str) -> None:
+    rig = Rig("fusion").holding()
+    rig.machine.liveliness(service, False)
+    rig.frame(grasped=True)
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not decision.release and f"not alive: {service}" in decision.reason
+
+
+def test_a_gripper_that_went_quiet_blocks_a_release() -> None:
+    rig = Rig("torque").holding()
+    state = rig.machine.gripper_state
+    rig.machine.gripper_state = None  # advance() keeps the gripper talking; silence it
+    rig.advance(600)
+    rig.machine.gripper_state = state
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not decision.release and "stale: no gripper state for" in decision.reason
+
+
+def test_joint_states_that_stopped_block_a_release() -> None:
+    rig = Rig("torque").holding()
+    rig.arrival += 800 * MS  # nothing from the arm for 0.8 s
+    rig.gripper("pinch", True)
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not decision.release and "stale: no joint state for 800 ms" in decision.reason
+
+
+def test_without_any_joint_state_nothing_is_released() -> None:
+    rig = Rig("torque")
+    rig.gripper("pinch", True)
+    [decision] = rig.action("pull", onset_ms=-100)
+    assert not decision.release and "missing: no joint states" in decision.reason
+
+
+def test_contradictory_inputs_keep() -> None:
+    rig = Rig("fusion").holding()
+    rig.frame(grasped=True)
+    probs = {x: 0.0 for x in schemas.ACTION_LABELS} | {"push": 0.9, "pull": 0.1}
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig), probs=probs)
+    assert not decision.release and "contradictory: action says pull" in decision.reason
+    rig = Rig("fusion").holding()
+    rig.frame(grasped=True, tips=2)
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not decision.release and "contradictory: fingertips say grasped with 2" in (
+        decision.reason
+    )
+
+
+def test_a_malformed_input_is_explained_once_per_handover() -> None:
+    rig = Rig("fusion").holding()
+    [decision] = rig.machine.malformed("action", "shape: effort is 6 × 40", rig.arrival)
+    assert not decision.release and "a malformed action was refused" in decision.reason
+    assert rig.machine.malformed("action", "again", rig.arrival) == []
+    assert rig.machine.state == "holding"
+
+
+def test_vision_releases_on_consecutive_grasped_frames_only() -> None:
+    rig = Rig("vision").holding()
+    for grasped in (True, True, False, True, True):
+        rig.advance(33)
+        assert rig.frame(grasped=grasped) == []
+    rig.advance(33)
+    [decision] = rig.frame(grasped=True)
+    assert decision.release and decision.trigger == "vision" and "3 frames" in decision.reason
+    assert decision.action is None and decision.latency_ms == pytest.approx(
+        50, abs=1
+    )  # 3 frames, 25 ms apart
+
+
+def test_a_release_the_gripper_never_carried_out_times_out() -> None:
+    rig = Rig("torque").holding()
+    rig.action("pull", onset_ms=rig_onset(rig))
+    rig.advance(3_100)  # the gripper kept reporting the grasp
+    assert rig.machine.state == "holding" and rig.machine.counts["unexecuted_release"] == 1
+
+
+def test_losing_the_object_ends_the_handover() -> None:
+    rig = Rig("torque").holding()
+    rig.gripper("pinch", holding=False)  # dropped, or taken by force
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not decision.release and "not holding the object" in decision.reason
+
+
+def _pull(rig: Rig, force_x: float, ms: float, direction=(1.0, 0.0, 0.0)) -> None:
+    kinematics = gen3.Gen3Kinematics(grasp="pinch")
+    q = np.asarray(gen3.Q_HANDOVER)
+    tau_rest = kinematics.gravity(q)
+    force = force_x * np.asarray(direction) / np.linalg.norm(direction)
+    tau = tau_rest - kinematics.linear_jacobian(q).T @ force
+    rig.advance(ms, effort=list(tau))
+
+
+@pytest.fixture(scope="module")
+def rest_torques() -> list[float]:
+    return list(gen3.Gen3Kinematics(grasp="pinch").gravity(np.asarray(gen3.Q_HANDOVER)))
+
+
+def test_force_releases_after_the_minimum_time_toward_the_receiver(rest_torques) -> None:
+    rig = Rig("force")
+    rig.advance(100, effort=rest_torques)
+    rig.gripper("pinch", True)
+    rig.advance(700, effort=rest_torques)
+    _pull(rig, 6.0, 150)
+    assert rig.decisions == []  # above threshold, not yet for 200 ms
+    _pull(rig, 6.0, 100)
+    [decision] = rig.decisions
+    assert decision.release and decision.trigger == "force"
+    assert decision.force_n is not None and math.isclose(decision.force_n[0], 6.0, abs_tol=0.05)
+    assert "force toward the receiver 6.0 N" in decision.reason
+
+
+@pytest.mark.parametrize(
+    ("direction", "ms"), [((-1.0, 0.0, -0.5), 800), ((1.0, 0.0, 0.0), 125), ((0.0, 1.0, 0), 800)]
+)
+def test_force_keeps_on_pushes_short_bumps_and_sideways(rest_torques, direction, ms) -> None:
+    rig = Rig("force")
+    rig.advance(100, effort=rest_torques)
+    rig.gripper("pinch", True)
+    rig.advance(700, effort=rest_torques)
+    _pull(rig, 20.0, ms, direction)
+    rig.advance(400, effort=rest_torques)
+    assert rig.decisions == []
+
+
+def test_force_and_vision_needs_the_grasp_too(rest_torques) -> None:
+    rig = Rig("force+vision")
+    rig.advance(100, effort=rest_torques)
+    rig.gripper("pinch", True)
+    rig.advance(700, effort=rest_torques)
+    rig.frame(grasped=False, tips=1)
+    _pull(rig, 8.0, 200)
+    rig.frame(grasped=False, tips=1)
+    _pull(rig, 8.0, 400)
+    [decision] = [d for d in rig.decisions if d.trigger == "force"]
+    assert not decision.release and decision.grasped is False
+
+
+def test_each_policy_depends_on_its_own_services() -> None:
+    assert required_services("torque") == {"robot_bridge", "gripper", "torque_classifier"}
+    assert required_services("vision") == {"robot_bridge", "gripper", "fingertip_detector"}
+    assert required_services("force") == {"robot_bridge", "gripper"}
+    assert "torque_classifier" not in required_services("force+vision")
+    with pytest.raises(ValueError):
+        FusionConfig(policy="magic")
+    with pytest.raises(ValueError):
+        ReleaseMachine(FusionConfig(policy="force"))
+
+
+def test_an_early_keep_whose_full_window_never_comes_returns_to_holding() -> None:
+    rig = Rig("torque").holding()
+    rig.action("bump", onset_ms=rig_onset(rig), complete=False)
+    assert rig.machine.state == "acting"
+    rig.advance(1_400)  # the stream broke off: no full window
+    assert rig.machine.state == "holding"
