@@ -8,12 +8,15 @@ of a simulated receiver's act (study subjects, pinch grasp, simulated here in ba
 output, published 20 ms after the frame's stamp), and holds the liveliness tokens of the
 arm, gripper and detector. Overhead = the decision's arrival here − the newest evidence
 stamp it names (the joint state that closed the classified window, or a newer frame):
-classification, transport and fusion together. Target (issue 6): p99 ≤ 10 ms.
+classification, transport and fusion together; fusion's own figure (publication − newest
+evidence stamp, from its status) and the classifier's (window end → publication) beside it.
+Target (issue 6): p99 ≤ 10 ms.
 
 Run: .venv/bin/python -m bench.bench_fusion [--trials 30]
 """
 
 import argparse
+import json
 import threading
 import time
 
@@ -52,10 +55,12 @@ def simulate(trials: int) -> list[tuple[float, np.ndarray]]:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--trials", type=int, default=30)
+    parser.add_argument("--slop-ms", type=float, default=None, help="fusion's pairing slop")
     args = parser.parse_args()
     print(f"simulating {args.trials} receiving acts …", flush=True)
     acts = simulate(args.trials)
     overheads, latencies, keeps = [], [], 0
+    newest_kinds: list[str] = []
     arrived: list[tuple[int, schemas.ReleaseDecision]] = []
     lock = threading.Lock()
 
@@ -68,7 +73,16 @@ def main() -> None:
     with router() as endpoint:
         procs = [
             handover("torque_classifier", "--robot", ROBOT, "--connect", endpoint),
-            handover("fusion", "--robot", ROBOT, "--connect", endpoint, "--policy", "fusion"),
+            handover(
+                "fusion",
+                "--robot",
+                ROBOT,
+                "--connect",
+                endpoint,
+                "--policy",
+                "fusion",
+                *(["--slop-ms", str(args.slop_ms)] if args.slop_ms is not None else []),
+            ),
         ]
         session = open_session(ZenohSettings(connect=[endpoint]))
         tokens = [
@@ -76,6 +90,13 @@ def main() -> None:
             for s in ("robot_bridge", "gripper", "fingertip_detector")
         ]
         session.declare_subscriber(keys.topic_key(ROBOT, "decision"), on_decision)
+        classified_ms: list[float] = []
+        session.declare_subscriber(
+            keys.topic_key(ROBOT, "action"),
+            lambda sample: classified_ms.append(
+                schemas.decode(sample.payload.to_bytes(), schemas.ActionEstimate).latency_ms
+            ),
+        )
         pubs = {
             t: session.declare_publisher(keys.topic_key(ROBOT, t))
             for t in ("joint_states", "gripper/state", "fingertips")
@@ -157,10 +178,16 @@ def main() -> None:
                 )
             else:
                 t, d = release
-                newest = max(s for k, s in d.evidence_stamps.items() if k != "gripper/state")
-                overheads.append((t - newest) / 1e6)
+                evidence = {k: s for k, s in d.evidence_stamps.items() if k != "gripper/state"}
+                kind = max(evidence, key=lambda k: evidence[k])
+                newest_kinds.append("frame" if kind.startswith("fingertips") else "arm")
+                overheads.append((t - evidence[kind]) / 1e6)
                 latencies.append((d.stamp_ns - (start_wall + round(onset_s * 1e9))) / 1e6)
             time.sleep(0.4)  # a gap: the classifier's stream starts afresh
+        status: dict = {}
+        for reply in session.get(keys.status_key(ROBOT, "fusion"), timeout=3.0):
+            if reply.ok is not None:
+                status = json.loads(reply.ok.payload.to_bytes())
         for token in tokens:
             token.undeclare()
         session.close()
@@ -168,6 +195,18 @@ def main() -> None:
             proc.terminate()
             proc.wait(10)
     print(f"{len(overheads)} releases of {len(acts)} receiving acts; {keeps} kept")
+    arm = [o for o, k in zip(overheads, newest_kinds, strict=True) if k == "arm"]
+    print(
+        f"newest evidence: the arm's last sample in {len(arm)}, a frame in "
+        f"{len(overheads) - len(arm)}; overhead where it was the arm's: "
+        + (f"p50 {percentile(arm, 50):.2f} ms, max {max(arm):.2f} ms" if arm else "-")
+    )
+    print(
+        f"fusion's own: newest evidence stamp → publication p50 {status.get('overhead_ms_p50')} "
+        f"ms, p99 {status.get('overhead_ms_p99')} ms; torque_classifier: window end → "
+        f"publication p50 {percentile(classified_ms, 50):.2f} ms, "
+        f"p99 {percentile(classified_ms, 99):.2f} ms"
+    )
     result(
         bench="fusion_overhead",
         trials=len(acts),
@@ -176,6 +215,7 @@ def main() -> None:
         overhead_ms_p99=round(percentile(overheads, 99), 2),
         overhead_ms_max=round(max(overheads), 2),
         latency_from_onset_ms_median=round(percentile(latencies, 50), 1),
+        published_overhead_ms_p99=status.get("overhead_ms_p99"),
     )
 
 

@@ -128,9 +128,16 @@ class CommandGate:
     max_future_ns: int = 200_000_000
     decision_memory: int = 64
     decision_wait_ns: int = 250_000_000
-    releases: dict[int, int] = field(default_factory=dict)  # decision seq → stamp_ns
+    releases: dict[int, int] = field(default_factory=dict)  # decision seq → when received
 
-    def note_decision(self, seq: int, release: bool, stamp_ns: int) -> None:
+    def note_decision(self, seq: int, release: bool, received_ns: int) -> None:
+        """A decision seen, with when it arrived here (the gripper's own clock).
+
+        Its age is judged by arrival, not by its stamp: a decision is stamped on the robot's
+        clock (its evidence's), which the controller has already held to its freshness
+        limit, and which need not be this host's.
+        """
+        stamp_ns = received_ns
         # A controller that restarts numbers its decisions from 0 again: the newest
         # decision of a seq is the one that counts, a keep included.
         self.releases.pop(seq, None)

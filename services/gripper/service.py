@@ -57,7 +57,7 @@ class Gripper(Service):
         self._thread.start()
 
     def _on_decision(self, _key: str, decision: schemas.ReleaseDecision) -> None:
-        self.gate.note_decision(decision.seq, decision.release, decision.stamp_ns)
+        self.gate.note_decision(decision.seq, decision.release, time.time_ns())
 
     def _on_command(self, key: str, command: schemas.GripperCommand) -> None:
         reason = self.gate.refuse(
