@@ -36,7 +36,7 @@ from tools.launcher import Child, Supervisor, handover_command, plan_children
 
 log = logging.getLogger("handover.experiment")
 PIPELINE = ("world", "robot_bridge", "gripper", "torque_classifier", "fingertip_detector")
-SETTLE_S = 2.0  # after the planned onset: a late onset's full-window decision has come by then
+SETTLE_S = 2.0  # after the planned onset: the latest decision seen came 1.81 s after it
 TRANSFER_S = 2.5  # after a release decision: the hand has opened (30 °/s) and let go
 PART_B_POLICIES = ("torque", "fusion", "force", "force+vision")
 PART_B_ACTIONS = ("pull", "pull-up", "hold", "pull", "pull-up")  # the receivings, in turn
