@@ -384,3 +384,13 @@ def test_an_early_keep_whose_full_window_never_comes_returns_to_holding() -> Non
     assert rig.machine.state == "acting"
     rig.advance(1_400)  # the stream broke off: no full window
     assert rig.machine.state == "holding"
+
+
+def test_the_joint_state_that_closed_the_window_may_come_after_the_action() -> None:
+    rig = Rig("torque").holding()
+    window_end = rig.t + 25 * MS  # that joint state is still on its way
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig), stamp=window_end)
+    assert decision.release and decision.stamp_ns == window_end
+    assert decision.evidence_stamps["joint_states"] == window_end and decision.ages_ms == {
+        "action": 0.0
+    }

@@ -20,6 +20,7 @@ also as a ``release`` on ``gripper/command`` naming the decision's seq, which th
 requires. A release needs fresh evidence (``max_age_ms`` on the robot's clock), a live
 gripper, arm and every service the policy uses (liveliness); anything stale, missing,
 malformed or contradictory keeps the object held, and the decision names the reason.
-One release per handover. The state machine is :mod:`services.fusion.machine`, the force
+One release per handover. The state machine is :mod:`services.fusion.machine` (what a
+decision rests on: :mod:`services.fusion.evidence`), the force
 estimate :mod:`services.fusion.force`; both are pure and tested directly.
 """

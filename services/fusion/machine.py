@@ -21,7 +21,8 @@ from typing import Any
 
 from common import schemas
 from common.sync import ApproximateTimeSynchronizer, Synced
-from services.fusion.force import ForceConfig, ForceMonitor, ForceTrigger
+from services.fusion.evidence import Decision, Trigger, action_problem, frame_problem, ms
+from services.fusion.force import ForceConfig, ForceMonitor
 
 RECEIVE_ACTIONS = frozenset({"hold", "pull", "pull-up"})
 POLICIES = ("torque", "vision", "fusion", "force", "force+vision")
@@ -60,73 +61,6 @@ class FusionConfig:
             raise ValueError(f"policy {self.policy!r} must be one of {POLICIES}")
         if self.vision_frames < 1 or self.queue_size < 1:
             raise ValueError("vision_frames and queue_size must be at least 1")
-
-
-@dataclass
-class Trigger:
-    """What set a decision off: an action estimate, a force excursion, a grasp seen."""
-
-    kind: str  # "action" | "force" | "vision"
-    stamp_ns: int
-    onset_ns: int
-    action: schemas.ActionEstimate | None = None
-    force: ForceTrigger | None = None
-    frames: list[schemas.FingertipDetections] = field(default_factory=list)
-
-
-@dataclass
-class Decision:
-    release: bool
-    reason: str
-    trigger: str
-    onset_ns: int
-    stamp_ns: int  # the robot's clock when decided
-    latency_ms: float  # onset → decision, robot clock
-    action: str | None = None
-    grasped: bool | None = None
-    evidence_stamps: dict[str, int] = field(default_factory=dict)
-    ages_ms: dict[str, float] = field(default_factory=dict)
-    force_n: list[float] | None = None
-    handover: int = 0
-    state: str = "holding"
-
-    def fields(self) -> dict[str, Any]:
-        """The ``ReleaseDecision`` payload fields (without robot and seq)."""
-        return {
-            "stamp_ns": self.stamp_ns,
-            "release": self.release,
-            "reason": self.reason,
-            "action": self.action,
-            "grasped": self.grasped,
-            "evidence_stamps": self.evidence_stamps,
-            "onset_ns": self.onset_ns,
-            "latency_ms": round(self.latency_ms, 3),
-            "trigger": self.trigger,
-            "ages_ms": self.ages_ms,
-            "force_n": self.force_n,
-            "handover": self.handover,
-            "state": self.state,
-        }
-
-
-def _ms(ns: int) -> float:
-    return round(ns / 1e6, 1)
-
-
-def action_problem(action: schemas.ActionEstimate) -> str | None:
-    """A contradiction inside one action estimate, if any."""
-    if action.probs:
-        best = max(action.probs, key=lambda label: action.probs[label])
-        if best != action.label and action.probs[best] > action.probs.get(action.label, 0.0):
-            return f"action says {action.label} but its probabilities favour {best}"
-    return None
-
-
-def frame_problem(frame: schemas.FingertipDetections) -> str | None:
-    """A contradiction inside one fingertips frame, if any."""
-    if frame.grasped and len(frame.boxes) < 3:
-        return f"fingertips say grasped with {len(frame.boxes)} fingertips (the rule needs 3)"
-    return None
 
 
 class ReleaseMachine:
@@ -310,7 +244,7 @@ class ReleaseMachine:
         forced_keep: str | None = None,
     ) -> Decision:
         config = self.config
-        now = self.now_ns if self.now_ns is not None else trigger.stamp_ns
+        now = self._robot_time(trigger)
         problems: list[str] = []
         findings: list[str] = []
         evidence: dict[str, int] = {}
@@ -339,7 +273,7 @@ class ReleaseMachine:
             evidence["force"] = force.stamp_ns
             findings.append(
                 f"force toward the receiver {force.toward_n:.1f} N ≥ "
-                f"{config.force.threshold_n:g} N for {_ms(force.stamp_ns - force.onset_ns):g} ms"
+                f"{config.force.threshold_n:g} N for {ms(force.stamp_ns - force.onset_ns):g} ms"
             )
             verdicts.append(True)
         frames = list(trigger.frames) + ([frame] if frame is not None else [])
@@ -351,7 +285,7 @@ class ReleaseMachine:
                     near = (
                         "none received"
                         if newest is None
-                        else f"newest {_ms(newest.stamp_ns - trigger.stamp_ns):+g} ms away"
+                        else f"newest {ms(newest.stamp_ns - trigger.stamp_ns):+g} ms away"
                     )
                     missing += f" within {config.slop_ms:g} ms of the trigger ({near})"
                 problems.append(f"missing: {missing}")
@@ -364,7 +298,7 @@ class ReleaseMachine:
                 findings.append(
                     f"{'grasped' if grasped else 'not grasped'} ({tips} fingertips"
                     + (f", {len(frames)} frames" if len(frames) > 1 else "")
-                    + (f", frame {_ms(frame.stamp_ns - trigger.stamp_ns):+g} ms" if frame else "")
+                    + (f", frame {ms(frame.stamp_ns - trigger.stamp_ns):+g} ms" if frame else "")
                     + ")"
                 )
                 verdicts.append(grasped)
@@ -378,7 +312,7 @@ class ReleaseMachine:
             problems.append(f"the robot is {self._state_words()}")
         verdict = bool(verdicts) and all(verdicts)
         release = verdict and not problems
-        ages = {stream: _ms(now - stamp) for stream, stamp in evidence.items()}
+        ages = {stream: ms(now - stamp) for stream, stamp in evidence.items()}
         evidence["joint_states"] = now
         if self.gripper_state is not None:
             evidence["gripper/state"] = self.gripper_state.stamp_ns
@@ -407,6 +341,22 @@ class ReleaseMachine:
         decision.state = self.state
         return decision
 
+    def _robot_time(self, trigger: Trigger) -> int:
+        """The robot's clock at a decision: the newest joint state, or the trigger's stamp.
+
+        An action's window ends on a joint state's stamp, and a force trigger is one: when
+        that joint state itself is still on its way (they travel on different keys), its
+        stamp is already the robot's time. Not beyond the slop: a trigger stamped far ahead
+        is a clock fault, which the age checks must see.
+        """
+        now = self.now_ns
+        if trigger.kind not in ("action", "force"):
+            return now if now is not None else trigger.stamp_ns
+        if now is None:
+            return trigger.stamp_ns
+        ahead = trigger.stamp_ns - now
+        return trigger.stamp_ns if 0 < ahead <= round(self.config.slop_ms * 1e6) else now
+
     def _input_problems(self, now: int, arrival_ns: int, evidence: dict[str, int]) -> list[str]:
         config = self.config
         problems = []
@@ -415,13 +365,13 @@ class ReleaseMachine:
             problems.append("missing: no joint states (the robot's clock is unknown)")
         elif arrival_ns - self.clock_arrival_ns > timeout_ns:
             problems.append(
-                f"stale: no joint state for {_ms(arrival_ns - self.clock_arrival_ns):g} ms"
+                f"stale: no joint state for {ms(arrival_ns - self.clock_arrival_ns):g} ms"
             )
         if self.gripper_state is None or self.gripper_arrival_ns is None:
             problems.append("missing: no gripper state")
         elif arrival_ns - self.gripper_arrival_ns > timeout_ns:
             problems.append(
-                f"stale: no gripper state for {_ms(arrival_ns - self.gripper_arrival_ns):g} ms"
+                f"stale: no gripper state for {ms(arrival_ns - self.gripper_arrival_ns):g} ms"
             )
         max_age_ns = round(config.max_age_ms * 1e6)
         slop_ns = round(config.slop_ms * 1e6)
@@ -429,11 +379,11 @@ class ReleaseMachine:
             age = now - stamp
             if age > max_age_ns:
                 problems.append(
-                    f"stale: {stream} is {_ms(age):g} ms old (max {config.max_age_ms:g})"
+                    f"stale: {stream} is {ms(age):g} ms old (max {config.max_age_ms:g})"
                 )
             elif age < -slop_ns:
                 problems.append(
-                    f"clock: {stream} is stamped {_ms(-age):g} ms ahead of the robot's clock"
+                    f"clock: {stream} is stamped {ms(-age):g} ms ahead of the robot's clock"
                 )
         dead = sorted(self.needs - self.alive)
         if dead:

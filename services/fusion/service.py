@@ -8,12 +8,12 @@ import zenoh
 
 from common import keys, schemas
 from common.service import Service
+from services.fusion.evidence import Decision
 from services.fusion.force import ForceMonitor
 from services.fusion.machine import (
     USES_FORCE,
     USES_TORQUE,
     USES_VISION,
-    Decision,
     FusionConfig,
     ReleaseMachine,
 )
