@@ -21,6 +21,6 @@ requires. A release needs fresh evidence (``max_age_ms`` on the robot's clock), 
 gripper, arm and every service the policy uses (liveliness); anything stale, missing,
 malformed or contradictory keeps the object held, and the decision names the reason.
 One release per handover. The state machine is :mod:`services.fusion.machine` (what a
-decision rests on: :mod:`services.fusion.evidence`), the force
-estimate :mod:`services.fusion.force`; both are pure and tested directly.
+decision rests on, :mod:`services.fusion.evidence`), the force estimate
+:mod:`services.fusion.force`; all are pure and tested directly.
 """
