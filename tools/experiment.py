@@ -149,6 +149,10 @@ def run_trial(
         lab.writer = RecordingWriter(path, metadata={"source": "experiment"})
     info = lab.query(f"{lab.prefix}/sim/trial?subject={subject};action={action};index={index}")
     if not info.get("ok"):
+        with lab.lock:
+            refused, lab.writer = lab.writer, None
+        if refused is not None:
+            refused.close()
         raise RuntimeError(f"the world refused the trial: {info.get('error')}")
     started = time.monotonic()
     planned_s = (info["planned_onset_ns"] - info["start_ns"]) / 1e9
