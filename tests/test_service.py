@@ -64,7 +64,7 @@ def test_malformed_payloads_are_counted_and_the_service_stays_up(
         return msgpack.packb({**body, **changes}, use_bin_type=True)
 
     bad = {
-        "undecodable": os.urandom(333),
+        "undecodable": b"\xc1" * 333,  # 0xc1 is never used in MessagePack
         "schema": schemas.encode(examples()[4]),  # a Tactile payload on joint_states
         "non-finite": variant(effort=[math.nan] * 7),
         "invalid": variant(position=[0.0] * 5),
