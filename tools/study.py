@@ -53,6 +53,7 @@ def score(
     success = released and holder == "human" if action in RECEIVE else not released
     outcome = {"robot": "kept", "human": "taken", "falling": "dropped", "dropped": "dropped"}
     first_release = next((d for d in decisions if d.release), None)
+    shown = first_release or (decisions[-1] if decisions else None)
     onset = info.get("onset_ns")
     latency = None
     if first_release is not None and onset is not None:
@@ -70,12 +71,8 @@ def score(
         "peak_force_n": result.get("peak_force_n"),
         "pull_impulse_ns": result.get("pull_impulse_ns"),
         "decisions": len(decisions),
-        "reason": (first_release or (decisions[-1] if decisions else None) or _NoDecision).reason,
+        "reason": shown.reason if shown is not None else "no decision published",
     }
-
-
-class _NoDecision:
-    reason = "no decision published"
 
 
 def progress_line(row: dict[str, Any], done: int, total: int) -> str:

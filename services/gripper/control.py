@@ -137,12 +137,11 @@ class CommandGate:
         clock (its evidence's), which the controller has already held to its freshness
         limit, and which need not be this host's.
         """
-        stamp_ns = received_ns
         # A controller that restarts numbers its decisions from 0 again: the newest
         # decision of a seq is the one that counts, a keep included.
         self.releases.pop(seq, None)
         if release:
-            self.releases[seq] = stamp_ns
+            self.releases[seq] = received_ns
             while len(self.releases) > self.decision_memory:
                 self.releases.pop(next(iter(self.releases)))
 
