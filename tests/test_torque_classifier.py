@@ -6,18 +6,20 @@ import pytest
 from common.mcap_io import read_metadata
 from common.schemas import ACTION_LABELS
 from services.torque_classifier.onset import (
-    EPSILON_NM_S,
+    DEFAULT_RULE,
     RATE_HZ,
-    SMOOTH,
     WINDOW,
+    OnsetRule,
     StreamingOnset,
+    calibrate,
     onset_index,
     resample,
     window_at,
 )
 from services.torque_classifier.stream import MAX_GAP_S, RobotStream
 
-NOISE_NM = 0.06  # the simulated lab's largest sensor noise
+# The simulated lab's sensor noise per joint (sim/lab.py): the wrist's is a third of the rest.
+NOISE_NM = np.array([0.06, 0.06, 0.05, 0.05, 0.02, 0.02, 0.02])
 
 
 def _quiet(samples: int = 180, seed: int = 0) -> np.ndarray:
@@ -39,19 +41,41 @@ class TestOnset:
 
     def test_a_slow_drift_is_no_onset(self) -> None:
         effort = _quiet()
-        # 0.5 N·m/s: 25 times the simulated sensors' bias drift
-        effort[:, 0] += np.arange(180) * 0.0125
+        # 0.25 N·m/s: ten times the fastest bias drift of the simulated sensors
+        effort[:, 0] += np.arange(180) * 0.25 / RATE_HZ
         assert onset_index(effort) is None
+
+    def test_a_gentle_creep_is_found_by_the_long_slope_near_its_start(self) -> None:
+        effort = _quiet(seed=1)
+        # A gentle hold: 0.6 N·m over 400 ms (1.5 N·m/s), never fast enough for 75 ms.
+        effort[70:, 3] += np.minimum(np.arange(110) / 16, 1.0) * 0.6
+        short_only = OnsetRule(DEFAULT_RULE.short_eps, (1e9,) * 7)
+        assert onset_index(effort, short_only) is None
+        onset = onset_index(effort)
+        assert onset is not None and 66 <= onset <= 74  # moved to the start of the change
 
     def test_sensor_noise_alone_rarely_fires(self) -> None:
         fired = sum(onset_index(_quiet(seed=seed)) is not None for seed in range(200))
         assert fired <= 10  # ≤ 5 % of 4.5 s trials
 
-    def test_the_threshold_is_configurable(self) -> None:
-        effort = _quiet() / 6  # a quieter sensor
+    def test_the_thresholds_scale(self) -> None:
+        effort = _quiet()
         effort[70:, 1] += np.minimum(np.arange(110) * 0.1, 3.0)  # 4 N·m/s
-        assert onset_index(effort, epsilon=EPSILON_NM_S) is None
-        assert onset_index(effort, epsilon=3.0) is not None
+        assert onset_index(effort) is not None
+        assert onset_index(effort, DEFAULT_RULE.scaled(6.0)) is None
+
+    def test_calibration_follows_each_joints_noise(self) -> None:
+        rule = calibrate([_quiet(seed=seed) for seed in range(40)])
+        short, long = np.asarray(rule.short_eps), np.asarray(rule.long_eps)
+        assert np.all(short > long)  # noise averages out over the longer span
+        assert short[0] / short[5] == pytest.approx(3.0, rel=0.15)  # 0.06 against 0.02 N·m
+        assert OnsetRule.from_dict(rule.to_dict()) == rule
+        fired = sum(onset_index(_quiet(seed=seed), rule) is not None for seed in range(100, 300))
+        assert fired <= 10
+
+    def test_calibration_needs_quiet_trials(self) -> None:
+        with pytest.raises(ValueError, match="quiet trials"):
+            calibrate([np.zeros((10, 7))])
 
     def test_streaming_and_offline_agree(self) -> None:
         effort = _quiet(seed=3)
@@ -100,15 +124,40 @@ class TestRobotStream:
         effort[stamps >= 2_000_000_000, 3] += 3.0  # a step at 1.0 s after the start
         jitter = np.random.default_rng(0).integers(-200_000, 200_000, len(stamps))
         stamps = np.sort(stamps + np.where(rate > 100, jitter, 0))
-        ready = self._feed(RobotStream(EPSILON_NM_S), stamps, effort)
+        ready = self._feed(RobotStream(), stamps, effort)
         assert len(ready) == 1
-        # The first 75 ms span holding the step starts up to SMOOTH samples before it.
-        assert 0 < 2_000_000_000 - ready[0].onset_ns <= SMOOTH * 1e9 / RATE_HZ + 1e6
+        # The first 75 ms span holding the step starts up to 3 samples before it.
+        assert 0 < 2_000_000_000 - ready[0].onset_ns <= 3 * 1e9 / RATE_HZ + 1e6
         assert ready[0].window.shape == (7, WINDOW)
         assert ready[0].window[3, 0] == 0.0 and ready[0].window[3, -1] == pytest.approx(3.0)
 
+    def _act_and_after(self, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A push (+3 N·m on joint_4 at 1.0 s, 40 Hz), then ``after`` from 2.1 s on."""
+        stamps = np.arange(180) * 25_000_000
+        effort = _quiet(seed=5)
+        effort[40:84, 3] += 3.0
+        effort[84:, 3] += after[: 180 - 84]
+        return stamps, effort
+
+    def test_an_act_letting_go_is_no_new_onset(self) -> None:
+        stream = RobotStream()
+        ready = self._feed(stream, *self._act_and_after(np.zeros(96)))
+        onsets = [r.onset_ns // 25_000_000 for r in ready if r.complete]
+        assert len(onsets) == 1 and 37 <= onsets[0] <= 39
+        assert stream.returns >= 1
+
+    def test_a_pull_after_a_push_is_an_onset_once_past_the_baseline(self) -> None:
+        # From +3 N·m down through the baseline to −3 N·m at 10 N·m/s.
+        ramp = np.maximum(3.0 - np.arange(1, 97) * 0.25, -3.0)
+        stream = RobotStream()
+        ready = [r for r in self._feed(stream, *self._act_and_after(ramp)) if r.complete]
+        assert len(ready) == 2 and stream.returns >= 1
+        crossing_ns = (84 + 12) * 25_000_000  # 3.0 − 12 × 0.25 = 0
+        assert abs(ready[1].onset_ns - crossing_ns) <= 3 * 25_000_000
+        assert ready[1].window[3, -1] < -2.5  # the pull, from where it turned away
+
     def test_a_gap_restarts_the_stream(self) -> None:
-        stream = RobotStream(EPSILON_NM_S)
+        stream = RobotStream()
         stamps = np.arange(40) * 25_000_000
         self._feed(stream, stamps, np.zeros((40, 7)))
         later = stamps[-1] + int(MAX_GAP_S * 1e9) + 100_000_000

@@ -3,6 +3,8 @@
 import sys
 from pathlib import Path
 
+import torch
+
 import services.torque_classifier as package
 from common.service import parse_service_arguments, service_argument_parser
 from services.torque_classifier.service import (
@@ -22,13 +24,30 @@ def main(argv: list[str] | None = None) -> int:
         help="early-decision model (handover train torque --early)",
     )
     parser.add_argument("--no-early", action="store_true", help="decide on full windows only")
-    parser.add_argument("--epsilon", type=float, default=None, help="onset threshold (N·m/s)")
+    parser.add_argument(
+        "--onset-scale",
+        type=float,
+        default=1.0,
+        help="multiply the model's onset thresholds (above 1: fewer, later onsets)",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads for inference (one window is too small to share; more threads "
+        "only wait on each other when the cores are busy)",
+    )
     args, robots, settings = parse_service_arguments(parser, argv)
     if not args.model.is_file():
         parser.error(f"no model at {args.model} (train one: handover train torque)")
+    torch.set_num_threads(max(1, args.threads))
     early = None if args.no_early or not args.early_model.is_file() else args.early_model
     service = TorqueClassifier(
-        robots, settings, model_path=args.model, early_model_path=early, epsilon=args.epsilon
+        robots,
+        settings,
+        model_path=args.model,
+        early_model_path=early,
+        onset_scale=args.onset_scale,
     )
     return service.run()
 

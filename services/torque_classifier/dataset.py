@@ -8,6 +8,10 @@ their labels come from the file or folder name (``pull/s03_trial_07.bag``,
 :mod:`.onset`), and the window taken. A trial of a receiving or disturbing action without
 an onset is reported and left out; a no-action trial has its window taken at 1.5 s (its
 onset, if noise fires one, is reported too).
+
+The onset rule's per-joint thresholds are calibrated on the sources' own no-action trials
+(at least 20 of them; ``--onset default`` takes the simulated lab's rule instead), and
+saved with the windows, so the model trained on them carries the rule to the live service.
 """
 
 import argparse
@@ -22,15 +26,19 @@ import numpy as np
 from common import schemas
 from common.mcap_io import read_metadata, read_recording
 from services.torque_classifier.onset import (
-    EPSILON_NM_S,
+    DEFAULT_RULE,
     RATE_HZ,
     WINDOW,
+    OnsetRule,
+    Z,
+    calibrate,
     onset_index,
     resample,
     window_at,
 )
 
 NO_ACTION_WINDOW_S = 1.5
+MIN_QUIET_TRIALS = 20
 LABELS = schemas.ACTION_LABELS
 
 
@@ -50,8 +58,10 @@ class Dataset:
     windows: list[np.ndarray] = field(default_factory=list)
     rows: list[dict] = field(default_factory=list)
     skipped: list[dict] = field(default_factory=list)
+    rule: OnsetRule = DEFAULT_RULE
+    rule_source: str = "default"
 
-    def save(self, path: Path, epsilon: float) -> None:
+    def save(self, path: Path) -> None:
         np.savez_compressed(
             path,
             windows=np.asarray(self.windows, dtype=np.float32).reshape(-1, 7, WINDOW),
@@ -63,7 +73,8 @@ class Dataset:
             onset_ns=np.array([r["onset_ns"] for r in self.rows], dtype=np.int64),
             onset_error_ms=np.array([r["onset_error_ms"] for r in self.rows], dtype=float),
             rate_hz=RATE_HZ,
-            epsilon=epsilon,
+            onset_rule=json.dumps(self.rule.to_dict()),
+            onset_rule_source=self.rule_source,
             skipped=json.dumps(self.skipped),
         )
 
@@ -165,7 +176,15 @@ def read_trial(path: Path) -> Trial:
     return read_bag_trial(path)
 
 
-def add_trial(dataset: Dataset, trial: Trial, epsilon: float) -> None:
+@dataclass
+class Resampled:
+    base: dict
+    grid: np.ndarray
+    effort: np.ndarray  # 40 Hz × 7
+    true_onset_ns: int | None
+
+
+def resample_trial(dataset: Dataset, trial: Trial) -> Resampled | None:
     base = {
         "source": trial.source,
         "subject": trial.subject,
@@ -174,17 +193,22 @@ def add_trial(dataset: Dataset, trial: Trial, epsilon: float) -> None:
     }
     if len(trial.stamps_ns) < 2:
         dataset.skipped.append({**base, "reason": "fewer than 2 joint states"})
-        return
+        return None
     order = np.argsort(trial.stamps_ns, kind="stable")
     stamps, unique = np.unique(trial.stamps_ns[order], return_index=True)
     grid, effort = resample(stamps, trial.effort[order][unique])
-    onset = onset_index(effort, epsilon)
-    if trial.action == "no-action":
+    return Resampled(base, grid, effort, trial.true_onset_ns)
+
+
+def add_trial(dataset: Dataset, trial: Resampled) -> None:
+    base, grid, effort = trial.base, trial.grid, trial.effort
+    onset = onset_index(effort, dataset.rule)
+    if base["action"] == "no-action":
         if onset is not None:
             dataset.skipped.append({**base, "reason": f"noise onset at sample {onset}, kept"})
         onset = int(NO_ACTION_WINDOW_S * RATE_HZ)
     elif onset is None:
-        dataset.skipped.append({**base, "reason": f"no onset (ε = {epsilon} N·m/s)"})
+        dataset.skipped.append({**base, "reason": f"no onset ({dataset.rule_source} rule)"})
         return
     window = window_at(effort, onset)
     if window is None:
@@ -192,24 +216,39 @@ def add_trial(dataset: Dataset, trial: Trial, epsilon: float) -> None:
         return
     error_ms = (
         float("nan")
-        if trial.true_onset_ns is None or trial.action == "no-action"
+        if trial.true_onset_ns is None or base["action"] == "no-action"
         else (int(grid[onset]) - trial.true_onset_ns) / 1e6
     )
     dataset.windows.append(window)
     dataset.rows.append({**base, "onset_ns": int(grid[onset]), "onset_error_ms": error_ms})
 
 
-def build(sources: list[Path], epsilon: float = EPSILON_NM_S) -> Dataset:
+def build(sources: list[Path], rule: OnsetRule | None = None, z: float = Z) -> Dataset:
+    """Windows from every trial; ``rule`` None: calibrated on the no-action trials."""
     from tqdm import tqdm
 
     dataset = Dataset()
+    trials: list[Resampled] = []
     for path in tqdm(find_trials(sources), desc="trials", unit="trial"):
         try:
-            trial = read_trial(path)
+            read = resample_trial(dataset, read_trial(path))
         except (ValueError, OSError) as error:
             dataset.skipped.append({"source": str(path), "reason": f"unreadable: {error}"})
             continue
-        add_trial(dataset, trial, epsilon)
+        if read is not None:
+            trials.append(read)
+    quiet = [t.effort for t in trials if t.base["action"] == "no-action"]
+    if rule is not None:
+        dataset.rule, dataset.rule_source = rule, "given"
+    elif len(quiet) >= MIN_QUIET_TRIALS:
+        dataset.rule = calibrate(quiet, z)
+        dataset.rule_source = f"calibrated on {len(quiet)} no-action trials, z = {z}"
+    else:
+        dataset.rule_source = (
+            f"default: {len(quiet)} no-action trials, fewer than {MIN_QUIET_TRIALS} to calibrate"
+        )
+    for trial in trials:
+        add_trial(dataset, trial)
     return dataset
 
 
@@ -221,11 +260,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--from", dest="sources", type=Path, nargs="+", required=True)
     parser.add_argument("-o", "--out", type=Path, required=True)
-    parser.add_argument("--epsilon", type=float, default=EPSILON_NM_S, help="N·m/s")
+    parser.add_argument(
+        "--onset",
+        choices=("calibrate", "default"),
+        default="calibrate",
+        help="calibrate the onset rule on the no-action trials, or take the simulated lab's",
+    )
+    parser.add_argument("--onset-z", type=float, default=Z, help="thresholds: z × quiet p99")
     args = parser.parse_args(argv)
-    dataset = build(args.sources, args.epsilon)
+    dataset = build(args.sources, DEFAULT_RULE if args.onset == "default" else None, args.onset_z)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    dataset.save(args.out, args.epsilon)
+    dataset.save(args.out)
+    print(f"onset rule ({dataset.rule_source}): {json.dumps(dataset.rule.to_dict())}")
     counts = {a: sum(r["action"] == a for r in dataset.rows) for a in LABELS}
     errors = [r["onset_error_ms"] for r in dataset.rows if not np.isnan(r["onset_error_ms"])]
     print(f"{len(dataset.rows)} windows → {args.out}: {counts}")

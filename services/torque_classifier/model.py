@@ -30,6 +30,7 @@ class ModelConfig:
     kernels: tuple[int, ...] = (3, 3, 3)
     name: str = "fcn"
     early_threshold: float | None = None  # an early-decision model's calibrated confidence
+    onset: dict | None = None  # the OnsetRule its windows were cut with (onset.py)
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:

@@ -1,28 +1,84 @@
 """Onset detection and windows: one definition for the dataset builder and the live service.
 
 Torques are first resampled to the model's rate (40 Hz, the thesis's), so that the
-derivative's noise does not depend on the input rate. The onset is the first sample from which
-the mean of the next ``SMOOTH`` derivatives (the slope over 75 ms) exceeds ε on any joint:
-the last sample before the change, known live 75 ms later (ε = 5 N·m/s by
-default: in the simulated lab the pre-contact noise stays below about 4.2 N·m/s in 95 % of
-trials, a hold's contact rises above 5.3 N·m/s in 95 %). The window is the ``WINDOW``
-samples from the onset on (1 s at 40 Hz, LAB.md §6); the torque at the onset is its baseline.
+derivative's noise does not depend on the input rate. Two slopes are watched on every joint:
+
+- the **short** one, over 3 samples (75 ms), catches a bump, a push or a firm grip within
+  75 ms;
+- the **long** one, over 16 samples (400 ms), catches a gentle hold or a slow pull, whose
+  torque creeps by half a newton-metre without ever changing fast.
+
+Each joint has its own threshold on each slope: the joints' noise differs threefold (the
+wrist's is the smallest). The thresholds are ``z`` (1.9) times the 99th percentile of that
+slope over quiet trials (the no-action class), so that they follow the sensor at hand:
+:func:`calibrate` computes them from a data set, and the rule travels inside the model's
+checkpoint, so the live service cuts the windows the network was trained on. The rule
+calibrated on the simulated lab's 1000 no-action trials is :data:`DEFAULT_RULE`.
+
+The onset is the last sample before the change. For the short slope that is the span's first
+sample. A long span starts up to 400 ms before the change, so its onset is moved forward to
+the last sample of the span that is still within a quarter of the span's change from its
+start, on the joints that fired. The window is the ``WINDOW`` samples from the onset on (1 s
+at 40 Hz, LAB.md §6); the torque at the onset is its baseline.
 """
 
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
 RATE_HZ = 40.0
 WINDOW = 40
-SMOOTH = 3
-EPSILON_NM_S = 5.0
+SHORT = 3
+LONG = 16
+Z = 1.9
+QUIET_QUANTILE = 99.0
+CHANGE_SHARE = 0.25  # a long span's onset: the last sample within this share of its change
+
+
+@dataclass(frozen=True)
+class OnsetRule:
+    """Per-joint slope thresholds (N·m/s) over a short and a long span of samples."""
+
+    short_eps: tuple[float, ...]
+    long_eps: tuple[float, ...]
+    short: int = SHORT
+    long: int = LONG
+
+    def __post_init__(self) -> None:
+        if len(self.short_eps) != len(self.long_eps):
+            raise ValueError("short_eps and long_eps need one threshold per joint each")
+        if not 0 < self.short < self.long:
+            raise ValueError(f"spans must satisfy 0 < short < long, got {self.short}, {self.long}")
+        if min(self.short_eps + self.long_eps) <= 0:
+            raise ValueError("onset thresholds must be positive")
+
+    def scaled(self, factor: float) -> "OnsetRule":
+        return OnsetRule(
+            tuple(factor * e for e in self.short_eps),
+            tuple(factor * e for e in self.long_eps),
+            self.short,
+            self.long,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "OnsetRule":
+        return cls(
+            tuple(float(e) for e in data["short_eps"]),
+            tuple(float(e) for e in data["long_eps"]),
+            int(data.get("short", SHORT)),
+            int(data.get("long", LONG)),
+        )
 
 
 def resample(
     stamps_ns: np.ndarray, effort: np.ndarray, rate_hz: float = RATE_HZ, start_ns: int | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Linear interpolation of ``effort`` (N × 7) onto a ``rate_hz`` grid of stamps."""
+    """Linear interpolation of ``effort`` (N × joints) onto a ``rate_hz`` grid of stamps."""
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if len(stamps) < 2:
         return stamps.copy(), np.asarray(effort, dtype=float).reshape(len(stamps), -1)
@@ -40,23 +96,80 @@ def resample(
     return grid, out
 
 
+def _slopes(values: np.ndarray, span: int, rate_hz: float) -> np.ndarray:
+    """|slope| from sample r to r + span, per joint: (len − span) × joints."""
+    return np.abs(values[span:] - values[:-span]) * rate_hz / span
+
+
+def calibrate(
+    quiet_trials: Iterable[np.ndarray],
+    z: float = Z,
+    rate_hz: float = RATE_HZ,
+    short: int = SHORT,
+    long: int = LONG,
+) -> OnsetRule:
+    """The rule from quiet trials (N × joints each, at ``rate_hz``): z × their slopes' p99."""
+    trials = [np.asarray(t, dtype=float) for t in quiet_trials]
+    trials = [t for t in trials if len(t) > long]
+    if not trials:
+        raise ValueError(f"calibration needs quiet trials longer than {long} samples")
+
+    def threshold(span: int) -> tuple[float, ...]:
+        slopes = np.concatenate([_slopes(t, span, rate_hz) for t in trials])
+        return tuple(float(z * q) for q in np.percentile(slopes, QUIET_QUANTILE, axis=0))
+
+    return OnsetRule(threshold(short), threshold(long), short, long)
+
+
+# calibrate() on the simulated lab's 1000 no-action trials (handover collect --batch).
+DEFAULT_RULE = OnsetRule(
+    short_eps=(5.42, 5.43, 4.55, 4.54, 1.82, 1.80, 1.81),
+    long_eps=(1.01, 1.03, 0.855, 0.851, 0.340, 0.340, 0.340),
+)
+
+
+def _long_onset(span: np.ndarray, fired: np.ndarray) -> int:
+    """The last sample of a long span still near the span's first value, on fired joints."""
+    change = np.abs(span - span[0])[:, fired]
+    near = np.all(change <= CHANGE_SHARE * change[-1], axis=1)
+    return int(np.nonzero(near)[0][-1])
+
+
+def detect(values: np.ndarray, rule: OnsetRule, rate_hz: float = RATE_HZ) -> tuple[int, int] | None:
+    """(onset, detection) for the earliest firing of either slope ending at the last sample.
+
+    ``values`` holds the newest ``rule.long + 1`` samples (or fewer); the detection is the
+    index of the sample that completed a span over its threshold, the last one.
+    """
+    last = len(values) - 1
+    short_eps = np.asarray(rule.short_eps)
+    if last >= rule.short:
+        slope = np.abs(values[last] - values[last - rule.short]) * rate_hz / rule.short
+        if np.any(slope > short_eps):
+            return last - rule.short, last
+    if last >= rule.long:
+        start = last - rule.long
+        slope = np.abs(values[last] - values[start]) * rate_hz / rule.long
+        fired = slope > np.asarray(rule.long_eps)
+        if np.any(fired):
+            return start + _long_onset(values[start:], fired), last
+    return None
+
+
 def onset_index(
-    effort: np.ndarray, epsilon: float = EPSILON_NM_S, rate_hz: float = RATE_HZ, start: int = 0
+    effort: np.ndarray, rule: OnsetRule = DEFAULT_RULE, rate_hz: float = RATE_HZ, start: int = 0
 ) -> int | None:
-    """The first sample (at or after ``start``) where the smoothed derivative exceeds ε."""
+    """The onset of the first change detected at or after sample ``start``, or None."""
     values = np.asarray(effort, dtype=float)
-    if len(values) <= SMOOTH:
-        return None
-    # The mean of SMOOTH derivatives is the slope from sample r to r + SMOOTH. The onset is r,
-    # the last sample before the change, so the baseline holds none of it.
-    slope = np.abs(values[SMOOTH:] - values[:-SMOOTH]) * rate_hz / SMOOTH
-    over = np.nonzero(slope.max(axis=1) > epsilon)[0]
-    over = over[over >= start]
-    return None if len(over) == 0 else int(over[0])
+    for last in range(start, len(values)):
+        found = detect(values[max(0, last - rule.long) : last + 1], rule, rate_hz)
+        if found is not None:
+            return found[0] + max(0, last - rule.long)
+    return None
 
 
 def window_at(effort: np.ndarray, onset: int, length: int = WINDOW) -> np.ndarray | None:
-    """The ``length`` samples from ``onset`` on, baseline removed (7 × length), or None."""
+    """The ``length`` samples from ``onset`` on, baseline removed (joints × length), or None."""
     values = np.asarray(effort, dtype=float)
     if onset < 0 or onset + length > len(values):
         return None
@@ -64,27 +177,26 @@ def window_at(effort: np.ndarray, onset: int, length: int = WINDOW) -> np.ndarra
     return window.T.copy()
 
 
-@dataclass
 class StreamingOnset:
-    """The same rule on a live stream of 40 Hz samples, one robot's."""
+    """The same rule on a live stream of samples at ``rate_hz``, one robot's."""
 
-    epsilon: float = EPSILON_NM_S
-    rate_hz: float = RATE_HZ
-
-    def __post_init__(self) -> None:
+    def __init__(self, rule: OnsetRule = DEFAULT_RULE, rate_hz: float = RATE_HZ) -> None:
+        self.rule = rule
+        self.rate_hz = rate_hz
         self.recent: list[np.ndarray] = []
 
     def reset(self) -> None:
         self.recent = []
 
     def push(self, sample: np.ndarray) -> bool:
-        """Add one resampled sample; True when the onset was ``SMOOTH`` samples ago.
+        """Add one resampled sample; True when it completes an onset.
 
-        ``recent`` then holds the onset sample and the ones after it.
+        ``recent`` then holds the onset sample and the ones after it, up to this one.
         """
         self.recent.append(np.asarray(sample, dtype=float))
-        del self.recent[: -(SMOOTH + 1)]
-        if len(self.recent) <= SMOOTH:
+        del self.recent[: -(self.rule.long + 1)]
+        found = detect(np.asarray(self.recent), self.rule, self.rate_hz)
+        if found is None:
             return False
-        slope = np.abs(self.recent[-1] - self.recent[0]) * self.rate_hz / SMOOTH
-        return bool(slope.max() > self.epsilon)
+        del self.recent[: found[0]]
+        return True

@@ -6,6 +6,22 @@ from typing import Any
 import numpy as np
 
 
+def onset_rule(data: dict[str, Any]) -> str:
+    """The data set's onset rule in words, for the card."""
+    import json
+
+    if "onset_rule" not in data:
+        return "ε = 5 N·m/s over 75 ms on every joint (a data set built before per-joint rules)"
+    rule = json.loads(str(data["onset_rule"]))
+    source = str(data.get("onset_rule_source", "calibrated"))
+    short = ", ".join(f"{e:.2f}" for e in rule["short_eps"])
+    long = ", ".join(f"{e:.2f}" for e in rule["long_eps"])
+    return (
+        f"({source}): per-joint slope thresholds over {rule['short']} samples {short} N·m/s, "
+        f"over {rule['long']} samples {long} N·m/s"
+    )
+
+
 def plot_training(history: list[dict], result: dict, labels: list[str], out: Path) -> None:
     import matplotlib
 
@@ -69,7 +85,7 @@ The thesis's FCN (LAB.md §6) classifying the receiver's action from 1 s of join
   ({", ".join(f"{v:.3f}" for v in config["joint_scale"])} N·m); layout `{config["layout"]}`.
 - **Data**: {len(data["labels"])} windows from the simulated lab's batch collection
   (`handover collect --batch`: LAB.md §6's 10 dataset subjects × 6 actions × 100 trials),
-  onset ε = {float(data.get("epsilon", 5.0))} N·m/s. Data seed: nothing but names; a
+  onset rule {onset_rule(data)}. Data seed: nothing but names; a
   subject's traits come from SHA-256 of its id, a trial's act from (subject, action, trial),
   its sensors' noise from `sensors/<subject>/<action>/<trial>` (`sim/receiver.py`,
   `tools/collect.py`), so the same command gives the same bytes.
@@ -94,5 +110,5 @@ pull-up) versus don't-receive **{test["receive_accuracy"]:.4f}**.
 Trained and tested in the handover configuration only, in the simulated lab, with the
 power grasp of the training data; a real arm's torques, another pose or another object
 need data of their own. Windows come only from detected onsets: an act too gentle to cross
-ε (some holds) yields no window at all.
+the onset rule's thresholds yields no window at all.
 """)

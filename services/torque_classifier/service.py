@@ -24,22 +24,26 @@ class TorqueClassifier(Service):
         *,
         model_path: Path = DEFAULT_MODEL,
         early_model_path: Path | None = None,
-        epsilon: float | None = None,
+        onset_scale: float = 1.0,
     ) -> None:
         super().__init__("torque_classifier", robots, settings)
         from services.torque_classifier.early import MIN_PREFIX
-        from services.torque_classifier.onset import EPSILON_NM_S
+        from services.torque_classifier.onset import DEFAULT_RULE, OnsetRule
 
+        if not onset_scale > 0:
+            raise ValueError(f"onset_scale must be positive, got {onset_scale}")
         self.classifier = Classifier.load(model_path)
         self.early = Classifier.load(early_model_path) if early_model_path else None
         if self.early is not None and self.early.config.early_threshold is None:
             raise ValueError(f"{early_model_path} is not an early-decision model")
         config = self.classifier.config
         self.model_name = f"{config.name}-{config.layout}"
-        self.epsilon = EPSILON_NM_S if epsilon is None else epsilon
+        # The rule the model's training windows were cut with; older checkpoints: the default.
+        rule = OnsetRule.from_dict(config.onset) if config.onset else DEFAULT_RULE
+        self.onset_rule = rule.scaled(onset_scale)
         prefixes = MIN_PREFIX if self.early is not None else None
         self.streams = {
-            robot: RobotStream(self.epsilon, config.rate_hz, config.window, prefixes)
+            robot: RobotStream(self.onset_rule, config.rate_hz, config.window, prefixes)
             for robot in robots
         }
         self.locks = {robot: threading.Lock() for robot in robots}
@@ -140,7 +144,7 @@ class TorqueClassifier(Service):
         recent = sorted(self.inference_ms)
         return {
             "model": self.model_name,
-            "epsilon": self.epsilon,
+            "onset_rule": self.onset_rule.to_dict(),
             "windows": self.windows,
             "early_decisions": self.early_decisions,
             "early_model": self.early is not None,

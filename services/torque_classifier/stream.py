@@ -4,15 +4,31 @@ Samples arrive at any rate from 40 Hz to 1 kHz, with jitter; they are interpolat
 the model's 40 Hz grid. A gap longer than ``MAX_GAP_S`` restarts the stream (no window
 spans a gap, and the onset rule starts afresh), so a pause or a restarted publisher never
 yields a window stitched from two pieces.
+
+The end of an act is no new act. A push that lets go, a bump that springs back, a hold
+that loosens: each moves the torque back towards where it was before the act began, and
+its window looks like a pull in the other direction (the torque classifier released on
+such a "pull" after 37 % of the simulated pushes). So for ``RETURN_S`` after a window
+ends, a change that brings the torque nearer to that window's baseline is no onset. A
+change that carries it on past the baseline is one, from the sample where it turned away.
+Distances are in units of the onset rule's short thresholds, so each joint counts by its
+own noise.
 """
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.torque_classifier.onset import RATE_HZ, WINDOW, StreamingOnset
+from services.torque_classifier.onset import (
+    DEFAULT_RULE,
+    RATE_HZ,
+    WINDOW,
+    OnsetRule,
+    StreamingOnset,
+)
 
 MAX_GAP_S = 0.25
+RETURN_S = 1.5
 
 
 @dataclass
@@ -25,15 +41,16 @@ class WindowReady:
 
 @dataclass
 class RobotStream:
-    epsilon: float
+    rule: OnsetRule = DEFAULT_RULE
     rate_hz: float = RATE_HZ
     window: int = WINDOW
     prefixes_from: int | None = None  # also yield prefixes this long and longer
     onset: StreamingOnset = field(init=False)
     restarts: int = 0
+    returns: int = 0  # changes back towards the last act's baseline, not counted as onsets
 
     def __post_init__(self) -> None:
-        self.onset = StreamingOnset(self.epsilon, self.rate_hz)
+        self.onset = StreamingOnset(self.rule, self.rate_hz)
         self.period_ns = round(1e9 / self.rate_hz)
         self.restart()
         self.restarts = 0
@@ -44,6 +61,8 @@ class RobotStream:
         self.next_grid: int | None = None
         self.collecting: list[np.ndarray] = []
         self.collect_start: int | None = None
+        self.act_baseline: np.ndarray | None = None  # the torque before the last act
+        self.act_end_ns = 0
         self.onset.reset()
         self.restarts += 1
 
@@ -72,7 +91,12 @@ class RobotStream:
         if self.collect_start is None:
             if not self.onset.push(sample):
                 return None
-            # The onset was SMOOTH samples ago: the window starts there.
+            if self._returning(stamp_ns):
+                self.returns += 1
+                self.onset.reset()
+                self.onset.push(sample)
+                return None
+            # The onset was a few samples ago: the window starts there.
             self.collecting = list(self.onset.recent)
             self.collect_start = stamp_ns - (len(self.collecting) - 1) * self.period_ns
         else:
@@ -84,5 +108,15 @@ class RobotStream:
                 return WindowReady(self.collect_start, stamp_ns, prefix, complete=False)
             return None
         start, self.collect_start, self.collecting = self.collect_start, None, []
+        self.act_baseline, self.act_end_ns = values[0], stamp_ns
         self.onset.reset()  # the act in progress must not fire again at once
         return WindowReady(start, stamp_ns, (values - values[0]).T.copy())
+
+    def _returning(self, stamp_ns: int) -> bool:
+        """Whether the change just detected brings the torque back towards the last act's start."""
+        if self.act_baseline is None or stamp_ns - self.act_end_ns > RETURN_S * 1e9:
+            return False
+        scale = np.asarray(self.rule.short_eps)
+        before = np.linalg.norm((self.onset.recent[0] - self.act_baseline) / scale)
+        after = np.linalg.norm((self.onset.recent[-1] - self.act_baseline) / scale)
+        return bool(after < before)

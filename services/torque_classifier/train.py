@@ -102,6 +102,7 @@ def prepare(
         joint_scale=(windows[pick["train"]].std(axis=(0, 2)) + 1e-3).tolist(),
         rate_hz=float(data.get("rate_hz", 40.0)),
         window=windows.shape[2],
+        onset=json.loads(str(data["onset_rule"])) if "onset_rule" in data else None,
         **config,
     )
     return Split(windows, labels, pick, training, validation, test, model_config)
