@@ -82,3 +82,17 @@ def test_json_line_logs(router, spawn) -> None:
     lines = [json.loads(line) for line in proc.output().splitlines() if line.strip()]
     assert {"ts", "level", "logger", "msg"} <= lines[0].keys()
     assert any("sent" in line["msg"] for line in lines)
+
+
+def test_health_answers_for_healthchecks(router, spawn) -> None:
+    assert _handover("health", "router", "--connect", router).returncode == 0
+    missing = _handover("health", "gripper", "--connect", router, "--timeout", "1")
+    assert missing.returncode == 1 and "did not answer" in missing.stderr
+    start_loadgen(spawn, router, joint_rate=40.0, camera_rate=1.0, duration=30.0)
+    wait_for(lambda: _handover("health", "loadgen", "--connect", router).returncode == 0, 20)
+    wrong = _handover("health", "loadgen", "--connect", router, "--require", "service=other")
+    assert wrong.returncode == 1 and "not 'other'" in wrong.stderr
+    closed = _handover(
+        "health", "router", "--connect", f"tcp/127.0.0.1:{free_port()}", "--timeout", "1"
+    )
+    assert closed.returncode == 1
