@@ -39,12 +39,18 @@ def wait_for(predicate: Callable[[], Any], timeout: float = 10.0, every: float =
 class Proc:
     """A handover subprocess with its output in a log file."""
 
-    def __init__(self, args: list[str], log_path: Path, env: dict[str, str] | None = None):
+    def __init__(
+        self,
+        args: list[str],
+        log_path: Path,
+        env: dict[str, str] | None = None,
+        prefix: list[str] | None = None,  # e.g. ["ip", "netns", "exec", NAME]: it execs
+    ):
         self.args = args
         self.log_path = log_path
         self._log = open(log_path, "wb")  # noqa: SIM115
         self.popen = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", *args],
+            [*(prefix or []), sys.executable, "-m", "tools.cli", *args],
             cwd=ROOT,
             stdout=self._log,
             stderr=subprocess.STDOUT,
@@ -76,8 +82,10 @@ class Proc:
 def spawn(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
     procs: list[Proc] = []
 
-    def start(*args: str, env: dict[str, str] | None = None) -> Proc:
-        proc = Proc(list(args), tmp_path / f"proc{len(procs)}-{args[0]}.log", env)
+    def start(
+        *args: str, env: dict[str, str] | None = None, prefix: list[str] | None = None
+    ) -> Proc:
+        proc = Proc(list(args), tmp_path / f"proc{len(procs)}-{args[0]}.log", env, prefix)
         procs.append(proc)
         return proc
 

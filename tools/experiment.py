@@ -13,6 +13,10 @@ Part A: each subject applies each of the six actions once per policy. Part B: ea
 receives the object ``--receivings`` times from each of T, T+V, F and F+V (torque, fusion,
 force, force+vision); the objective measures are compared pairwise. The report (Markdown,
 CSV, plot) is written beside the recordings; see :mod:`tools.study`.
+
+``--connect ENDPOINT`` runs the trials on a pipeline that is already running (the compose
+stack, ``handover up``, services on other machines) and starts nothing: the policy scored
+is the one its fusion service runs.
 """
 
 import argparse
@@ -213,11 +217,58 @@ def stop_child(supervisor: Supervisor, child: Child) -> None:
     Supervisor([child], supervisor.stop).stop_all()
 
 
-def wait_for_pipeline(lab: Lab, timeout_s: float = 60.0) -> None:
+def run_policy(
+    lab: Lab,
+    policy: str,
+    plan: list[tuple[str, str, int]],
+    grasp: str,
+    out: Path,
+    rows: list[dict[str, Any]],
+    total: int,
+) -> None:
+    """Every trial of the plan under one policy; rows are appended as they finish."""
+    for subject, action, index in plan:
+        name = f"{policy.replace('+', '_')}/{subject}_{action}_{index:03d}.mcap"
+        row = run_trial(lab, policy, subject, action, index, grasp, out / name)
+        rows.append(row)
+        print(study.progress_line(row, len(rows), total), flush=True)
+    study.note_fusion_status(rows, policy, lab.status("fusion") or {})
+
+
+def run_attached(
+    connect: str,
+    robot: str,
+    policies: list[str] | None,
+    plan: list[tuple[str, str, int]],
+    grasp: str,
+    out: Path,
+    timeout_s: float = 300.0,
+) -> tuple[list[dict[str, Any]], str]:
+    """The plan on a running pipeline; returns the rows and the policy its fusion runs."""
+    session = open_session(ZenohSettings(connect=[connect], connect_timeout_s=timeout_s))
+    lab = Lab(session, robot)
+    rows: list[dict[str, Any]] = []
+    try:
+        wait_for_pipeline(lab, timeout_s, (*PIPELINE, "fusion"))
+        policy = str((lab.status("fusion") or {}).get("policy"))
+        if policies and policies != [policy]:
+            raise RuntimeError(f"the running fusion's policy is {policy}, not {policies}")
+        print(f"attached to {connect}: fusion runs policy {policy}; {len(plan)} trials")
+        print(f"recordings and report: {out}", flush=True)
+        run_policy(lab, policy, plan, grasp, out, rows, len(plan))
+    finally:
+        lab.close()
+        session.close()
+    return rows, policy
+
+
+def wait_for_pipeline(
+    lab: Lab, timeout_s: float = 60.0, services: tuple[str, ...] = PIPELINE
+) -> None:
     deadline = time.monotonic() + timeout_s
-    missing: list[str] = list(PIPELINE)
+    missing: list[str] = list(services)
     while time.monotonic() < deadline:
-        missing = [name for name in PIPELINE if lab.status(name) is None]
+        missing = [name for name in services if lab.status(name) is None]
         if not missing and lab.gripper is not None:
             return
         time.sleep(0.5)
@@ -238,6 +289,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robot", default="gen3")
     parser.add_argument("--listen", default="tcp/127.0.0.1:7447")
     parser.add_argument("--out", type=Path, help="folder for recordings and the report")
+    parser.add_argument(
+        "--connect", metavar="ENDPOINT", help="use the pipeline running there; start nothing"
+    )
     add_logging_arguments(parser)
     args = parser.parse_args(argv)
     setup_logging(args.log_format, args.log_level)
@@ -256,6 +310,23 @@ def main(argv: list[str] | None = None) -> int:
         plan = [(s, a, 0) for s in subjects for a in schemas.ACTION_LABELS]
     else:
         plan = [(s, PART_B_ACTIONS[i % 5], i) for s in subjects for i in range(args.receivings)]
+    if args.connect:
+        began = time.monotonic()
+        try:
+            rows, policy = run_attached(
+                args.connect,
+                args.robot,
+                args.policies.split(",") if args.policies else None,
+                plan,
+                args.grasp,
+                out,
+            )
+        except (RuntimeError, ConnectionError) as error:
+            print(f"handover experiment: {error}", file=sys.stderr)
+            return 2
+        report = study.write_report(out, args.part, rows, [policy], time.monotonic() - began)
+        print(f"\n{report}\n\n{len(rows)} trials; report {out / 'report.md'}")
+        return 0
     connect = args.listen.replace("0.0.0.0", "127.0.0.1")
     children, missing = plan_children(args.robot, args.listen, connect, services=list(PIPELINE))
     if missing:
@@ -278,13 +349,7 @@ def main(argv: list[str] | None = None) -> int:
             for policy in policies:
                 fusion = start_fusion(supervisor, args.robot, connect, policy, lab)
                 try:
-                    for subject, action, index in plan:
-                        name = f"{policy.replace('+', '_')}/{subject}_{action}_{index:03d}.mcap"
-                        row = run_trial(lab, policy, subject, action, index, args.grasp, out / name)
-                        rows.append(row)
-                        print(study.progress_line(row, len(rows), total), flush=True)
-                    row_status = lab.status("fusion") or {}
-                    study.note_fusion_status(rows, policy, row_status)
+                    run_policy(lab, policy, plan, args.grasp, out, rows, total)
                 finally:
                     stop_child(supervisor, fusion)
         finally:

@@ -1,0 +1,49 @@
+# One image for every service: `handover <service> …` is its entry point.
+#
+#   bash scripts/docker-build            # the base image, CA certificates, wheels, then this
+#   docker build -t handover:latest .    # by hand, once the base image is present
+#
+# Build arguments:
+#   BASE_IMAGE   the Debian bookworm image to build on (default debian:bookworm-slim; where
+#                no registry is reachable, scripts/docker-build makes one with debootstrap)
+#   EXTRA_PIP    more pip requirements (e.g. kortex_api, from docker/wheels/)
+# Build context directories, both optional and empty by default:
+#   docker/ca-certificates/*.crt   extra CA certificates (a TLS proxy in front of PyPI, a
+#                                  corporate CA); trusted by apt and pip in the build only
+#   docker/wheels/*.whl            local wheels pip prefers (offline builds; torch's CPU build)
+# Works with the classic builder of Docker 20.10 (no BuildKit syntax).
+
+ARG BASE_IMAGE=debian:bookworm-slim
+
+FROM ${BASE_IMAGE} AS build
+ENV DEBIAN_FRONTEND=noninteractive PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates \
+    && rm -rf /var/lib/apt/lists/*
+COPY docker/ca-certificates/ /usr/local/share/ca-certificates/handover/
+RUN update-ca-certificates
+ENV PIP_CERT=/etc/ssl/certs/ca-certificates.crt
+COPY docker/wheels/ /wheels/
+RUN python3 -m venv /opt/handover
+COPY pyproject.toml README.md /src/
+COPY common /src/common
+COPY services /src/services
+COPY sim /src/sim
+COPY tools /src/tools
+# EXTRA_PIP: more requirements, e.g. Kinova's kortex_api wheel placed in docker/wheels/.
+ARG EXTRA_PIP=""
+RUN /opt/handover/bin/pip install --find-links /wheels "/src[hardware]" ${EXTRA_PIP} \
+    && /opt/handover/bin/python -c "import torch, zenoh, mujoco, pinocchio, cv2, mcap"
+
+FROM ${BASE_IMAGE}
+ENV DEBIAN_FRONTEND=noninteractive
+# Mesa's EGL with its software rasteriser: MuJoCo renders the simulated camera on the CPU.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends python3 libegl1 libegl-mesa0 libgl1 libopengl0 \
+       libgl1-mesa-dri libgles2 libglib2.0-0 \
+    && rm -rf /var/lib/apt/lists/*
+COPY --from=build /opt/handover /opt/handover
+ENV PATH=/opt/handover/bin:$PATH MUJOCO_GL=egl PYTHONUNBUFFERED=1
+WORKDIR /recordings
+ENTRYPOINT ["handover"]
+CMD ["--help"]

@@ -1,0 +1,23 @@
+# Real hardware instead of the simulated lab: a Kinova Gen3 on the network and a Schunk SDH
+# on a serial port; no world, no trials service.
+#
+#   COMPOSE_PROFILES=hardware KORTEX_IP=192.168.1.10 SDH_PORT=/dev/ttyUSB0 \
+#     docker-compose -f compose.yaml -f compose.hardware.yaml up
+#
+# The image needs Kinova's kortex_api wheel (not on PyPI: put it in docker/wheels/ and add
+# it to the build) and pyserial (the `hardware` extra) for these backends.
+
+services:
+  robot_bridge:
+    command: ["robot_bridge", "--backend", "kortex"]
+    environment:
+      HANDOVER_ROBOT: ${HANDOVER_ROBOT:-gen3}
+      HANDOVER_CONNECT: ${HANDOVER_CONNECT:-tcp/router:7447}
+      KORTEX_IP: ${KORTEX_IP:-192.168.1.10}
+      KORTEX_USER: ${KORTEX_USER:-admin}
+      KORTEX_PASSWORD: ${KORTEX_PASSWORD:-admin}
+
+  gripper:
+    command: ["gripper", "--backend", "sdh"]
+    devices:
+      - "${SDH_PORT:-/dev/ttyUSB0}:${SDH_PORT:-/dev/ttyUSB0}"

@@ -1,0 +1,109 @@
+"""Separate machines: the router, the arm side and the perception side each in their own
+Linux network namespace, joined to the router's by veth links; a handover end to end.
+
+The arm side (world, robot_bridge, gripper) and the perception side (torque_classifier,
+fingertip_detector, fusion) can reach only the router's namespace, never each other, so
+every sample crosses the router as it would between hosts. The test drives trials from the
+host through a third link. Needs root and ``ip``; only namespaces the test made are touched.
+"""
+
+import os
+import shutil
+import socket
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from common.session import ZenohSettings, open_session
+from tests.conftest import free_port, wait_for
+from tools.experiment import Lab, run_trial, wait_for_pipeline
+
+pytestmark = [
+    pytest.mark.timeout(300),
+    pytest.mark.skipif(
+        os.geteuid() != 0 or shutil.which("ip") is None, reason="network namespaces need root"
+    ),
+]
+SUBNET = "10.231"  # 10.231.{0,1,2}.0/24: host–router, router–arm, router–perception
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True)
+
+
+@pytest.fixture
+def namespaces() -> Iterator[dict[str, str]]:
+    tag = f"ho{os.getpid() % 100000}"
+    names = {"router": f"{tag}r", "arm": f"{tag}a", "perception": f"{tag}p"}
+    try:
+        for name in names.values():
+            _ip("netns", "add", name)
+            _ip("-n", name, "link", "set", "lo", "up")
+        # host ↔ router
+        _ip("link", "add", f"{tag}h0", "type", "veth", "peer", "name", f"{tag}r0")
+        _ip("link", "set", f"{tag}r0", "netns", names["router"])
+        _ip("addr", "add", f"{SUBNET}.0.1/24", "dev", f"{tag}h0")
+        _ip("link", "set", f"{tag}h0", "up")
+        _ip("-n", names["router"], "addr", "add", f"{SUBNET}.0.2/24", "dev", f"{tag}r0")
+        _ip("-n", names["router"], "link", "set", f"{tag}r0", "up")
+        for index, side in ((1, "arm"), (2, "perception")):
+            near, far = f"{tag}r{index}", f"{tag}{side[0]}0"
+            _ip("link", "add", near, "type", "veth", "peer", "name", far)
+            _ip("link", "set", near, "netns", names["router"])
+            _ip("link", "set", far, "netns", names[side])
+            _ip("-n", names["router"], "addr", "add", f"{SUBNET}.{index}.1/24", "dev", near)
+            _ip("-n", names["router"], "link", "set", near, "up")
+            _ip("-n", names[side], "addr", "add", f"{SUBNET}.{index}.2/24", "dev", far)
+            _ip("-n", names[side], "link", "set", far, "up")
+        yield names
+    finally:
+        for name in names.values():
+            subprocess.run(["ip", "netns", "del", name], capture_output=True)
+        subprocess.run(["ip", "link", "del", f"{tag}h0"], capture_output=True)
+
+
+def _in(names: dict[str, str], side: str) -> list[str]:
+    return ["ip", "netns", "exec", names[side]]
+
+
+def test_a_handover_across_namespaces(namespaces, spawn, tmp_path: Path) -> None:
+    port = free_port()
+    router = spawn("router", "--listen", f"tcp/0.0.0.0:{port}", prefix=_in(namespaces, "router"))
+
+    def accepting() -> bool:
+        assert router.alive(), router.output()
+        with socket.socket() as sock:
+            sock.settimeout(0.5)
+            return sock.connect_ex((f"{SUBNET}.0.2", port)) == 0
+
+    wait_for(accepting, 15)
+    arm = ["--connect", f"tcp/{SUBNET}.1.1:{port}"]
+    perception = ["--connect", f"tcp/{SUBNET}.2.1:{port}"]
+    for name in ("world", "robot_bridge", "gripper"):
+        spawn(name, *arm, prefix=_in(namespaces, "arm"))
+    spawn("torque_classifier", *perception, prefix=_in(namespaces, "perception"))
+    spawn(
+        "fingertip_detector", "--grasp", "pinch", *perception, prefix=_in(namespaces, "perception")
+    )
+    spawn("fusion", "--policy", "fusion", *perception, prefix=_in(namespaces, "perception"))
+    # The two sides cannot reach each other: only the router joins them.
+    blocked = subprocess.run(
+        [*_in(namespaces, "arm"), "ping", "-c", "1", "-W", "1", f"{SUBNET}.2.2"],
+        capture_output=True,
+    )
+    assert blocked.returncode != 0
+    session = open_session(
+        ZenohSettings(connect=[f"tcp/{SUBNET}.0.2:{port}"], connect_timeout_s=20)
+    )
+    lab = Lab(session, "gen3")
+    try:
+        wait_for_pipeline(lab, timeout_s=120)
+        pull = run_trial(lab, "fusion", "s01", "pull", 0, "pinch", tmp_path / "pull.mcap")
+        push = run_trial(lab, "fusion", "s01", "push", 0, "pinch", tmp_path / "push.mcap")
+    finally:
+        lab.close()
+        session.close()
+    assert pull["success"] and pull["outcome"] == "taken", pull
+    assert push["success"] and push["outcome"] == "kept", push

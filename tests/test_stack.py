@@ -1,0 +1,100 @@
+"""The compose stack, as users run it: image built, `docker-compose up`, decisions seen from the
+host by a plain Zenoh client, a recording in the mounted folder, `docker-compose down`.
+
+Needs root on a Debian host (``scripts/docker-build`` installs Docker from apt and makes the
+base image with debootstrap when no registry is reachable). Skipped elsewhere, and with
+``HANDOVER_SKIP_STACK=1``.
+"""
+
+import os
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from common import schemas
+from common.mcap_io import read_recording
+from common.session import ZenohSettings, open_session
+from tests.conftest import free_port
+
+ROOT = Path(__file__).resolve().parent.parent
+IMAGE = "handover:latest"
+
+pytestmark = [
+    pytest.mark.timeout(1200),
+    pytest.mark.skipif(
+        os.environ.get("HANDOVER_SKIP_STACK") == "1"
+        or os.geteuid() != 0
+        or shutil.which("apt-get") is None,
+        reason="the compose stack needs root and apt (or HANDOVER_SKIP_STACK=1)",
+    ),
+]
+
+
+def _compose() -> list[str]:
+    if shutil.which("docker-compose"):
+        return ["docker-compose"]
+    return ["docker", "compose"]
+
+
+def _run(argv: list[str], env: dict[str, str], timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        argv, cwd=ROOT, env=env, timeout=timeout, capture_output=True, text=True, check=False
+    )
+
+
+def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
+    built = _run(["bash", "scripts/docker-build"], {**os.environ, "HANDOVER_IMAGE": IMAGE}, 900)
+    assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
+    port = free_port()
+    recordings = tmp_path / "recordings"
+    recordings.mkdir()
+    env = {
+        **os.environ,
+        "HANDOVER_IMAGE": IMAGE,
+        "HANDOVER_PORT": str(port),
+        "HANDOVER_RECORDINGS": str(recordings),
+        "HANDOVER_SUBJECTS": "1",
+        "COMPOSE_PROJECT_NAME": f"handover-test-{os.getpid()}",
+        "COMPOSE_PROFILES": "sim",
+    }
+    compose = _compose()
+    up = _run([*compose, "up", "-d"], env, 300)
+    assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
+    decisions: list[schemas.ReleaseDecision] = []
+    lock = threading.Lock()
+    try:
+        session = open_session(
+            ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=120)
+        )
+        try:
+
+            def on_decision(sample) -> None:
+                decision = schemas.decode(sample.payload.to_bytes(), schemas.ReleaseDecision)
+                with lock:
+                    decisions.append(decision)
+
+            subscriber = session.declare_subscriber("handover/**/decision", on_decision)
+            deadline = time.monotonic() + 600
+            while time.monotonic() < deadline:
+                with lock:
+                    if any(d.release for d in decisions):
+                        break
+                time.sleep(1.0)
+            subscriber.undeclare()
+        finally:
+            session.close()
+        ps = _run([*compose, "ps"], env, 60)
+        logs = _run([*compose, "logs", "--tail", "30"], env, 60)
+        assert any(d.release for d in decisions), ps.stdout + logs.stdout[-6000:]
+    finally:
+        down = _run([*compose, "down", "--timeout", "20"], env, 180)
+    assert down.returncode == 0, down.stderr[-2000:]
+    files = sorted(recordings.glob("*.mcap"))
+    assert files, f"no recording in {recordings}: {list(recordings.iterdir())}"
+    keys = {message.key for message in read_recording(files[-1])}
+    assert "handover/gen3/decision" in keys and "handover/gen3/joint_states" in keys
+    assert sorted((recordings / "study").rglob("*.mcap")), "the trials service recorded no trial"
