@@ -96,19 +96,24 @@ def spawn(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
             proc.popen.wait(10)
 
 
+def wait_listening(proc: Proc, port: int, host: str = "127.0.0.1", timeout: float = 15.0) -> None:
+    """Until ``proc`` (a router) accepts TCP connections on host:port; fails if it exits."""
+
+    def accepting() -> bool:
+        assert proc.alive(), proc.output()
+        with socket.socket() as sock:
+            sock.settimeout(0.5)
+            return sock.connect_ex((host, port)) == 0
+
+    wait_for(accepting, timeout)
+
+
 @pytest.fixture
 def router(spawn: Callable[..., Proc]) -> str:
     """A real Zenoh router (``handover router``) on a free loopback port."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = spawn("router", "--listen", endpoint)
-
-    def accepting() -> bool:
-        assert proc.alive(), proc.output()
-        with socket.socket() as sock:
-            return sock.connect_ex(("127.0.0.1", port)) == 0
-
-    wait_for(accepting, 15)
+    wait_listening(spawn("router", "--listen", endpoint), port)
     return endpoint
 
 

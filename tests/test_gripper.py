@@ -127,6 +127,24 @@ def _command(seq: int, command: str, decision_seq: int, issuer: str) -> bytes:
     )
 
 
+def _release_decision(seq: int) -> bytes:
+    return schemas.encode(
+        schemas.ReleaseDecision(
+            stamp_ns=time.time_ns(),
+            seq=seq,
+            robot="gen3",
+            release=True,
+            policy="fusion",
+            reason="test",
+            action="pull",
+            grasped=True,
+            evidence_stamps={},
+            onset_ns=1,
+            latency_ms=1.0,
+        )
+    )
+
+
 @pytest.mark.parametrize("grasp", ["power", "pinch"])
 def test_gripper_releases_only_on_a_named_decision(router, client, spawn, grasp) -> None:
     spawn("world", "--connect", router, "--camera", "none")
@@ -152,23 +170,7 @@ def test_gripper_releases_only_on_a_named_decision(router, client, spawn, grasp)
     assert query_json(client, "handover/gen3/sim/result")["object"] == "robot"
     status = query_json(client, "handover/gen3/status/gripper")
     assert status["rejected_by_reason"] == {"command": 2}
-    decisions.put(
-        schemas.encode(
-            schemas.ReleaseDecision(
-                stamp_ns=time.time_ns(),
-                seq=41,
-                robot="gen3",
-                release=True,
-                policy="fusion",
-                reason="test",
-                action="pull",
-                grasped=True,
-                evidence_stamps={},
-                onset_ns=1,
-                latency_ms=1.0,
-            )
-        )
-    )
+    decisions.put(_release_decision(41))
     time.sleep(0.2)
     commands.put(_command(3, "release", 41, "fusion"))
     wait_for(lambda: query_json(client, "handover/gen3/sim/result")["object"] != "robot", 5)

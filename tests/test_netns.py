@@ -9,7 +9,6 @@ host through a third link. Needs root and ``ip``; only namespaces the test made 
 
 import os
 import shutil
-import socket
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from common.session import ZenohSettings, open_session
-from tests.conftest import free_port, wait_for
+from tests.conftest import free_port, wait_listening
 from tools.experiment import Lab, run_trial, wait_for_pipeline
 
 pytestmark = [
@@ -71,14 +70,7 @@ def _in(names: dict[str, str], side: str) -> list[str]:
 def test_a_handover_across_namespaces(namespaces, spawn, tmp_path: Path) -> None:
     port = free_port()
     router = spawn("router", "--listen", f"tcp/0.0.0.0:{port}", prefix=_in(namespaces, "router"))
-
-    def accepting() -> bool:
-        assert router.alive(), router.output()
-        with socket.socket() as sock:
-            sock.settimeout(0.5)
-            return sock.connect_ex((f"{SUBNET}.0.2", port)) == 0
-
-    wait_for(accepting, 15)
+    wait_listening(router, port, f"{SUBNET}.0.2")
     arm = ["--connect", f"tcp/{SUBNET}.1.1:{port}"]
     perception = ["--connect", f"tcp/{SUBNET}.2.1:{port}"]
     for name in ("world", "robot_bridge", "gripper"):

@@ -6,7 +6,6 @@ even sees them. The operator, who may command grasps, cannot publish a decision,
 release is refused by the gripper. Fusion's identity releases.
 """
 
-import socket
 import time
 from pathlib import Path
 
@@ -14,29 +13,11 @@ import pytest
 
 from common import keys, schemas
 from common.session import ZenohSettings, open_session
-from tests.conftest import alive_tokens, free_port, query_json, wait_for
-from tests.test_gripper import _command
+from tests.conftest import alive_tokens, free_port, query_json, wait_for, wait_listening
+from tests.test_gripper import _command, _release_decision
 from tools.secure import write_profile
 
 pytestmark = pytest.mark.timeout(180)
-
-
-def _decision(seq: int) -> bytes:
-    return schemas.encode(
-        schemas.ReleaseDecision(
-            stamp_ns=time.time_ns(),
-            seq=seq,
-            robot="gen3",
-            release=True,
-            policy="fusion",
-            reason="test",
-            action="pull",
-            grasped=True,
-            evidence_stamps={},
-            onset_ns=1,
-            latency_ms=1.0,
-        )
-    )
 
 
 def _session(profile: Path, identity: str, timeout_s: float = 20.0):
@@ -49,14 +30,7 @@ def test_only_fusion_releases_through_the_secure_router(spawn, tmp_path: Path) -
     port = free_port()
     profile = tmp_path / "secure"
     write_profile(profile, f"tls/127.0.0.1:{port}", f"tls/localhost:{port}")
-    router = spawn("router", "--zenoh-config", str(profile / "router.json5"))
-
-    def accepting() -> bool:
-        assert router.alive(), router.output()
-        with socket.socket() as sock:
-            return sock.connect_ex(("127.0.0.1", port)) == 0
-
-    wait_for(accepting, 15)
+    wait_listening(spawn("router", "--zenoh-config", str(profile / "router.json5")), port)
     spawn("world", "--zenoh-config", str(profile / "world.json5"), "--camera", "none")
     gripper = spawn("gripper", "--zenoh-config", str(profile / "gripper.json5"))
     operator = _session(profile, "operator")
@@ -80,7 +54,7 @@ def test_only_fusion_releases_through_the_secure_router(spawn, tmp_path: Path) -
         wait_for(lambda: query_json(operator, "handover/gen3/sim/result")["phase"] == "acting", 10)
         time.sleep(0.5)
 
-        intruder.put(decision_key, _decision(41))
+        intruder.put(decision_key, _release_decision(41))
         time.sleep(0.1)
         intruder.put(command_key, _command(1, "release", 41, "intruder"))
         time.sleep(0.5)
@@ -89,13 +63,13 @@ def test_only_fusion_releases_through_the_secure_router(spawn, tmp_path: Path) -
         assert status["rejected"] == 0 and len(status["executed"]) == 1, status
         assert query_json(operator, "handover/gen3/sim/result")["object"] == "robot"
 
-        operator.put(decision_key, _decision(42))  # dropped: the operator may not decide
+        operator.put(decision_key, _release_decision(42))  # dropped: the operator may not decide
         time.sleep(0.1)
         operator.put(command_key, _command(2, "release", 42, "operator"))
         wait_for(lambda: query_json(operator, "handover/gen3/status/gripper")["rejected"] == 1, 5)
         assert query_json(operator, "handover/gen3/sim/result")["object"] == "robot"
 
-        fusion.put(decision_key, _decision(43))
+        fusion.put(decision_key, _release_decision(43))
         time.sleep(0.2)
         fusion.put(command_key, _command(3, "release", 43, "fusion"))
         wait_for(lambda: query_json(operator, "handover/gen3/sim/result")["object"] == "human", 5)
@@ -115,14 +89,7 @@ def test_the_secure_router_refuses_unknown_and_wrong_logins(spawn, tmp_path: Pat
     port = free_port()
     profile = tmp_path / "secure"
     write_profile(profile, f"tls/127.0.0.1:{port}", f"tls/localhost:{port}")
-    router = spawn("router", "--zenoh-config", str(profile / "router.json5"))
-
-    def accepting() -> bool:
-        assert router.alive(), router.output()
-        with socket.socket() as sock:
-            return sock.connect_ex(("127.0.0.1", port)) == 0
-
-    wait_for(accepting, 15)
+    wait_listening(spawn("router", "--zenoh-config", str(profile / "router.json5")), port)
     _session(profile, "monitor").close()  # the right password logs in
     wrong = profile / "wrong.json5"
     wrong.write_text(

@@ -4,24 +4,16 @@ The robot cell's traffic is published at site A's router, fusion runs at site B 
 own router (which connects to A's), and the decision comes back to site A.
 """
 
-import socket
 import time
 
 from common.session import ZenohSettings, open_session
-from tests.conftest import free_port, wait_for
+from tests.conftest import free_port, wait_for, wait_listening
 from tests.test_fusion_service import ALL, Listener, publish, scripted_handover, tokens
 
 
 def _router(spawn, *args: str) -> str:
     port = free_port()
-    proc = spawn("router", "--listen", f"tcp/127.0.0.1:{port}", *args)
-
-    def accepting() -> bool:
-        assert proc.alive(), proc.output()
-        with socket.socket() as sock:
-            return sock.connect_ex(("127.0.0.1", port)) == 0
-
-    wait_for(accepting, 15)
+    wait_listening(spawn("router", "--listen", f"tcp/127.0.0.1:{port}", *args), port)
     return f"tcp/127.0.0.1:{port}"
 
 

@@ -39,7 +39,6 @@ IDENTITIES = (
     "monitor",
 )
 RELEASE_KEYS = ("handover/*/decision", "handover/*/gripper/command")
-COMMAND_KEYS = ("handover/*/gripper/command",)
 
 
 def _openssl(*argv: str) -> None:
