@@ -94,6 +94,7 @@ class PairMatcher(Generic[T]):
             1: StampBuffer(capacity),
         }
         self.unpaired = 0  # messages dropped without ever being paired
+        self.restarts = {0: 0, 1: 0}
 
     def push(self, stream: Hashable, stamp_ns: int, item: T) -> Pair[T] | None:
         """Add a message of stream 0 or 1; returns the pair it completes, if any."""
@@ -117,12 +118,17 @@ class PairMatcher(Generic[T]):
         """Stream ``stream`` started over at ``stamp_ns`` with its clock set back.
 
         Its own buffer goes, and so does what the other stream sent on the old clock (stamped
-        after the restart); what the other stream has already sent on the new clock stays.
+        after the restart); what the other stream has already sent on the new clock stays:
+        when the other stream restarted first, all it holds is on the new clock, however far
+        past ``stamp_ns`` (a frame or two it sent before this stream's first one arrived).
         """
         capacity = self.buffers[stream].capacity
         self.unpaired += len(self.buffers[stream])
         self.buffers[stream] = StampBuffer(capacity)
-        self.unpaired += self.buffers[1 - stream].drop_after(stamp_ns + self.tolerance_ns)
+        self.restarts[stream] += 1
+        other = 1 - stream
+        if self.restarts[other] < self.restarts[stream]:
+            self.unpaired += self.buffers[other].drop_after(stamp_ns + self.tolerance_ns)
 
 
 @dataclass(frozen=True)

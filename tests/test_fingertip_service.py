@@ -101,6 +101,16 @@ def test_recorded_frames_replayed_give_fingertips_and_the_grasp(
 ) -> None:
     path = tmp_path / "frames.mcap"
     writer = RecordingWriter(path)
+    # The intrinsics come ahead of the first frame, as a live camera's would: without them
+    # a frame has no 3D fingertips, and callbacks on different keys may run in any order.
+    _, first = _messages(0, frames[0][1], frames[0][2])
+    info = first[0][1]
+    writer.write(
+        keys.topic_key(ROBOT, "camera/info"),
+        schemas.encode(info),
+        START_NS - FRAME_NS,
+        schemas.zenoh_encoding(type(info)),
+    )
     stamps = []
     for index, (_, colour, depth) in enumerate(frames):
         stamp, messages = _messages(index, colour, depth)
@@ -145,7 +155,11 @@ def test_recorded_frames_replayed_give_fingertips_and_the_grasp(
     # taken as new, not refused as going backwards.
     again = spawn("replay", str(path), "--connect", router, "--speed", "0.5")
     assert again.popen.wait(60) == 0, again.output()
-    wait_for(lambda: len(got) >= 2 * len(frames), 20)
+    try:
+        wait_for(lambda: len(got) >= 2 * len(frames), 20)
+    except TimeoutError:
+        status = query_json(client, f"handover/{ROBOT}/status/fingertip_detector")
+        raise AssertionError(f"{len(got)} frames back; status {status}; {proc.output()}") from None
     assert [m.frame_stamp_ns for m in got[len(frames) :]] == stamps
     subscriber.undeclare()
     debug_subscriber.undeclare()

@@ -77,6 +77,7 @@ def test_rate_limiter_decimates_a_1khz_source_exactly(rate: float) -> None:
 
 def _streams(client: zenoh.Session, robot: str = "gen3"):
     got: dict[str, list] = {}
+    arrivals: dict[str, list[int]] = {}
     lock = threading.Lock()
 
     def on_sample(sample: zenoh.Sample) -> None:
@@ -84,8 +85,9 @@ def _streams(client: zenoh.Session, robot: str = "gen3"):
         message = schemas.decode(sample.payload.to_bytes())  # every message validates
         with lock:
             got.setdefault(topic, []).append(message)
+            arrivals.setdefault(topic, []).append(time.time_ns())
 
-    return got, client.declare_subscriber(f"handover/{robot}/**", on_sample)
+    return got, arrivals, client.declare_subscriber(f"handover/{robot}/**", on_sample)
 
 
 def _rate(messages: list) -> float:
@@ -99,7 +101,7 @@ def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn
     spawn("robot_bridge", "--connect", router, "--rate", str(rate))
     wait_for(lambda: alive_tokens(client, "handover/gen3/alive/robot_bridge"), 20)
     time.sleep(1.0)
-    got, subscriber = _streams(client)
+    got, arrivals, subscriber = _streams(client)
     time.sleep(4.0)
     subscriber.undeclare()
     counts = {topic: (len(m), round(_rate(m), 2)) for topic, m in got.items() if len(m) > 1}
@@ -119,7 +121,10 @@ def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn
     assert (info.width, info.height) == (424, 240) and info.fx > 0
     stamps = [m.stamp_ns for m in got["joint_states"]]
     assert stamps == sorted(stamps)
-    assert abs(stamps[-1] - time.time_ns()) < 0.5e9  # stamped at acquisition, on our clock
+    # Stamped at acquisition on this host's clock: each sample's stamp lies within the
+    # simulated world's lag behind the wall clock (it re-anchors at each reset) of its arrival.
+    lag_s = (np.asarray(arrivals["joint_states"]) - np.asarray(stamps)) / 1e9
+    assert np.median(lag_s) < 0.5 and lag_s.max() < 2.0 and lag_s.min() > -0.01, detail
 
 
 def test_kortex_backend_without_its_library_says_how_to_install(router, spawn) -> None:

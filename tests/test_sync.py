@@ -67,6 +67,20 @@ def test_a_restarted_stream_pairs_again_on_its_new_clock() -> None:
     assert pair is not None and (pair.first, pair.second) == ("c5", "d5")
 
 
+def test_frames_sent_on_the_new_clock_before_the_other_stream_restarts_survive() -> None:
+    matcher: PairMatcher[str] = PairMatcher(tolerance_ns=2)
+    for stamp in (1000, 1010):
+        matcher.push(0, stamp, f"c{stamp}")
+        matcher.push(1, stamp, f"d{stamp}")
+    matcher.restart(0, 5)  # colour starts over and sends two frames before depth's first
+    assert matcher.push(0, 5, "c5") is None and matcher.push(0, 15, "c15") is None
+    matcher.restart(1, 5)
+    first = matcher.push(1, 5, "d5")
+    second = matcher.push(1, 15, "d15")
+    assert first is not None and (first.first, first.second) == ("c5", "d5")
+    assert second is not None and (second.first, second.second) == ("c15", "d15")
+
+
 # ---- ApproximateTimeSynchronizer (message_filters semantics) -------------------------------
 MS = 1_000_000
 
