@@ -222,12 +222,45 @@ def test_stale_evidence_keeps() -> None:
 
 
 def test_evidence_stamped_ahead_of_the_robot_clock_keeps() -> None:
-    rig = Rig("fusion").holding()
-    ahead = rig.t + 2_000 * MS  # a camera host 2 s ahead
-    rig.frame(grasped=True, stamp=ahead)
-    rig.action("pull", onset_ms=rig_onset(rig) + 2_000, stamp=ahead)
-    [decision] = rig.decisions[-1:]
+    rig = Rig("torque").holding()
+    ahead = rig.t + 2_000 * MS  # a classifier on a host whose clock is 2 s ahead
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig) + 2_000, stamp=ahead)
     assert not decision.release and "ahead of the robot's clock" in decision.reason
+
+
+def _frames_on_a_clock(rig: Rig, offset_ms: float, count: int = 12) -> None:
+    """Grasped frames at 30 Hz, each arriving 30 ms after its exposure on the camera's clock."""
+    for _ in range(count):
+        rig.advance(33)
+        rig.frame(grasped=True, stamp=rig.t + round((offset_ms - 30) * MS))
+
+
+@pytest.mark.parametrize(("offset_ms", "side"), [(2000, "ahead of"), (-2000, "behind")])
+def test_a_camera_clock_skewed_by_seconds_is_never_paired(offset_ms: float, side: str) -> None:
+    rig = Rig("fusion").holding()
+    _frames_on_a_clock(rig, offset_ms)
+    assert rig.machine.camera_skew_ms() == pytest.approx(offset_ms - 30, abs=30)
+    assert rig.machine.counts["skewed_frames"] >= 8
+    # A frame stamped right beside the trigger, on the skewed clock's own terms, still
+    # cannot pair: nothing from that camera is trusted while the skew lasts.
+    rig.frame(grasped=True, stamp=rig.t)
+    assert rig.action("pull", onset_ms=rig_onset(rig)) == []
+    rig.advance(400)
+    [decision] = [d for d in rig.decisions if d.trigger == "action"]
+    assert not decision.release and rig.machine.state == "holding"
+    assert f"ms {side} the robot's (max ±500 ms); its frames are not paired" in decision.reason
+
+
+def test_frames_a_detector_latency_behind_are_no_skew_and_a_fixed_clock_pairs_again() -> None:
+    rig = Rig("fusion").holding()
+    _frames_on_a_clock(rig, 0)
+    assert -80 < rig.machine.camera_skew_ms() < 0 and rig.machine.counts["skewed_frames"] == 0
+    rig = Rig("fusion").holding()
+    _frames_on_a_clock(rig, 2000)
+    _frames_on_a_clock(rig, 0)  # the camera host's clock was corrected (NTP stepped it)
+    rig.frame(grasped=True, stamp=rig.t)
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert decision.release, decision.reason
 
 
 @pytest.mark.parametrize("service", ["torque_classifier", "fingertip_detector", "gripper"])

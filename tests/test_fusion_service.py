@@ -4,6 +4,7 @@ import time
 from pathlib import Path
 
 import msgspec
+import pytest
 import zenoh
 
 from common import keys, schemas
@@ -15,8 +16,13 @@ MS = 1_000_000
 ALL = ("robot_bridge", "gripper", "torque_classifier", "fingertip_detector")
 
 
-def scripted_handover(base_ns: int, action: str = "pull") -> list[tuple[int, str, bytes]]:
-    """A receiver's act as the pipeline would publish it: (offset ns, key, payload)."""
+def scripted_handover(
+    base_ns: int, action: str = "pull", camera_offset_ms: float = 0.0
+) -> list[tuple[int, str, bytes]]:
+    """A receiver's act as the pipeline would publish it: (offset ns, key, payload).
+
+    ``camera_offset_ms`` sets the camera host's clock that far off the robot's.
+    """
     out: list[tuple[int, str, bytes]] = []
     seqs: dict[str, int] = {}
 
@@ -52,11 +58,12 @@ def scripted_handover(base_ns: int, action: str = "pull") -> list[tuple[int, str
         tips = 4 if grasped else 0
         seq = seqs.get("fingertips", 0)
         seqs["fingertips"] = seq + 1
+        camera_stamp = base_ns + round((stamp_ms + camera_offset_ms) * MS)
         frame = schemas.FingertipDetections(
-            stamp_ns=base_ns + round(stamp_ms * MS),
+            stamp_ns=camera_stamp,
             seq=seq,
             robot=ROBOT,
-            frame_stamp_ns=base_ns + round(stamp_ms * MS),
+            frame_stamp_ns=camera_stamp,
             boxes=[[5.0, 5.0, 9.0, 9.0, 0.9, float(j == 0)] for j in range(tips)],
             points=[[0.0, 0.0, 0.3]] * tips,
             grasped=grasped,
@@ -182,6 +189,51 @@ def test_a_malformed_action_is_refused_counted_and_explained(router, client, spa
     assert not decision.release and "a malformed action was refused" in decision.reason
     status = query_json(client, keys.status_key(ROBOT, "fusion"))
     assert status["rejected"] >= 1 and not listener.commands
+    for token in live:
+        token.undeclare()
+
+
+@pytest.mark.parametrize("offset_ms", [2000, -2000])
+def test_a_camera_clock_off_by_two_seconds_keeps_and_is_reported(
+    router, client, spawn, offset_ms: float
+) -> None:
+    start_fusion(spawn, router, client, "--policy", "fusion")
+    live = tokens(client, ALL)
+    listener = Listener(client)
+    time.sleep(0.3)
+    publish(client, scripted_handover(time.time_ns(), camera_offset_ms=offset_ms))
+    wait_for(lambda: listener.decisions, 5)
+    time.sleep(0.5)
+    assert not listener.commands and not any(d.release for d in listener.decisions)
+    [decision] = listener.decisions
+    side = "ahead of" if offset_ms > 0 else "behind"
+    assert f"ms {side} the robot's (max ±500 ms); its frames are not paired" in decision.reason
+    status = query_json(client, keys.status_key(ROBOT, "fusion"))
+    assert abs(status["camera_skew_ms"][ROBOT] - offset_ms) < 100, status
+    assert status["state"][ROBOT] in ("holding", "acting")  # an early keep awaits its window
+    assert status["decisions"][ROBOT]["skewed_frames"] > 50
+    for token in live:
+        token.undeclare()
+
+
+def test_stamps_that_go_backwards_are_rejected_and_counted(router, client, spawn) -> None:
+    start_fusion(spawn, router, client, "--policy", "fusion")
+    live = tokens(client, ALL)
+    listener = Listener(client)
+    time.sleep(0.3)
+    script = scripted_handover(time.time_ns())
+    frames = [e for e in script if e[1].endswith("/fingertips")]
+    # The last ten frames are sent again, later, with their old stamps and new seqs.
+    replayed = []
+    for index, (offset, key, payload) in enumerate(frames[-10:]):
+        frame = schemas.decode(payload, schemas.FingertipDetections)
+        again = msgspec.structs.replace(frame, seq=1000 + index)
+        replayed.append((offset + 400 * MS, key, schemas.encode(again)))
+    publish(client, sorted(script + replayed, key=lambda entry: entry[0]))
+    time.sleep(0.5)
+    status = query_json(client, keys.status_key(ROBOT, "fusion"))
+    assert status["rejected_by_reason"].get("stamp") == 10, status
+    assert [d.release for d in listener.decisions] == [True]
     for token in live:
         token.undeclare()
 

@@ -21,6 +21,8 @@ FLAGS = {  # FusionConfig field → type (each is also a --flag)
     "vision_frames": int,
     "release_timeout_ms": float,
     "acting_timeout_ms": float,
+    "max_skew_ms": float,
+    "skew_frames": int,
 }
 FORCE_FLAGS = {
     "threshold_n": float,

@@ -11,11 +11,15 @@ Time is the robot's clock: ``now`` is the newest joint-state stamp, and every pi
 evidence must be at most ``max_age_ms`` older than it. Inputs whose stamps come from
 elsewhere (the gripper's host) and the clock itself are judged by when they arrived
 (``arrival_ns``, the caller's monotonic clock): a gripper or arm that went quiet blocks a
-release. A release also needs every service the policy depends on to be alive
+release. Fingertip frames come from the camera host's clock: while their stamps lie more
+than ``max_skew_ms`` off the robot's clock at their arrival (median of recent frames), none
+is paired. A release also needs every service the policy depends on to be alive
 (liveliness). Anything stale, missing, malformed or contradictory means keep holding, and
 the decision says why.
 """
 
+import statistics
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -54,13 +58,15 @@ class FusionConfig:
     early: bool = True  # act on early action estimates (else full windows only)
     release_timeout_ms: float = 3000.0  # a release the gripper never carried out
     acting_timeout_ms: float = 1500.0  # an early keep whose full window never came
+    max_skew_ms: float = 500.0  # camera clock vs the robot's, median over recent frames
+    skew_frames: int = 9
     force: ForceConfig = field(default_factory=ForceConfig)
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
             raise ValueError(f"policy {self.policy!r} must be one of {POLICIES}")
-        if self.vision_frames < 1 or self.queue_size < 1:
-            raise ValueError("vision_frames and queue_size must be at least 1")
+        if self.vision_frames < 1 or self.queue_size < 1 or self.skew_frames < 1:
+            raise ValueError("vision_frames, queue_size and skew_frames must be at least 1")
 
 
 class ReleaseMachine:
@@ -88,7 +94,15 @@ class ReleaseMachine:
         self.last_frame: schemas.FingertipDetections | None = None
         self.released_at_ns: int | None = None
         self.malformed_noted: set[str] = set()
-        self.counts: dict[str, int] = {"release": 0, "keep": 0, "unexecuted_release": 0}
+        self.counts: dict[str, int] = {
+            "release": 0,
+            "keep": 0,
+            "unexecuted_release": 0,
+            "skewed_frames": 0,
+        }
+        # frame stamp − the robot's clock at the frame's arrival: a detector's latency
+        # (tens of ms behind) on one clock; seconds when the camera host's clock is off.
+        self.camera_skews_ns: deque[int] = deque(maxlen=config.skew_frames)
 
     # ---- inputs ------------------------------------------------------------------------
     def liveliness(self, service: str, alive: bool) -> None:
@@ -139,9 +153,32 @@ class ReleaseMachine:
         if self.config.policy not in USES_VISION:
             return []
         self.last_frame = frame
+        if self.now_ns is not None and self.clock_arrival_ns is not None:
+            robot_time = self.now_ns + (arrival_ns - self.clock_arrival_ns)
+            self.camera_skews_ns.append(frame.stamp_ns - robot_time)
+        if self.camera_skew_problem() is not None:
+            self.counts["skewed_frames"] += 1
+            self.vision_run, self.vision_fired = [], False
+            return []  # never paired: on another clock, "within the slop" means nothing
         if self.config.policy == "vision":
             return self._vision_frame(frame, arrival_ns)
         return self._synced(self.sync.push(1, frame.stamp_ns, frame), arrival_ns)
+
+    def camera_skew_ms(self) -> float | None:
+        """The camera's clock minus the robot's, median over the recent frames."""
+        if not self.camera_skews_ns:
+            return None
+        return ms(round(statistics.median(self.camera_skews_ns)))
+
+    def camera_skew_problem(self) -> str | None:
+        skew = self.camera_skew_ms()
+        if skew is None or abs(skew) <= self.config.max_skew_ms:
+            return None
+        side = "ahead of" if skew > 0 else "behind"
+        return (
+            f"clock: the camera's clock is {abs(skew):g} ms {side} the robot's "
+            f"(max ±{self.config.max_skew_ms:g} ms); its frames are not paired"
+        )
 
     def malformed(self, stream: str, reason: str, arrival_ns: int) -> list[Decision]:
         """An input that was refused; while acting on the object, say why nothing happens."""
@@ -308,6 +345,9 @@ class ReleaseMachine:
                         problems.append(f"contradictory: {problem}")
                         break
         problems += self._input_problems(now, arrival_ns, evidence)
+        skew = self.camera_skew_problem() if config.policy in USES_VISION else None
+        if skew is not None:
+            problems.append(skew)
         if self.state not in ("holding", "acting") and forced_keep is None:
             problems.append(f"the robot is {self._state_words()}")
         verdict = bool(verdicts) and all(verdicts)

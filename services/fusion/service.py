@@ -141,6 +141,7 @@ class Fusion(Service):
             "decisions": {r: dict(m.counts) for r, m in self.machines.items()},
             "alive": {r: sorted(m.alive) for r, m in self.machines.items()},
             "last_reason": dict(self.last_reason),
+            "camera_skew_ms": {r: m.camera_skew_ms() for r, m in self.machines.items()},
             "overhead_ms_p50": _percentile(self.overhead_ms, 0.5),
             "overhead_ms_p99": _percentile(self.overhead_ms, 0.99),
             "processing_ms_p99": _percentile(self.processing_ms, 0.99),
