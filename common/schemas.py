@@ -304,6 +304,8 @@ def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None
         raise SchemaError(text, "invalid") from None
     except msgspec.DecodeError as error:
         raise SchemaError(f"not MessagePack: {error}", "undecodable") from None
+    except RecursionError:  # found by `handover fuzz`: maps nested 100 000 deep
+        raise SchemaError("nested too deeply to decode", "undecodable") from None
     if expected is not None and not isinstance(message, expected):
         raise SchemaError(
             f"expected {schema_name(expected)}, got {schema_name(type(message))}", "schema"
@@ -317,6 +319,8 @@ def decode_header(data: bytes | bytearray | memoryview) -> Header:
         return _header_decoder.decode(data)
     except (msgspec.ValidationError, msgspec.DecodeError) as error:
         raise SchemaError(f"no valid message header: {error}", "undecodable") from None
+    except RecursionError:
+        raise SchemaError("nested too deeply to decode", "undecodable") from None
 
 
 def json_schemas() -> dict[str, dict[str, Any]]:

@@ -179,6 +179,7 @@ class Service:
         self.session: zenoh.Session
         self._declared: list[Any] = []
         self._publishers: list[TopicPublisher] = []
+        self.inputs: list[str] = []  # the key expressions subscribed, shown in the status
 
     # ---- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -277,6 +278,7 @@ class Service:
                 self.log.exception("handler for %s failed", key)
 
         self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
+        self.inputs.append(key_expr)
 
     def accept(
         self,
@@ -328,6 +330,7 @@ class Service:
             "version": VERSION,
             "robots": self.robots,
             "pid": os.getpid(),
+            "inputs": list(self.inputs),
             "uptime_s": round(time.monotonic() - self.started_monotonic, 3),
             **self.counters.snapshot(),
             **self.status_extra(),
