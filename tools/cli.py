@@ -21,6 +21,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "foxglove": ("tools.foxglove_view", "serve the live pipeline to Foxglove (WebSocket)"),
     "export": ("tools.export", "rewrite a recording as JSON channels Foxglove opens"),
     "echo": ("tools.echo", "print decoded messages of a key expression"),
+    "chaos": ("tools.chaos", "SIGKILL pipeline processes mid-trial; score safety and recovery"),
     "fuzz": ("tools.fuzz", "send payloads every input must refuse, then tally the services"),
     "loadgen": ("tools.loadgen", "synthetic joint-state and camera traffic for N robots"),
     "dataset": ("tools.dataset", "build a training set from recorded trials"),

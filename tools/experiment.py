@@ -25,6 +25,7 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -134,8 +135,20 @@ class Lab:
 
 
 def run_trial(
-    lab: Lab, policy: str, subject: str, action: str, index: int, grasp: str, path: Path
+    lab: Lab,
+    policy: str,
+    subject: str,
+    action: str,
+    index: int,
+    grasp: str,
+    path: Path,
+    on_start: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
+    """One trial, scored; ``on_start(info)`` is called as the subject's trial begins.
+
+    A query the world does not answer (a router restarting) is asked again until the
+    trial's time is up, so a trial survives a fault injected into the pipeline.
+    """
     for attempt in range(3):  # a grasp that does not settle is set up again
         try:
             reset = lab.query(f"{lab.prefix}/sim/reset?grasp={grasp}")
@@ -159,13 +172,21 @@ def run_trial(
             refused.close()
         raise RuntimeError(f"the world refused the trial: {info.get('error')}")
     started = time.monotonic()
+    if on_start is not None:
+        on_start(info)
     planned_s = (info["planned_onset_ns"] - info["start_ns"]) / 1e9
     trial_s = (info["ends_ns"] - info["start_ns"]) / 1e9
     decided: float | None = None  # when the first release decision was seen
+    result: dict[str, Any] = {"object": "robot"}
     while True:
         time.sleep(0.05)
-        result = lab.query(f"{lab.prefix}/sim/result")
         elapsed = time.monotonic() - started
+        try:
+            result = lab.query(f"{lab.prefix}/sim/result", timeout=2.0)
+        except RuntimeError:
+            if elapsed < trial_s + TRANSFER_S + 30:
+                continue
+            raise
         with lab.lock:
             releasing = any(d.release for d in lab.decisions)
         if (releasing or result.get("released_ns") is not None) and decided is None:

@@ -54,6 +54,7 @@ def plan_children(
     router: bool = True,
     services: list[str] | None = None,
     record_dir: str | None = None,
+    record_keys: list[str] | None = None,
     extra: dict[str, list[str]] | None = None,
 ) -> tuple[list[Child], list[str]]:
     """The children to run, and the pipeline services that are not built yet."""
@@ -69,6 +70,8 @@ def plan_children(
         children.append(Child(name, argv + (extra or {}).get(name, [])))
     if record_dir:
         argv = handover_command("record", "--dir", record_dir, "--connect", connect)
+        for key in record_keys or []:
+            argv += ["--key", key]
         children.append(Child("recorder", argv))
     return children, missing
 
@@ -131,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-router", action="store_true", help="use a router already running")
     parser.add_argument("--services", help="comma-separated subset of services to start")
     parser.add_argument("--record", metavar="DIR", help="also run a recorder writing to DIR")
+    parser.add_argument(
+        "--record-key", action="append", metavar="EXPR", help="what it records (handover/**)"
+    )
     add_logging_arguments(parser)
     args = parser.parse_args(argv)
     setup_logging(args.log_format, args.log_level)
@@ -146,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         router=not args.no_router,
         services=services,
         record_dir=args.record,
+        record_keys=args.record_key,
     )
     for name in missing:
         log.warning("%s is not built yet (issue %d); not started", name, SERVICES[name][2])
