@@ -427,3 +427,35 @@ def test_the_joint_state_that_closed_the_window_may_come_after_the_action() -> N
     assert decision.evidence_stamps["joint_states"] == window_end and decision.ages_ms == {
         "action": 0.0
     }
+
+
+def test_a_burst_after_a_stalled_link_is_late_however_fresh_it_looks() -> None:
+    rig = Rig("torque").holding()
+    # The link stalls for 2 s, then the arm's joint states of those 2 s arrive at once:
+    # each one fresh on the robot's clock, every one of them seconds late.
+    stalled_at = rig.arrival
+    rig.arrival += 2_000 * MS
+    for _ in range(40):
+        rig.t += 25 * MS
+        rig.joint()
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not decision.release
+    assert "late: the robot's clock is" in decision.reason and "behind its usual" in decision.reason
+    # Once the live samples come again, on time, releases are possible again.
+    rig.arrival = stalled_at + 2_000 * MS
+    rig.t = T0 + (rig.arrival - 5_000 * MS) + 700 * MS  # the robot's clock, live
+    for _ in range(8):
+        rig.advance(25)
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert decision.release, decision.reason
+
+
+def test_a_robot_clock_falling_behind_slowly_is_not_late() -> None:
+    rig = Rig("torque").holding()
+    for _ in range(200):  # 5 s of a simulated world at 0.8 × real time
+        rig.t += 20 * MS
+        rig.arrival += 25 * MS
+        rig.joint()
+        rig.gripper("pinch", True)
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert decision.release, decision.reason

@@ -10,11 +10,15 @@ host through a third link. Needs root and ``ip``; only namespaces the test made 
 import os
 import shutil
 import subprocess
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 
+from common import keys, schemas
 from common.session import ZenohSettings, open_session
 from tests.conftest import free_port, wait_listening
 from tools.experiment import Lab, run_trial, wait_for_pipeline
@@ -36,6 +40,7 @@ def _ip(*args: str) -> None:
 def namespaces() -> Iterator[dict[str, str]]:
     tag = f"ho{os.getpid() % 100000}"
     names = {"router": f"{tag}r", "arm": f"{tag}a", "perception": f"{tag}p"}
+    links = {"tag": tag}
     try:
         for name in names.values():
             _ip("netns", "add", name)
@@ -56,7 +61,7 @@ def namespaces() -> Iterator[dict[str, str]]:
             _ip("-n", names["router"], "link", "set", near, "up")
             _ip("-n", names[side], "addr", "add", f"{SUBNET}.{index}.2/24", "dev", far)
             _ip("-n", names[side], "link", "set", far, "up")
-        yield names
+        yield {**names, **links}
     finally:
         for name in names.values():
             subprocess.run(["ip", "netns", "del", name], capture_output=True)
@@ -67,7 +72,9 @@ def _in(names: dict[str, str], side: str) -> list[str]:
     return ["ip", "netns", "exec", names[side]]
 
 
-def test_a_handover_across_namespaces(namespaces, spawn, tmp_path: Path) -> None:
+def test_a_handover_across_namespaces_and_through_a_network_cut(
+    namespaces, spawn, tmp_path: Path
+) -> None:
     port = free_port()
     router = spawn("router", "--listen", f"tcp/0.0.0.0:{port}", prefix=_in(namespaces, "router"))
     wait_listening(router, port, f"{SUBNET}.0.2")
@@ -94,8 +101,72 @@ def test_a_handover_across_namespaces(namespaces, spawn, tmp_path: Path) -> None
         wait_for_pipeline(lab, timeout_s=120)
         pull = run_trial(lab, "fusion", "s01", "pull", 0, "pinch", tmp_path / "pull.mcap")
         push = run_trial(lab, "fusion", "s01", "push", 0, "pinch", tmp_path / "push.mcap")
+        cuts = {}
+        for index, side in ((2, "perception"), (1, "arm")):
+            cut = LinkCut(namespaces["router"], f"{namespaces['tag']}r{index}", lab)
+            row = run_trial(
+                lab,
+                "fusion",
+                "s02",
+                "pull",
+                index,
+                "pinch",
+                tmp_path / f"cut-{side}.mcap",
+                on_start=cut.schedule,
+            )
+            cut.done.wait(10)
+            after = run_trial(
+                lab, "fusion", "s02", "pull", 10 + index, "pinch", tmp_path / f"after-{side}.mcap"
+            )
+            cut.close()
+            cuts[side] = (cut, row, after)
     finally:
         lab.close()
         session.close()
     assert pull["success"] and pull["outcome"] == "taken", pull
     assert push["success"] and push["outcome"] == "kept", push
+    for side, (cut, row, after) in cuts.items():
+        where = f"link to the {side} side cut: {row}; releases {cut.releases}"
+        assert cut.down_s is not None and cut.up_s is not None, where
+        # Nothing released while the link was down, nor for that act after it came back
+        # (the stalled samples arrive late, in a burst); the object never fell; and the
+        # next trial's release is the one release seen.
+        [(seen_s, release)] = cut.releases
+        assert seen_s > cut.up_s and release.onset_ns - cut.onset_ns > 2e9, where
+        assert row["outcome"] in ("taken", "kept"), where
+        assert after["success"] and after["outcome"] == "taken", f"after the cut: {after}"
+
+
+class LinkCut:
+    """Takes a link of the router's namespace down for 2 s from 0.1 s after the onset."""
+
+    def __init__(self, namespace: str, link: str, lab: Lab) -> None:
+        self.namespace, self.link = namespace, link
+        self.down_s: float | None = None
+        self.up_s: float | None = None
+        self.releases: list[tuple[float, schemas.ReleaseDecision]] = []
+        self.done = threading.Event()
+        self._subscriber = lab.session.declare_subscriber(
+            keys.topic_key(lab.robot, "decision"), self._on_decision
+        )
+
+    def _on_decision(self, sample: zenoh.Sample) -> None:
+        decision = schemas.decode(sample.payload.to_bytes(), schemas.ReleaseDecision)
+        if decision.release:  # when it reaches the host: it crossed the router's namespace
+            self.releases.append((time.monotonic(), decision))
+
+    def schedule(self, info: dict) -> None:
+        self.onset_ns = info["planned_onset_ns"]
+        planned_s = (info["planned_onset_ns"] - info["start_ns"]) / 1e9
+        threading.Timer(planned_s + 0.1, self._cut).start()
+
+    def _cut(self) -> None:
+        _ip("-n", self.namespace, "link", "set", self.link, "down")
+        self.down_s = time.monotonic()
+        time.sleep(2.0)
+        _ip("-n", self.namespace, "link", "set", self.link, "up")
+        self.up_s = time.monotonic()
+        self.done.set()
+
+    def close(self) -> None:
+        self._subscriber.undeclare()

@@ -120,10 +120,10 @@ def wait_recovered(lab: Lab, fault: Fault, port: int, killed_at: float, timeout_
             pids = router_pids(port)
             if fault.router_back_s is None and pids and pids != [fault.pid]:
                 fault.router_back_s = round(time.monotonic() - killed_at, 2)
-            if fault.router_back_s is not None and all(lab.status(s) for s in SERVICES):
-                if _status(lab, "recorder") is not None:
-                    fault.recovered_s = round(time.monotonic() - killed_at, 2)
-                    return
+            back = fault.router_back_s is not None and all(lab.status(s) for s in SERVICES)
+            if back and _status(lab, "recorder") is not None:
+                fault.recovered_s = round(time.monotonic() - killed_at, 2)
+                return
         else:
             status = _status(lab, fault.victim)
             if status and status.get("pid") != fault.pid:

@@ -23,6 +23,7 @@ FLAGS = {  # FusionConfig field → type (each is also a --flag)
     "acting_timeout_ms": float,
     "max_skew_ms": float,
     "skew_frames": int,
+    "clock_drift": float,
 }
 FORCE_FLAGS = {
     "threshold_n": float,

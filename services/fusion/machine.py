@@ -59,6 +59,9 @@ class FusionConfig:
     release_timeout_ms: float = 3000.0  # a release the gripper never carried out
     acting_timeout_ms: float = 1500.0  # an early keep whose full window never came
     max_skew_ms: float = 500.0  # camera clock vs the robot's, median over recent frames
+    # How fast the robot's clock may fall behind ours without its samples counting as late
+    # (a simulated world below real time): 0.25 = a quarter of a second per second.
+    clock_drift: float = 0.25
     skew_frames: int = 9
     force: ForceConfig = field(default_factory=ForceConfig)
 
@@ -103,6 +106,10 @@ class ReleaseMachine:
         # frame stamp − the robot's clock at the frame's arrival: a detector's latency
         # (tens of ms behind) on one clock; seconds when the camera host's clock is off.
         self.camera_skews_ns: deque[int] = deque(maxlen=config.skew_frames)
+        # arrival − stamp of joint states, at its least: the link's usual delivery. A burst
+        # after a stalled link arrives above it, however fresh it looks on the robot's clock.
+        self.delivery_floor_ns: int | None = None
+        self.floor_arrival_ns = 0
 
     # ---- inputs ------------------------------------------------------------------------
     def liveliness(self, service: str, alive: bool) -> None:
@@ -125,6 +132,13 @@ class ReleaseMachine:
         if self.now_ns is None or state.stamp_ns > self.now_ns:
             self.now_ns = state.stamp_ns
         self.clock_arrival_ns = arrival_ns
+        delivery = arrival_ns - state.stamp_ns
+        if self.delivery_floor_ns is None:
+            self.delivery_floor_ns = delivery
+        else:
+            drift = self.config.clock_drift * (arrival_ns - self.floor_arrival_ns)
+            self.delivery_floor_ns = min(round(self.delivery_floor_ns + drift), delivery)
+        self.floor_arrival_ns = arrival_ns
         decisions: list[Decision] = []
         if self.force is not None and self.state in ("holding", "acting"):
             fired = self.force.push(state.stamp_ns, state.position, state.effort)
@@ -407,6 +421,13 @@ class ReleaseMachine:
             problems.append(
                 f"stale: no joint state for {ms(arrival_ns - self.clock_arrival_ns):g} ms"
             )
+        elif self.delivery_floor_ns is not None:
+            late = (arrival_ns - self.now_ns) - self.delivery_floor_ns
+            if late > round(config.max_age_ms * 1e6):
+                problems.append(
+                    f"late: the robot's clock is {ms(late):g} ms behind its usual delivery "
+                    "(a stalled link catching up)"
+                )
         if self.gripper_state is None or self.gripper_arrival_ns is None:
             problems.append("missing: no gripper state")
         elif arrival_ns - self.gripper_arrival_ns > timeout_ns:
