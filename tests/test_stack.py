@@ -6,14 +6,17 @@ base image with debootstrap when no registry is reachable). Skipped elsewhere, a
 ``HANDOVER_SKIP_STACK=1``.
 """
 
+import json
 import os
 import shutil
+import signal
 import subprocess
 import threading
 import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from common import schemas
 from common.mcap_io import read_recording
@@ -44,6 +47,28 @@ def _run(argv: list[str], env: dict[str, str], timeout: float) -> subprocess.Com
     return subprocess.run(
         argv, cwd=ROOT, env=env, timeout=timeout, capture_output=True, text=True, check=False
     )
+
+
+def _kill_and_wait_for_restart(
+    compose: list[str], env: dict[str, str], service: str, session: zenoh.Session
+) -> tuple[int, float]:
+    """SIGKILL the service's process (the child of the container's init); time its return."""
+    container = _run([*compose, "ps", "-q", service], env, 60).stdout.strip()
+    init_pid = int(_run(["docker", "inspect", "-f", "{{.State.Pid}}", container], env, 60).stdout)
+    children = Path(f"/proc/{init_pid}/task/{init_pid}/children").read_text().split()
+    assert len(children) == 1, children
+    os.kill(int(children[0]), signal.SIGKILL)
+    killed = time.monotonic()
+    key = f"handover/gen3/status/{service}"
+    while time.monotonic() - killed < 60:
+        replies = [r.ok for r in session.get(key, timeout=1.0) if r.ok is not None]
+        uptimes = [json.loads(r.payload.to_bytes()).get("uptime_s", 1e9) for r in replies]
+        if uptimes and min(uptimes) < time.monotonic() - killed:
+            break
+        time.sleep(0.2)
+    back_s = round(time.monotonic() - killed, 2)
+    count = _run(["docker", "inspect", "-f", "{{.RestartCount}}", container], env, 60)
+    return int(count.stdout), back_s
 
 
 def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
@@ -84,12 +109,29 @@ def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
                     if any(d.release for d in decisions):
                         break
                 time.sleep(1.0)
+            ps = _run([*compose, "ps"], env, 60)
+            logs = _run([*compose, "logs", "--tail", "30"], env, 60)
+            assert any(d.release for d in decisions), ps.stdout + logs.stdout[-6000:]
+            # A crash: fusion's process is killed from the host. Compose's restart policy
+            # brings the container back, and the trials still running get their releases.
+            with lock:
+                before = len(decisions)
+            restarts, back_s = _kill_and_wait_for_restart(compose, env, "fusion", session)
+            assert restarts == 1 and back_s < 30, (restarts, back_s)
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                with lock:
+                    if any(d.release and d.handover <= 2 for d in decisions[before:]):
+                        break  # a fresh controller counts its handovers from 1 again
+                time.sleep(0.5)
+            with lock:
+                after = decisions[before:]
+            logs = _run([*compose, "logs", "--tail", "30", "fusion", "trials"], env, 60)
+            assert any(d.release for d in after), logs.stdout[-6000:]
+            print(f"RESULT compose_restart_fusion_s={back_s}")
             subscriber.undeclare()
         finally:
             session.close()
-        ps = _run([*compose, "ps"], env, 60)
-        logs = _run([*compose, "logs", "--tail", "30"], env, 60)
-        assert any(d.release for d in decisions), ps.stdout + logs.stdout[-6000:]
     finally:
         down = _run([*compose, "down", "--timeout", "20"], env, 180)
     assert down.returncode == 0, down.stderr[-2000:]
