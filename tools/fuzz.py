@@ -37,6 +37,7 @@ from common.session import ZenohSettings, add_zenoh_arguments, open_session, set
 
 log = logging.getLogger("handover.fuzz")
 # The keys services subscribe to (the debug view and ground truth have no consumer).
+PACE_CHUNK = 2_000  # payloads a consumer may have in flight
 INPUT_TOPICS = tuple(t for t in keys.TOPICS if t not in ("fingertips/debug", "sim/truth"))
 _ODD_STRINGS = ("", "x" * 300, "pull/../hold", "gen3", "release", "\u0000", "🤖", "NaN")
 
@@ -227,7 +228,41 @@ def _recorded_seeds(path: Path, robot: str) -> dict[str, bytes]:
 
 
 def _subscribed(status: dict[str, Any], key: str) -> bool:
-    return any(zenoh.KeyExpr(expr).intersects(zenoh.KeyExpr(key)) for expr in status["inputs"])
+    exprs = status.get("inputs", [])
+    return any(zenoh.KeyExpr(expr).intersects(zenoh.KeyExpr(key)) for expr in exprs)
+
+
+def _counted(status: dict[str, Any], before: dict[str, Any]) -> int:
+    return status.get("rejected", 0) - before.get("rejected", 0)
+
+
+def _pace(
+    session: zenoh.Session,
+    robot: str,
+    before: dict[str, dict[str, Any]],
+    consumers: list[str],
+    sent: dict[str, int],
+    timeout_s: float = 60.0,
+) -> None:
+    """Wait until no consumer lags more than a chunk behind what was sent to it.
+
+    A fuzz campaign tests what each payload does, not how many a service can take at once:
+    an unpaced flood (8 000 a second into fusion here) outruns a consumer, and the router
+    then drops what it cannot deliver, which no service could have counted.
+    """
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        now = _statuses(session, robot)
+        behind = [
+            name
+            for name in consumers
+            if sum(n for key, n in sent.items() if _subscribed(before[name], key))
+            - _counted(now.get(name, {}), before[name])
+            > PACE_CHUNK
+        ]
+        if not behind:
+            return
+        time.sleep(0.05)
 
 
 def run_campaign(
@@ -245,13 +280,15 @@ def run_campaign(
     before = _statuses(session, robot)
     releases: list[str] = []
 
+    watcher = Oracle(robot)
+
     def on_output(sample: zenoh.Sample) -> None:
-        try:
-            message = schemas.decode(sample.payload.to_bytes())
-        except schemas.SchemaError:
-            return  # one of ours
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        if watcher.refuses(key, payload):
+            return  # one of ours: every service refuses it (a foreign robot id included)
+        message = schemas.decode(payload)
         if getattr(message, "release", False) or getattr(message, "command", "") == "release":
-            releases.append(f"{sample.key_expr}: {message}")
+            releases.append(f"{key}: {message}")
 
     watchers = [
         session.declare_subscriber(keys.topic_key(robot, t), on_output)
@@ -265,8 +302,12 @@ def run_campaign(
         payloads, skipped_here = refused_payloads(key, seeds.get(key), count, oracle, rng)
         skipped += skipped_here
         publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        for payload in payloads:
-            publisher.put(payload)
+        consumers = [n for n, status in before.items() if _subscribed(status, key)]
+        for start in range(0, len(payloads), PACE_CHUNK):
+            for payload in payloads[start : start + PACE_CHUNK]:
+                publisher.put(payload)
+            sent[key] = start + len(payloads[start : start + PACE_CHUNK])
+            _pace(session, robot, before, consumers, sent)
         publisher.undeclare()
         sent[key] = len(payloads)
         log.info("%s: %d payloads sent (%d valid candidates skipped)", key, len(payloads), skipped)

@@ -1,0 +1,130 @@
+"""Scale: how many robots one torque_classifier, and one fusion, serve on this machine.
+
+``--part classifier``: a router, one ``torque_classifier`` and one ``fusion`` serving N
+robots, the fleet (``bench/fleet.py``) playing their arms at 40 Hz, grippers and detectors,
+continuous trials of all six actions. Per N: the decision overhead (a release decision's
+arrival − the newest evidence stamp it names: classification, transport and fusion), the
+receiving acts missed and the false releases. Target (issue 8): ≥ 50 robots with the
+overhead p99 ≤ 10 ms.
+
+``--part fusion``: the same without the classifier; the fleet also plays it (an early
+estimate 250 ms after each true onset, a full one at 1 s), so that fusion alone carries N
+robots. Target: ≥ 100 robots.
+
+Everything, the fleet included, shares this machine's cores: the figures are for the
+whole pipeline on them.
+
+Run: .venv/bin/python -m bench.bench_scale [--part classifier|fusion|both]
+     [--robots 10,25,50] [--seconds 60]
+"""
+
+import argparse
+import json
+import signal
+import socket
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from bench._harness import free_port, handover, percentile, result
+from bench.fleet import RECEIVE, Fleet, rss_mb, simulate_acts
+from common import keys
+from common.session import ZenohSettings, open_session
+
+
+def _status(session, robot: str, service: str) -> dict[str, Any] | None:
+    for reply in session.get(keys.status_key(robot, service), timeout=3.0):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+    return None
+
+
+def run_step(part: str, robots: int, seconds: float, pool, out: Path) -> dict[str, Any]:
+    names = [f"r{i:03d}" for i in range(1, robots + 1)]
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    procs = {"router": handover("router", "--listen", endpoint, log=out / f"router-{robots}.log")}
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                break
+        time.sleep(0.05)
+    robot_arg = ",".join(names)
+    services = ["fusion"] if part == "fusion" else ["torque_classifier", "fusion"]
+    for service in services:
+        extra = ["--policy", "fusion"] if service == "fusion" else []
+        procs[service] = handover(
+            service, "--robot", robot_arg, "--connect", endpoint, *extra,
+            log=out / f"{service}-{robots}.log",
+        )  # fmt: skip
+    session = open_session(ZenohSettings(connect=[endpoint]))
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if all(_status(session, names[-1], s) for s in services):
+                break
+            time.sleep(0.5)
+        fleet = Fleet(session, names, pool, classify=part == "fusion", tick_s=0.005)
+        fleet.run(seconds)
+        time.sleep(1.0)
+        statuses = {s: _status(session, names[0], s) or {} for s in services}
+        memory = {name: rss_mb(proc.pid) for name, proc in procs.items()}
+        fleet.close()
+    finally:
+        session.close()
+        for proc in procs.values():
+            proc.send_signal(signal.SIGTERM)
+        for proc in procs.values():
+            proc.wait(60)
+    trials = fleet.trials()
+    overheads = [t.release_overhead_ms for t in trials if t.release_overhead_ms is not None]
+    return {
+        "robots": robots,
+        "trials": len(trials),
+        "receiving": sum(t.act.action in RECEIVE for t in trials),
+        "missed": sum(t.act.action in RECEIVE and not t.released for t in trials),
+        "false_releases": sum(t.act.action not in RECEIVE and t.released for t in trials),
+        "overhead_ms_p50": round(percentile(overheads, 50), 2) if overheads else None,
+        "overhead_ms_p99": round(percentile(overheads, 99), 2) if overheads else None,
+        "fusion_processing_ms_p99": statuses["fusion"].get("processing_ms_p99"),
+        "classifier_inference_ms_p99": statuses.get("torque_classifier", {}).get(
+            "inference_ms_p99"
+        ),
+        "fleet_late_ticks": fleet.late_ticks,
+        "rss_mb": {k: round(v, 1) for k, v in memory.items() if v is not None},
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--part", choices=("classifier", "fusion", "both"), default="both")
+    parser.add_argument("--robots", help="comma separated (default 10,25,50 | 25,50,100)")
+    parser.add_argument("--seconds", type=float, default=60.0)
+    args = parser.parse_args()
+    out = Path(tempfile.mkdtemp(prefix="bench-scale-"))
+    print("simulating 36 acts …", flush=True)
+    pool = simulate_acts(36)
+    parts = ("classifier", "fusion") if args.part == "both" else (args.part,)
+    for part in parts:
+        default = "10,25,50" if part == "classifier" else "25,50,100"
+        for robots in [int(n) for n in (args.robots or default).split(",")]:
+            step = run_step(part, robots, args.seconds, pool, out)
+            print(json.dumps(step), flush=True)
+            result(
+                bench=f"scale_{part}",
+                robots=robots,
+                trials=step["trials"],
+                missed=step["missed"],
+                false_releases=step["false_releases"],
+                overhead_ms_p50=step["overhead_ms_p50"],
+                overhead_ms_p99=step["overhead_ms_p99"],
+                fleet_late_ticks=step["fleet_late_ticks"],
+            )
+    print(f"logs: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

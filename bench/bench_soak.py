@@ -1,0 +1,191 @@
+"""Soak: continuous trials on a fleet of simulated robots, with recording on.
+
+A router, one ``torque_classifier`` and one ``fusion --policy fusion`` serving every
+robot, and a recorder writing ``handover/**`` to one MCAP file, each its own process; the
+fleet (``bench/fleet.py``) plays the robots' arms, grippers and detectors. Every 10 s the
+resident memory of each process and the recorder's counts are sampled. At the end the
+recorder is stopped with SIGTERM and its file read back in full, CRCs checked.
+
+Targets (issue 8): memory growth under 10 % after the warm-up, no decision missed (every
+receiving act released, no other), no recorder drop, the MCAP file complete and valid.
+
+Run: .venv/bin/python -m bench.bench_soak [--robots 10] [--minutes 30] [--warmup-minutes 3]
+"""
+
+import argparse
+import json
+import signal
+import socket
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from bench._harness import free_port, handover, percentile, result
+from bench.fleet import RECEIVE, Fleet, rss_mb, simulate_acts
+from common import keys
+from common.mcap_io import read_recording
+from common.session import ZenohSettings, open_session
+
+SAMPLE_EVERY_S = 10.0
+
+
+def _wait_listening(port: int, timeout_s: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise RuntimeError("router did not come up")
+
+
+def _query(session, key: str) -> dict[str, Any] | None:
+    for reply in session.get(key, timeout=3.0):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+    return None
+
+
+def run_soak(
+    robots: int, duration_s: float, warmup_s: float, out: Path, acts: int = 36
+) -> dict[str, Any]:
+    names = [f"r{i:02d}" for i in range(1, robots + 1)]
+    print(f"simulating {acts} acts …", flush=True)
+    pool = simulate_acts(acts)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    recording = out / "soak.mcap"
+    procs = {"router": handover("router", "--listen", endpoint, log=out / "router.log")}
+    _wait_listening(port)
+    robot_arg = ",".join(names)
+    procs["torque_classifier"] = handover(
+        "torque_classifier", "--robot", robot_arg, "--connect", endpoint,
+        log=out / "torque_classifier.log",
+    )  # fmt: skip
+    procs["fusion"] = handover(
+        "fusion", "--robot", robot_arg, "--connect", endpoint, "--policy", "fusion",
+        log=out / "fusion.log",
+    )  # fmt: skip
+    procs["recorder"] = handover(
+        "record", "-o", str(recording), "--connect", endpoint, log=out / "recorder.log"
+    )
+    session = open_session(ZenohSettings(connect=[endpoint]))
+    memory: dict[str, list[tuple[float, float]]] = {name: [] for name in procs}
+    recorder_samples: list[dict[str, Any]] = []
+    stop = threading.Event()
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            up = [
+                _query(session, keys.status_key(names[0], s))
+                for s in ("torque_classifier", "fusion")
+            ]
+            if all(up) and _query(session, keys.RECORDER_STATUS):
+                break
+            time.sleep(0.5)
+        fleet = Fleet(session, names, pool)
+        began = time.monotonic()
+
+        def sample() -> None:
+            while not stop.wait(SAMPLE_EVERY_S):
+                t = time.monotonic() - began
+                for name, proc in procs.items():
+                    value = rss_mb(proc.pid)
+                    if value is not None:
+                        memory[name].append((t, value))
+                status = _query(session, keys.RECORDER_STATUS) or {}
+                recorder_samples.append({"t": t, **status})
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        fleet.run(duration_s)
+        stop.set()
+        sampler.join()
+        time.sleep(1.0)
+        recorder_status = _query(session, keys.RECORDER_STATUS) or {}
+        fusion_status = _query(session, keys.status_key(names[0], "fusion")) or {}
+        fleet.close()
+    finally:
+        stop.set()
+        session.close()
+        for name in ("recorder", "fusion", "torque_classifier", "router"):
+            procs[name].send_signal(signal.SIGTERM)
+            procs[name].wait(60)
+    trials = fleet.trials()
+    missed = [t for t in trials if t.act.action in RECEIVE and not t.released]
+    false = [t for t in trials if t.act.action not in RECEIVE and t.released]
+    overheads = [t.release_overhead_ms for t in trials if t.release_overhead_ms is not None]
+    growth = {}
+    for name, samples in memory.items():
+        after = [v for t, v in samples if t >= warmup_s]
+        if len(after) >= 2:
+            growth[name] = {
+                "at_warmup_mb": round(after[0], 1),
+                "end_mb": round(after[-1], 1),
+                "max_mb": round(max(after), 1),
+                "growth_pct": round((after[-1] - after[0]) / after[0] * 100, 2),
+            }
+    read_back = sum(1 for _ in read_recording(recording))  # CRCs checked, footer required
+    return {
+        "robots": robots,
+        "duration_s": round(duration_s),
+        "trials": len(trials),
+        "missed": len(missed),
+        "false_releases": len(false),
+        "missed_examples": [(t.robot, t.act.action) for t in missed[:5]],
+        "decisions": fleet.decisions,
+        "fleet_late_ticks": fleet.late_ticks,
+        "overhead_ms_p50": round(percentile(overheads, 50), 2) if overheads else None,
+        "overhead_ms_p99": round(percentile(overheads, 99), 2) if overheads else None,
+        "memory": growth,
+        "recorder_dropped": recorder_status.get("dropped"),
+        "recorder_files": recorder_status.get("files_finished"),
+        "mcap_messages": read_back,
+        "mcap_bytes": recording.stat().st_size,
+        "fusion_rejected": fusion_status.get("rejected"),
+        "recorder_samples": len(recorder_samples),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--robots", type=int, default=10)
+    parser.add_argument("--minutes", type=float, default=30.0)
+    parser.add_argument("--warmup-minutes", type=float, default=3.0)
+    args = parser.parse_args()
+    out = Path(tempfile.mkdtemp(prefix="bench-soak-"))
+    report = run_soak(args.robots, args.minutes * 60, args.warmup_minutes * 60, out)
+    print(json.dumps(report, indent=1, default=str))
+    worst = max((m["growth_pct"] for m in report["memory"].values()), default=None)
+    result(
+        bench="soak",
+        robots=report["robots"],
+        minutes=round(report["duration_s"] / 60, 1),
+        trials=report["trials"],
+        missed=report["missed"],
+        false_releases=report["false_releases"],
+        memory_growth_pct_max=worst,
+        recorder_dropped=report["recorder_dropped"],
+        mcap_messages=report["mcap_messages"],
+        mcap_mb=round(report["mcap_bytes"] / 1e6, 1),
+        overhead_ms_p99=report["overhead_ms_p99"],
+    )
+    for name, figures in report["memory"].items():
+        result(**{f"soak_rss_{name}_mb": figures["end_mb"]}, growth_pct=figures["growth_pct"])
+    ok = (
+        report["missed"] == 0
+        and report["false_releases"] == 0
+        and report["recorder_dropped"] == 0
+        and worst is not None
+        and worst < 10
+    )
+    print(f"logs and recording: {out}; median trial count per robot "
+          f"{statistics.median([report['trials'] / report['robots']])}")  # fmt: skip
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

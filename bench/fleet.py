@@ -1,0 +1,270 @@
+"""A fleet of simulated robots for the soak and scale benchmarks, played from one process.
+
+Each robot runs trials back to back, as the study does: its gripper reports a grasp
+(``closing``, then ``pinch`` holding), the arm's joint torques of a simulated receiver's
+act follow at 40 Hz (study subjects, all six actions, simulated once in batch by the lab's
+physics and then replayed, stamped as they go out, as a driver stamps them), the
+fingertip detector's frames at 30 Hz (grasped from 0.2 s before a receiving act's contact),
+and, once a release decision for the robot arrives, the hand opens (``releasing``, then
+``released``, no longer holding). The robot's arm, gripper and detector hold their
+liveliness tokens. Real ``torque_classifier`` and ``fusion`` processes decide; the fleet
+scores each trial: a receiving act must be released, any other must not.
+
+One process plays every robot so that a benchmark's figures are the services', not a
+fleet of drivers competing for the same cores.
+"""
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from common import keys, schemas
+
+RECEIVE = frozenset({"hold", "pull", "pull-up"})
+JOINT_PERIOD_S = 0.025
+GRIPPER_PERIOD_S = 0.1  # PROTOCOL.md: ≥ 10 Hz
+FRAME_PERIOD_S = 1 / 30
+GAP_S = 0.5  # between trials: the hand closes on the next object
+
+
+@dataclass(frozen=True)
+class Act:
+    action: str
+    onset_s: float
+    torques: np.ndarray  # N × 7 at 40 Hz, from the reset to 1.2 s after the onset
+
+
+def simulate_acts(count: int, actions: tuple[str, ...] = schemas.ACTION_LABELS) -> list[Act]:
+    from sim.lab import Lab
+    from sim.receiver import STUDY_SUBJECTS, plan_trial, subject
+    from sim.trial import TICK_S, TrialRun
+
+    lab = Lab(camera_size=None)
+    out = []
+    for i in range(count):
+        action = actions[i % len(actions)]
+        trial = plan_trial(subject(STUDY_SUBJECTS[i % 30]), action, 0)
+        lab.reset(keep_clock=False, grasp="pinch")
+        run, samples, next_sample = TrialRun(lab, trial), [], 0.0
+        while run.t < trial.onset_s + 1.2:
+            if run.t >= next_sample - 1e-9:
+                samples.append(lab.joint_torques())
+                next_sample += JOINT_PERIOD_S
+            run.tick(TICK_S)
+        out.append(Act(action, trial.onset_s, np.asarray(samples)))
+    return out
+
+
+@dataclass
+class Trial:
+    robot: str
+    act: Act
+    started_wall_ns: int
+    released: bool = False
+    release_overhead_ms: float | None = None  # decision arrival − newest evidence stamp
+
+    @property
+    def correct(self) -> bool:
+        return self.released == (self.act.action in RECEIVE)
+
+
+@dataclass
+class RobotPlay:
+    robot: str
+    offset: int  # which act it starts with
+    trial: Trial | None = None
+    started: float = 0.0  # monotonic, of the current phase
+    phase: str = "gap"
+    sample: int = 0
+    next_gripper: float = 0.0
+    next_frame: float = 0.0
+    estimates: int = 0  # action estimates sent this trial (when the fleet classifies)
+    done: list[Trial] = field(default_factory=list)
+    seq: dict[str, int] = field(default_factory=dict)
+
+
+class Fleet:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        robots: list[str],
+        acts: list[Act],
+        *,
+        classify: bool = False,
+        tick_s: float = 0.002,
+    ) -> None:
+        self.session = session
+        self.acts = acts
+        # classify: the fleet also plays the torque classifier (its estimates 250 ms and
+        # 1 s after the true onset), so that fusion can be measured on its own.
+        self.classify = classify
+        self.tick_s = tick_s
+        self.plays = {r: RobotPlay(r, i * 7 % len(acts)) for i, r in enumerate(robots)}
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.decisions = 0
+        self.late_ticks = 0  # the fleet itself fell behind its schedule (it must not)
+        self.publishers: dict[tuple[str, str], zenoh.Publisher] = {}
+        self.tokens = [
+            session.liveliness().declare_token(keys.alive_key(r, s))
+            for r in robots
+            for s in ("robot_bridge", "gripper", "fingertip_detector")
+            + (("torque_classifier",) if classify else ())
+        ]
+        self.subscriber = session.declare_subscriber("handover/*/decision", self._on_decision)
+
+    def _on_decision(self, sample: zenoh.Sample) -> None:
+        arrived = time.time_ns()
+        decision = schemas.decode(sample.payload.to_bytes(), schemas.ReleaseDecision)
+        with self.lock:
+            self.decisions += 1
+            play = self.plays.get(decision.robot)
+            trial = play.trial if play else None
+            if not decision.release or trial is None or trial.released:
+                return
+            evidence = [s for k, s in decision.evidence_stamps.items() if k != "gripper/state"]
+            trial.released = True
+            trial.release_overhead_ms = (arrived - max(evidence)) / 1e6
+
+    def _put(self, play: RobotPlay, topic: str, message_type: type, **fields: object) -> None:
+        key = (play.robot, topic)
+        publisher = self.publishers.get(key)
+        if publisher is None:
+            publisher = self.session.declare_publisher(keys.topic_key(play.robot, topic))
+            self.publishers[key] = publisher
+        seq = play.seq.get(topic, 0)
+        play.seq[topic] = seq + 1
+        fields.setdefault("stamp_ns", time.time_ns())
+        publisher.put(schemas.encode(message_type(seq=seq, robot=play.robot, **fields)))
+
+    def _gripper(self, play: RobotPlay, grasp: str, holding: bool) -> None:
+        self._put(play, "gripper/state", schemas.GripperState, joints=[0.0] * 7, grasp=grasp,
+                  holding=holding)  # fmt: skip
+
+    def _step(self, play: RobotPlay, now: float) -> None:
+        elapsed = now - play.started
+        if play.phase == "gap":
+            if elapsed >= GAP_S:
+                act = self.acts[(play.offset + len(play.done)) % len(self.acts)]
+                with self.lock:
+                    play.trial = Trial(play.robot, act, time.time_ns())
+                play.phase, play.started, play.sample = "act", now, 0
+                play.next_gripper = play.next_frame = 0.0
+                play.estimates = 0
+                self._gripper(play, "closing", True)
+            elif elapsed >= play.next_gripper:
+                self._gripper(play, "released", False)
+                play.next_gripper += GRIPPER_PERIOD_S
+            return
+        trial = play.trial
+        assert trial is not None
+        act = trial.act
+        with self.lock:
+            released = trial.released
+        if elapsed >= play.next_gripper:
+            grasp = "releasing" if released else "pinch"
+            self._gripper(play, grasp, not released)
+            play.next_gripper += GRIPPER_PERIOD_S
+        if elapsed >= play.next_frame + 0.02:  # the detector's output, 20 ms after the frame
+            grasped = act.action in RECEIVE and play.next_frame >= act.onset_s - 0.2
+            tips = 4 if grasped else 0
+            stamp = trial.started_wall_ns + round(play.next_frame * 1e9)
+            self._put(
+                play,
+                "fingertips",
+                schemas.FingertipDetections,
+                stamp_ns=stamp,
+                frame_stamp_ns=stamp,
+                boxes=[[5.0, 5.0, 9.0, 9.0, 0.9, float(j == 0)] for j in range(tips)],
+                points=[[0.0, 0.0, 0.3]] * tips,
+                grasped=grasped,
+                model="fleet",
+            )
+            play.next_frame += FRAME_PERIOD_S
+        if self.classify and play.estimates < 2:
+            at = act.onset_s + (0.25 if play.estimates == 0 else 1.0)
+            if elapsed >= at:
+                self._estimate(play, trial, complete=play.estimates == 1)
+                play.estimates += 1
+        due = play.sample * JOINT_PERIOD_S
+        if elapsed >= due:
+            if elapsed - due > 0.1:
+                self.late_ticks += 1
+            if play.sample < len(act.torques):
+                self._put(
+                    play,
+                    "joint_states",
+                    schemas.JointState,
+                    name=list(schemas.JOINT_NAMES),
+                    position=[0.0] * 7,
+                    velocity=[0.0] * 7,
+                    effort=act.torques[play.sample].tolist(),
+                )
+                play.sample += 1
+            elif elapsed >= due + 0.3:  # late decisions of the act's last window
+                play.done.append(trial)
+                with self.lock:
+                    play.trial = None
+                play.phase, play.started, play.next_gripper = "gap", now, 0.0
+
+    def _estimate(self, play: RobotPlay, trial: Trial, complete: bool) -> None:
+        probs = {label: 0.002 for label in schemas.ACTION_LABELS}
+        probs[trial.act.action] = 1 - 0.002 * (len(probs) - 1)
+        now = time.time_ns()
+        self._put(
+            play,
+            "action",
+            schemas.ActionEstimate,
+            stamp_ns=now,
+            onset_ns=trial.started_wall_ns + round(trial.act.onset_s * 1e9),
+            window_end_ns=now,
+            label=trial.act.action,
+            probs=probs,
+            complete=complete,
+            model="fleet",
+            latency_ms=0.0,
+        )
+
+    def run(self, duration_s: float) -> None:
+        started = time.monotonic()
+        for index, play in enumerate(self.plays.values()):  # staggered starts
+            play.started = started + index * GAP_S / len(self.plays)
+        while not self.stop.is_set() and time.monotonic() - started < duration_s:
+            now = time.monotonic()
+            for play in self.plays.values():
+                if now >= play.started:
+                    self._step(play, now)
+            time.sleep(self.tick_s)
+        # Let the trials under way finish, so that every scored trial is complete.
+        while any(p.phase == "act" for p in self.plays.values()):
+            now = time.monotonic()
+            for play in self.plays.values():
+                if play.phase == "act":
+                    self._step(play, now)
+            time.sleep(self.tick_s)
+
+    def trials(self) -> list[Trial]:
+        return [t for p in self.plays.values() for t in p.done]
+
+    def close(self) -> None:
+        self.subscriber.undeclare()
+        for token in self.tokens:
+            token.undeclare()
+        for publisher in self.publishers.values():
+            publisher.undeclare()
+
+
+def rss_mb(pid: int) -> float | None:
+    """Resident memory of a process, MB (from /proc)."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return None
