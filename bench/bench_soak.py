@@ -142,7 +142,7 @@ def run_soak(
         "overhead_ms_p99": round(percentile(overheads, 99), 2) if overheads else None,
         "memory": growth,
         "recorder_dropped": recorder_status.get("dropped"),
-        "recorder_files": recorder_status.get("files_finished"),
+        "recorded": recorder_status.get("recorded"),
         "mcap_messages": read_back,
         "mcap_bytes": recording.stat().st_size,
         "fusion_rejected": fusion_status.get("rejected"),

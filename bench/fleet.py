@@ -192,9 +192,9 @@ class Fleet:
                 play.estimates += 1
         due = play.sample * JOINT_PERIOD_S
         if elapsed >= due:
-            if elapsed - due > 0.1:
-                self.late_ticks += 1
             if play.sample < len(act.torques):
+                if elapsed - due > 0.1:
+                    self.late_ticks += 1
                 self._put(
                     play,
                     "joint_states",

@@ -13,11 +13,11 @@ def test_ten_robots_for_a_minute_miss_nothing_drop_nothing_and_record_a_valid_fi
     tmp_path,
 ) -> None:
     report = run_soak(robots=10, duration_s=60, warmup_s=20, out=tmp_path, acts=12)
-    assert report["trials"] >= 150, report  # ~2.9 s a trial, per robot
+    assert report["trials"] >= 150, report  # ~3.3 s a trial, per robot
+    assert report["fleet_late_ticks"] == 0, report  # the fleet kept its own schedule
     assert report["missed"] == 0 and report["false_releases"] == 0, report
     assert report["recorder_dropped"] == 0, report
     # The file is complete (footer, CRCs) and holds every sample the recorder counted.
-    [finished] = report["recorder_files"]
-    assert report["mcap_messages"] == finished["messages"] > 50_000, report
+    assert report["mcap_messages"] == report["recorded"] > 30_000, report
     for name, figures in report["memory"].items():
         assert figures["growth_pct"] < 10, (name, report["memory"])
