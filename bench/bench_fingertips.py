@@ -16,7 +16,11 @@
   frame, in process; then the service itself pinned to one core (taskset), fed as fast as
   it takes frames over Zenoh, its fingertips counted. Target ≥ 30 frames/s.
 
-Run: .venv/bin/python -m bench.bench_fingertips [--part accuracy|grasp|calibrate|speed]
+- batch: detection throughput by batch size on one core, then the service on one core fed
+  by several cameras at 30 fps each (it runs one forward pass over every camera's newest
+  frame): frames processed per second and frames per batch.
+
+Run: .venv/bin/python -m bench.bench_fingertips [--part accuracy|grasp|calibrate|speed|batch]
 """
 
 import argparse
@@ -318,11 +322,114 @@ def speed(model: Path, seconds: float) -> None:
     )
 
 
+def batching(model: Path, seconds: float, robot_counts: list[int]) -> None:
+    """Frames per second with batching: in process by batch size, then the service."""
+    from common import keys, schemas
+    from common.session import ZenohSettings, open_session
+
+    frames = _held_out_frames(16)
+    torch.set_num_threads(1)
+    detector = FingertipDetector.load(model)
+    rgbs = [
+        cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1] for j, _ in frames
+    ]
+    for size in (1, 2, 4, 8):
+        times = []
+        for repeat in range(12):
+            batch = [rgbs[(repeat * size + i) % len(rgbs)] for i in range(size)]
+            started = time.perf_counter()
+            detector.batch(batch)
+            times.append(time.perf_counter() - started)
+        fps = size / percentile(times[2:], 50)
+        print(f"in process, one core, batches of {size}: {fps:.1f} frames/s")
+        result(part="batch_in_process", batch=size, frames_per_s=round(fps, 1))
+    for robots in robot_counts:
+        names = [f"cam{i:02d}" for i in range(robots)]
+        with router() as endpoint:
+            log = open(Path(tempfile.gettempdir()) / "bench-fingertips-batch.log", "wb")  # noqa: SIM115
+            argv = [sys.executable, "-m", "tools.cli", "fingertip_detector"]
+            argv += ["--connect", endpoint, "--robot", ",".join(names), "--model", str(model)]
+            service = subprocess.Popen(
+                ["taskset", "-c", "0", *argv], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT
+            )
+            session = open_session(ZenohSettings(connect=[endpoint], connect_timeout_s=10))
+            got = collections.Counter()
+
+            def on_fingertips(sample: zenoh.Sample, got: collections.Counter = got) -> None:
+                got[str(sample.key_expr).split("/")[1]] += 1
+
+            subscriber = session.declare_subscriber("handover/*/fingertips", on_fingertips)
+            while not list(
+                session.liveliness().get(
+                    f"handover/{names[-1]}/alive/fingertip_detector", timeout=1
+                )
+            ):
+                if service.poll() is not None:
+                    raise RuntimeError("the service did not start")
+            publishers = {
+                (r, t): session.declare_publisher(keys.topic_key(r, t))
+                for r in names
+                for t in ("camera/info", "camera/color", "camera/depth")
+            }
+            for robot in names:
+                info = schemas.CameraInfo(
+                    robot=robot, seq=0, stamp_ns=time.time_ns(), width=424, height=240,
+                    fx=216.5, fy=216.5, cx=211.5, cy=119.5, depth_scale=0.001,
+                    frame="camera_color_optical",
+                )  # fmt: skip
+                publishers[(robot, "camera/info")].put(schemas.encode(info))
+            started = time.monotonic()
+            sent = 0
+            while time.monotonic() - started < seconds:  # every camera at 30 fps
+                due = started + sent / 30
+                time.sleep(max(0.0, due - time.monotonic()))
+                jpeg, depth = frames[sent % len(frames)]
+                for robot in names:
+                    head = {"robot": robot, "seq": sent, "stamp_ns": time.time_ns()}
+                    colour = schemas.CompressedImage(
+                        **head, format="jpeg", width=424, height=240, data=jpeg
+                    )
+                    depth_image = schemas.DepthImage(
+                        **head, width=424, height=240, encoding="16UC1",
+                        data=depth.astype("<u2").tobytes(),
+                    )  # fmt: skip
+                    publishers[(robot, "camera/color")].put(schemas.encode(colour))
+                    publishers[(robot, "camera/depth")].put(schemas.encode(depth_image))
+                sent += 1
+            time.sleep(0.5)
+            status = {}
+            for reply in session.get(keys.status_key(names[0], "fingertip_detector"), timeout=3):
+                if reply.ok is not None:
+                    status = json.loads(reply.ok.payload.to_bytes())
+            subscriber.undeclare()
+            session.close()
+            service.terminate()
+            service.wait(10)
+            log.close()
+        processed = sum(got.values())
+        offered = sent * robots
+        print(
+            f"service on one core, {robots} cameras at 30 fps: {processed} of {offered} frames "
+            f"({processed / seconds:.1f} frames/s), {status.get('frames_per_batch')} a batch"
+        )
+        result(
+            part="batch_service",
+            cameras=robots,
+            offered_fps=round(offered / seconds, 1),
+            processed_fps=round(processed / seconds, 1),
+            frames_per_batch=status.get("frames_per_batch"),
+            processed_share=round(processed / offered, 3),
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument(
-        "--part", choices=("accuracy", "grasp", "calibrate", "speed", "all"), default="all"
+        "--part",
+        choices=("accuracy", "grasp", "calibrate", "speed", "batch", "all"),
+        default="all",
     )
+    parser.add_argument("--cameras", default="1,2,4,6", help="batch: cameras fed to the service")
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--data", type=Path, default=None, help="VOC folder with a test split")
     parser.add_argument("--subjects", type=int, default=30, help="study subjects for grasp")
@@ -347,6 +454,8 @@ def main() -> None:
         grasp(args.model, training, args.window, args.score_thresholds, 100, "calibrate")
     if args.part in ("speed", "all"):
         speed(args.model, args.seconds)
+    if args.part in ("batch", "all"):
+        batching(args.model, args.seconds, [int(n) for n in args.cameras.split(",")])
 
 
 if __name__ == "__main__":

@@ -73,7 +73,7 @@ def live(count: int) -> int:
             lab.grasp("pinch")
             lab.wait_for_holding()
             executed = (lab.status("gripper") or {}).get("executed")
-            live_seeds = {**seeds(), **fuzz._capture_seeds(session, ROBOT, 5.0)}
+            live_seeds = {**seeds(), **fuzz.capture_seeds(session, ROBOT, 5.0)}
             started = time.monotonic()
             tally = fuzz.run_campaign(session, ROBOT, count, live_seeds, settle_s=600)
             elapsed = time.monotonic() - started

@@ -4,7 +4,9 @@ A router, one ``torque_classifier`` and one ``fusion --policy fusion`` serving e
 robot, and a recorder writing ``handover/**`` to one MCAP file, each its own process; the
 fleet (``bench/fleet.py``) plays the robots' arms, grippers and detectors. Every 10 s the
 resident memory of each process and the recorder's counts are sampled. At the end the
-recorder is stopped with SIGTERM and its file read back in full, CRCs checked.
+recorder is stopped with SIGTERM and its files read back in full, CRCs checked (it goes on in
+a new file every 5 minutes: an MCAP file's chunk index stays in memory until the file is
+finished, about 3 kB a chunk here, which would otherwise grow with the recording).
 
 Targets (issue 8): memory growth under 10 % after the warm-up, no decision missed (every
 receiving act released, no other), no recorder drop, the MCAP file complete and valid.
@@ -50,7 +52,12 @@ def _query(session, key: str) -> dict[str, Any] | None:
 
 
 def run_soak(
-    robots: int, duration_s: float, warmup_s: float, out: Path, acts: int = 36
+    robots: int,
+    duration_s: float,
+    warmup_s: float,
+    out: Path,
+    acts: int = 36,
+    split_minutes: float = 5.0,
 ) -> dict[str, Any]:
     names = [f"r{i:02d}" for i in range(1, robots + 1)]
     print(f"simulating {acts} acts …", flush=True)
@@ -70,8 +77,9 @@ def run_soak(
         log=out / "fusion.log",
     )  # fmt: skip
     procs["recorder"] = handover(
-        "record", "-o", str(recording), "--connect", endpoint, log=out / "recorder.log"
-    )
+        "record", "-o", str(recording), "--connect", endpoint,
+        "--split-minutes", str(split_minutes), log=out / "recorder.log",
+    )  # fmt: skip
     session = open_session(ZenohSettings(connect=[endpoint]))
     memory: dict[str, list[tuple[float, float]]] = {name: [] for name in procs}
     recorder_samples: list[dict[str, Any]] = []
@@ -128,7 +136,9 @@ def run_soak(
                 "max_mb": round(max(after), 1),
                 "growth_pct": round((after[-1] - after[0]) / after[0] * 100, 2),
             }
-    read_back = sum(1 for _ in read_recording(recording))  # CRCs checked, footer required
+    parts = [recording, *sorted(out.glob("soak-*.mcap"))]
+    # Every part complete: CRCs checked, the footer and summary required.
+    read_back = sum(1 for part in parts for _ in read_recording(part))
     return {
         "robots": robots,
         "duration_s": round(duration_s),
@@ -142,9 +152,10 @@ def run_soak(
         "overhead_ms_p99": round(percentile(overheads, 99), 2) if overheads else None,
         "memory": growth,
         "recorder_dropped": recorder_status.get("dropped"),
-        "recorded": recorder_status.get("recorded"),
+        "recorded": recorder_status.get("recorded_total"),
+        "mcap_files": len(parts),
         "mcap_messages": read_back,
-        "mcap_bytes": recording.stat().st_size,
+        "mcap_bytes": sum(part.stat().st_size for part in parts),
         "fusion_rejected": fusion_status.get("rejected"),
         "recorder_samples": len(recorder_samples),
     }

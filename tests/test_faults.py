@@ -65,7 +65,7 @@ def test_a_fuzz_campaign_on_every_input_key_is_refused_and_counted_and_never_rel
         lab.grasp("pinch")
         lab.wait_for_holding()  # holding: a release is one command away
         executed_before = (lab.status("gripper") or {})["executed"]
-        seeds = fuzz._capture_seeds(session, ROBOT, 5.0)
+        seeds = fuzz.capture_seeds(session, ROBOT, 5.0)
         tally = fuzz.run_campaign(session, ROBOT, FUZZ_PER_KEY, seeds, seed=7)
         gripper = lab.status("gripper") or {}
     finally:

@@ -123,3 +123,26 @@ def test_start_stop_and_status_queryables(router, client, spawn, tmp_path) -> No
     assert stopped["ok"] and stopped["messages"] >= 95
     assert recording_summary(tmp_path / "one.mcap")["messages"] == stopped["messages"]
     assert query_json(client, keys.RECORDER_STOP)["ok"] is False
+
+
+def test_a_split_recording_is_complete_files_that_together_hold_every_sample(
+    router, client, spawn, tmp_path
+) -> None:
+    out = tmp_path / "long.mcap"
+    recorder = _start_recorder(spawn, client, router, out, "--split-minutes", "0.05")  # 3 s
+    manifest_path = tmp_path / "sent.jsonl"
+    gen = start_loadgen(
+        spawn, router, duration=8, joint_rate=200, camera_rate=10,
+        extra=("--manifest", str(manifest_path)),
+    )  # fmt: skip
+    assert gen.popen.wait(60) == 0, gen.output()
+    sent = {(e["key"], e["seq"]) for e in _manifest(manifest_path)}
+    time.sleep(2.0)
+    status = query_json(client, keys.RECORDER_STATUS)
+    assert status["recorded_total"] == status["received"] >= 0.99 * len(sent), status
+    assert recorder.terminate(timeout=30) == 0, recorder.output()
+    parts = [out, *sorted(tmp_path.glob("long-*.mcap"))]
+    assert len(parts) >= 3, parts
+    recorded = [(m.key, m.sequence) for p in parts for m in read_recording(p, validate_crcs=True)]
+    assert len(recorded) == len(set(recorded)) == status["received"]  # no sample twice
+    assert set(recorded) <= sent

@@ -203,7 +203,7 @@ def _statuses(session: zenoh.Session, robot: str) -> dict[str, dict[str, Any]]:
     return found
 
 
-def _capture_seeds(session: zenoh.Session, robot: str, wait_s: float) -> dict[str, bytes]:
+def capture_seeds(session: zenoh.Session, robot: str, wait_s: float) -> dict[str, bytes]:
     seeds: dict[str, bytes] = {}
     lock = threading.Lock()
 
@@ -220,7 +220,7 @@ def _capture_seeds(session: zenoh.Session, robot: str, wait_s: float) -> dict[st
     return seeds
 
 
-def _recorded_seeds(path: Path, robot: str) -> dict[str, bytes]:
+def recorded_seeds(path: Path, robot: str) -> dict[str, bytes]:
     seeds: dict[str, bytes] = {}
     for message in read_recording(path):
         seeds.setdefault(message.key, message.payload)
@@ -376,9 +376,9 @@ def main(argv: list[str] | None = None) -> int:
     session = open_session(settings_from_args(args))
     try:
         if args.seeds:
-            seeds = _recorded_seeds(args.seeds, args.robot)
+            seeds = recorded_seeds(args.seeds, args.robot)
         else:
-            seeds = _capture_seeds(session, args.robot, args.seed_wait)
+            seeds = capture_seeds(session, args.robot, args.seed_wait)
         tally = run_campaign(session, args.robot, args.count, seeds, topics, args.random_seed)
     finally:
         session.close()

@@ -51,8 +51,18 @@ class Recorder(Service):
         flush_interval_s: float = 1.0,
         autostart: Path | bool = False,
         duration_s: float | None = None,
+        split_s: float | None = None,
     ) -> None:
         super().__init__("recorder", [], settings)
+        if split_s is not None and split_s <= 0:
+            raise ValueError("--split-minutes must be positive")
+        # An MCAP file's summary (its chunk index, ~3 kB a chunk here) stays in memory until
+        # the file is finished: a long recording is split so that memory stays bounded.
+        self.split_s = split_s
+        self._file_started = 0.0
+        self._part = 0
+        self.recorded_before = 0  # messages in the files already finished
+        self._first_path = Path()
         self.autostart = autostart
         self.duration_s = duration_s
         self.key_exprs = key_exprs
@@ -113,6 +123,42 @@ class Recorder(Service):
             with self._file_lock:
                 if self._writer is not None:
                     self._writer.write(key, payload, received_ns, encoding)
+            if self.split_s is not None and time.monotonic() - self._file_started >= self.split_s:
+                self._split()
+
+    def _split(self) -> None:
+        """Finish the file and go on in the next part (``NAME-001.mcap``, ``-002``, …)."""
+        with self._file_lock:
+            writer = self._writer
+            if writer is None:
+                return
+            self._writer = None
+            writer.close()
+            self._note_finished(writer)
+            self._part += 1
+            first = self._first_path
+            path = first.with_name(f"{first.stem}-{self._part:03d}{first.suffix}")
+            self._writer = self._new_writer(path)
+            self._file_started = time.monotonic()
+        self.log.info("split: finished %s, going on in %s", writer.path, path)
+
+    def _new_writer(self, path: Path) -> RecordingWriter:
+        return RecordingWriter(
+            path,
+            compression=self.compression,
+            flush_interval_s=self.flush_interval_s,
+            metadata={"key_exprs": ",".join(self.key_exprs), "part": str(self._part)},
+        )
+
+    def _note_finished(self, writer: RecordingWriter) -> dict[str, Any]:
+        result = {
+            "file": str(writer.path),
+            "messages": writer.messages,
+            "payload_bytes": writer.payload_bytes,
+        }
+        self.files_finished.append(result)
+        self.recorded_before += writer.messages
+        return result
 
     def loop(self) -> None:
         if self.autostart:
@@ -128,12 +174,9 @@ class Recorder(Service):
         with self._file_lock:
             if self._writer is not None:
                 raise RuntimeError(f"already recording to {self._writer.path}")
-            self._writer = RecordingWriter(
-                path,
-                compression=self.compression,
-                flush_interval_s=self.flush_interval_s,
-                metadata={"key_exprs": ",".join(self.key_exprs)},
-            )
+            self._part, self._first_path = 0, path
+            self._writer = self._new_writer(path)
+            self._file_started = time.monotonic()
         self.log.info("recording %s to %s", ",".join(self.key_exprs), path)
         return path
 
@@ -145,12 +188,7 @@ class Recorder(Service):
             if writer is None:
                 raise RuntimeError("not recording")
             writer.close()
-        result = {
-            "file": str(writer.path),
-            "messages": writer.messages,
-            "payload_bytes": writer.payload_bytes,
-        }
-        self.files_finished.append(result)
+            result = self._note_finished(writer)
         self.log.info("finished %s: %d messages", writer.path, writer.messages)
         return result
 
@@ -192,6 +230,7 @@ class Recorder(Service):
             "recording": writer is not None,
             "file": str(writer.path) if writer else None,
             "recorded": writer.messages if writer else 0,
+            "recorded_total": self.recorded_before + (writer.messages if writer else 0),
             "recorded_bytes": writer.payload_bytes if writer else 0,
             "dropped": self.dropped,
             "pending": self._queue.qsize(),
@@ -208,6 +247,9 @@ def main(argv: list[str] | None = None) -> int:
         "--key", action="append", help="key expression to record (repeatable; handover/**)"
     )
     parser.add_argument("--duration", type=float, help="stop after S seconds and exit")
+    parser.add_argument(
+        "--split-minutes", type=float, metavar="M", help="go on in a new file every M minutes"
+    )
     parser.add_argument("--idle", action="store_true", help="wait for a start query")
     parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
     args, _robots, settings = parse_service_arguments(parser, argv)
@@ -221,5 +263,6 @@ def main(argv: list[str] | None = None) -> int:
         compression=args.compression,
         autostart=False if args.idle else (args.output or True),
         duration_s=args.duration,
+        split_s=args.split_minutes * 60 if args.split_minutes else None,
     )
     return recorder.run()

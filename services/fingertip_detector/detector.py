@@ -108,7 +108,19 @@ def analyse_frame(
     grasp is never assumed from what cannot be measured.
     """
     boxes = detector(rgb)
+    points, verdict = frame_points(boxes, depth_mm, intrinsics, grasp, depth_scale)
+    return boxes, points, verdict
+
+
+def frame_points(
+    boxes: np.ndarray,
+    depth_mm: np.ndarray | None,
+    intrinsics: tuple[float, float, float, float] | None,
+    grasp: str,
+    depth_scale: float = 0.001,
+) -> tuple[np.ndarray, bool]:
+    """The detections' 3D points and the grasp verdict (NaN and False without depth)."""
     if depth_mm is None or intrinsics is None:
-        return boxes, np.full((len(boxes), 3), np.nan), False
+        return np.full((len(boxes), 3), np.nan), False
     points = fingertip_points(boxes, depth_mm, *intrinsics, depth_scale=depth_scale)
-    return boxes, points, grasped(points, boxes[:, 5].astype(int), object_planes(grasp))
+    return points, grasped(points, boxes[:, 5].astype(int), object_planes(grasp))

@@ -2,6 +2,7 @@
 
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +12,7 @@ import numpy as np
 from common import keys, schemas
 from common.service import Service
 from common.sync import Pair, PairMatcher
-from services.fingertip_detector.detector import DEFAULT_MODEL, FingertipDetector, analyse_frame
+from services.fingertip_detector.detector import DEFAULT_MODEL, FingertipDetector, frame_points
 from services.fingertip_detector.grasp_rule import THUMB
 
 PAIR_TOLERANCE_MS = 10.0  # colour and depth of one instant (registered streams: ~0)
@@ -35,6 +36,20 @@ def draw_detections(rgb: np.ndarray, boxes: np.ndarray, verdict: bool) -> bytes:
     if not ok:
         raise RuntimeError("JPEG encoding of the debug image failed")
     return jpeg.tobytes()
+
+
+@dataclass
+class Frame:
+    """One robot's checked frame, between decoding and detection."""
+
+    robot: str
+    stamp_ns: int
+    rgb: np.ndarray
+    depth_mm: np.ndarray | None
+    intrinsics: tuple[float, float, float, float] | None
+    depth_scale: float
+    prepare_ms: float
+    detect_ms: float = 0.0
 
 
 class FingertipService(Service):
@@ -69,7 +84,9 @@ class FingertipService(Service):
         self.frames = 0
         self.dropped = 0  # paired frames overtaken by a newer one before they were processed
         self.grasped_frames = 0
-        self.process_ms: list[float] = []
+        self.process_ms: list[float] = []  # per frame: decode, its share of the batch, publish
+        self.batches = 0
+        self.batched_frames = 0
 
     # ---- input ------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -129,43 +146,67 @@ class FingertipService(Service):
             if not self.frame_ready.wait(0.2):
                 continue
             self.frame_ready.clear()
-            for robot in self.robots:
-                with self.lock:
+            ready: list[tuple[str, Pair]] = []
+            with self.lock:
+                for robot in self.robots:
                     pair, self.slots[robot] = self.slots[robot], None
-                if pair is None:
-                    continue
-                try:
-                    self._process(robot, pair)
-                except Exception as error:
-                    self.counters.note_error(f"{robot}: frame failed: {error!r}")
-                    self.log.exception("processing a frame of %s failed", robot)
+                    if pair is not None:
+                        ready.append((robot, pair))
+            frames = [f for f in (self._guarded(self._prepare, *item) for item in ready) if f]
+            if not frames:
+                continue
+            # One forward pass over every robot's newest frame: batching is what lets one
+            # detector serve several cameras.
+            try:
+                started = time.perf_counter()
+                found = self.detector.batch([f.rgb for f in frames])
+                share_ms = (time.perf_counter() - started) * 1e3 / len(frames)
+            except Exception as error:
+                self.counters.note_error(f"detection failed: {error!r}")
+                self.log.exception("detecting on %d frames failed", len(frames))
+                continue
+            self.batches += 1
+            self.batched_frames += len(frames)
+            for frame, boxes in zip(frames, found, strict=True):
+                frame.detect_ms = share_ms
+                self._guarded(self._finish, frame, boxes)
 
-    def _process(self, robot: str, pair: Pair) -> None:
+    def _guarded(self, step: Any, *args: Any) -> Any:
+        robot = args[0].robot if isinstance(args[0], Frame) else args[0]
+        try:
+            return step(*args)
+        except Exception as error:
+            self.counters.note_error(f"{robot}: frame failed: {error!r}")
+            self.log.exception("processing a frame of %s failed", robot)
+            return None
+
+    def _prepare(self, robot: str, pair: Pair) -> "Frame | None":
+        """The decoded, checked frame of a colour–depth pair, or None (counted) if refused."""
         started = time.perf_counter()
         colour, depth = pair.first, pair.second
         key = keys.topic_key(robot, "camera/color")
         if pair.stamp_ns <= self.last_published.get(robot, -1):
             self.reject(key, "stamp", f"frame {pair.stamp_ns} is not newer than the last one")
-            return
+            return None
         rgb = cv2.imdecode(np.frombuffer(colour.data, np.uint8), cv2.IMREAD_COLOR)
         if rgb is None:
             self.reject(key, "undecodable", f"{colour.format} data of {len(colour.data)} bytes")
-            return
-        rgb = rgb[:, :, ::-1]
+            return None
+        rgb = np.ascontiguousarray(rgb[:, :, ::-1])
         if rgb.shape[:2] != (colour.height, colour.width):
             self.reject(
                 key,
                 "invalid",
                 f"image is {rgb.shape[1]}×{rgb.shape[0]}, says {colour.width}×{colour.height}",
             )
-            return
+            return None
         if (depth.height, depth.width) != rgb.shape[:2]:
             self.reject(
                 key,
                 "invalid",
                 f"depth {depth.width}×{depth.height} is not registered to the colour image",
             )
-            return
+            return None
         info = self.info.get(robot)
         depth_mm, intrinsics = None, None
         if info is not None and (info.width, info.height) == (colour.width, colour.height):
@@ -175,36 +216,45 @@ class FingertipService(Service):
             self.reject(
                 keys.topic_key(robot, "camera/info"), "invalid", "intrinsics for another image size"
             )
-        # Without matching intrinsics there are no 3D fingertips, hence never a grasp.
-        boxes, points, verdict = analyse_frame(
-            self.detector,
+        return Frame(
+            robot,
+            pair.stamp_ns,
             rgb,
             depth_mm,
             intrinsics,
-            self.grasp[robot],
             info.depth_scale if info else 0.001,
+            (time.perf_counter() - started) * 1e3,
+        )
+
+    def _finish(self, frame: "Frame", boxes: np.ndarray) -> None:
+        started = time.perf_counter()
+        robot = frame.robot
+        # Without matching intrinsics there are no 3D fingertips, hence never a grasp.
+        points, verdict = frame_points(
+            boxes, frame.depth_mm, frame.intrinsics, self.grasp[robot], frame.depth_scale
         )
         self.fingertip_pubs[robot].publish(
-            stamp_ns=pair.stamp_ns,
-            frame_stamp_ns=pair.stamp_ns,
+            stamp_ns=frame.stamp_ns,
+            frame_stamp_ns=frame.stamp_ns,
             boxes=[[float(v) for v in row[:5]] + [int(row[5])] for row in boxes],
             points=points.tolist(),
             grasped=bool(verdict),
             model=self.detector.name,
         )
-        self.last_published[robot] = pair.stamp_ns
+        self.last_published[robot] = frame.stamp_ns
         if self.debug_image:
-            jpeg = draw_detections(rgb, boxes, verdict)
+            height, width = frame.rgb.shape[:2]
             self.debug_pubs[robot].publish(
-                stamp_ns=pair.stamp_ns,
+                stamp_ns=frame.stamp_ns,
                 format="jpeg",
-                width=colour.width,
-                height=colour.height,
-                data=jpeg,
+                width=width,
+                height=height,
+                data=draw_detections(frame.rgb, boxes, verdict),
             )
         self.frames += 1
         self.grasped_frames += int(verdict)
-        self.process_ms.append((time.perf_counter() - started) * 1e3)
+        finish_ms = (time.perf_counter() - started) * 1e3
+        self.process_ms.append(frame.prepare_ms + frame.detect_ms + finish_ms)
         del self.process_ms[:-1000]
 
     def status_extra(self) -> dict[str, Any]:
@@ -220,4 +270,7 @@ class FingertipService(Service):
             "camera_info": {r: r in self.info for r in self.robots},
             "process_ms_p50": recent[len(recent) // 2] if recent else None,
             "process_ms_p99": recent[int(len(recent) * 0.99)] if recent else None,
+            "frames_per_batch": (
+                round(self.batched_frames / self.batches, 2) if self.batches else None
+            ),
         }
