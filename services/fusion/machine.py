@@ -18,13 +18,12 @@ is paired. A release also needs every service the policy depends on to be alive
 the decision says why.
 """
 
-import statistics
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 from common import schemas
 from common.sync import ApproximateTimeSynchronizer, Synced
+from services.fusion.clocks import CameraSkew, DeliveryFloor
 from services.fusion.evidence import Decision, Trigger, action_problem, frame_problem, ms
 from services.fusion.force import ForceConfig, ForceMonitor
 
@@ -103,13 +102,8 @@ class ReleaseMachine:
             "unexecuted_release": 0,
             "skewed_frames": 0,
         }
-        # frame stamp − the robot's clock at the frame's arrival: a detector's latency
-        # (tens of ms behind) on one clock; seconds when the camera host's clock is off.
-        self.camera_skews_ns: deque[int] = deque(maxlen=config.skew_frames)
-        # arrival − stamp of joint states, at its least: the link's usual delivery. A burst
-        # after a stalled link arrives above it, however fresh it looks on the robot's clock.
-        self.delivery_floor_ns: int | None = None
-        self.floor_arrival_ns = 0
+        self.camera_skew = CameraSkew(config.skew_frames, config.max_skew_ms)
+        self.delivery = DeliveryFloor(config.clock_drift)
 
     # ---- inputs ------------------------------------------------------------------------
     def liveliness(self, service: str, alive: bool) -> None:
@@ -132,13 +126,7 @@ class ReleaseMachine:
         if self.now_ns is None or state.stamp_ns > self.now_ns:
             self.now_ns = state.stamp_ns
         self.clock_arrival_ns = arrival_ns
-        delivery = arrival_ns - state.stamp_ns
-        if self.delivery_floor_ns is None:
-            self.delivery_floor_ns = delivery
-        else:
-            drift = self.config.clock_drift * (arrival_ns - self.floor_arrival_ns)
-            self.delivery_floor_ns = min(round(self.delivery_floor_ns + drift), delivery)
-        self.floor_arrival_ns = arrival_ns
+        self.delivery.note(state.stamp_ns, arrival_ns)
         decisions: list[Decision] = []
         if self.force is not None and self.state in ("holding", "acting"):
             fired = self.force.push(state.stamp_ns, state.position, state.effort)
@@ -169,8 +157,8 @@ class ReleaseMachine:
         self.last_frame = frame
         if self.now_ns is not None and self.clock_arrival_ns is not None:
             robot_time = self.now_ns + (arrival_ns - self.clock_arrival_ns)
-            self.camera_skews_ns.append(frame.stamp_ns - robot_time)
-        if self.camera_skew_problem() is not None:
+            self.camera_skew.note(frame.stamp_ns, robot_time)
+        if self.camera_skew.problem() is not None:
             self.counts["skewed_frames"] += 1
             self.vision_run, self.vision_fired = [], False
             return []  # never paired: on another clock, "within the slop" means nothing
@@ -179,20 +167,7 @@ class ReleaseMachine:
         return self._synced(self.sync.push(1, frame.stamp_ns, frame), arrival_ns)
 
     def camera_skew_ms(self) -> float | None:
-        """The camera's clock minus the robot's, median over the recent frames."""
-        if not self.camera_skews_ns:
-            return None
-        return ms(round(statistics.median(self.camera_skews_ns)))
-
-    def camera_skew_problem(self) -> str | None:
-        skew = self.camera_skew_ms()
-        if skew is None or abs(skew) <= self.config.max_skew_ms:
-            return None
-        side = "ahead of" if skew > 0 else "behind"
-        return (
-            f"clock: the camera's clock is {abs(skew):g} ms {side} the robot's "
-            f"(max ±{self.config.max_skew_ms:g} ms); its frames are not paired"
-        )
+        return self.camera_skew.skew_ms()
 
     def malformed(self, stream: str, reason: str, arrival_ns: int) -> list[Decision]:
         """An input that was refused; while acting on the object, say why nothing happens."""
@@ -359,7 +334,7 @@ class ReleaseMachine:
                         problems.append(f"contradictory: {problem}")
                         break
         problems += self._input_problems(now, arrival_ns, evidence)
-        skew = self.camera_skew_problem() if config.policy in USES_VISION else None
+        skew = self.camera_skew.problem() if config.policy in USES_VISION else None
         if skew is not None:
             problems.append(skew)
         if self.state not in ("holding", "acting") and forced_keep is None:
@@ -421,13 +396,13 @@ class ReleaseMachine:
             problems.append(
                 f"stale: no joint state for {ms(arrival_ns - self.clock_arrival_ns):g} ms"
             )
-        elif self.delivery_floor_ns is not None:
-            late = (arrival_ns - self.now_ns) - self.delivery_floor_ns
-            if late > round(config.max_age_ms * 1e6):
-                problems.append(
-                    f"late: the robot's clock is {ms(late):g} ms behind its usual delivery "
-                    "(a stalled link catching up)"
-                )
+        elif (late := self.delivery.lateness_ns(self.now_ns, arrival_ns)) > round(
+            config.max_age_ms * 1e6
+        ):
+            problems.append(
+                f"late: the robot's clock is {ms(late):g} ms behind its usual delivery "
+                "(a stalled link catching up)"
+            )
         if self.gripper_state is None or self.gripper_arrival_ns is None:
             problems.append("missing: no gripper state")
         elif arrival_ns - self.gripper_arrival_ns > timeout_ns:

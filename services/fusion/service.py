@@ -92,7 +92,7 @@ class Fusion(Service):
                     return
                 if restarted:
                     self.machines[robot].now_ns = None  # a new robot clock
-                    self.machines[robot].delivery_floor_ns = None
+                    self.machines[robot].delivery.reset()
             decisions = handler(message, arrival)
             for decision in decisions:
                 self._publish(robot, decision, arrival)

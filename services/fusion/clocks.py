@@ -1,0 +1,69 @@
+"""Whose clock to trust, and when: the camera host's skew, the arm's delivery (pure, no I/O).
+
+Evidence is judged on the robot's clock (the newest joint-state stamp). Two things can make
+that clock lie about freshness:
+
+- :class:`CameraSkew`: frames come from the camera host's clock. Compared with the robot's
+  clock at each frame's arrival (the newest joint-state stamp carried forward by the time
+  since it arrived), a frame on the same clock is a detector's latency behind, tens of ms;
+  a camera host whose clock is off shows as seconds. The median over recent frames decides.
+- :class:`DeliveryFloor`: joint states that arrive in a burst after a stalled link look
+  fresh on the robot's clock, every one of them late. Arrival − stamp at its least is the
+  link's usual delivery; a sample above it by more than the freshness limit is late. The
+  floor may rise slowly (``drift`` seconds per second), since a simulated world below real
+  time falls behind the wall clock without anything being late.
+"""
+
+import statistics
+from collections import deque
+
+
+class CameraSkew:
+    def __init__(self, frames: int, max_skew_ms: float) -> None:
+        self.max_skew_ms = max_skew_ms
+        self.skews_ns: deque[int] = deque(maxlen=frames)
+
+    def note(self, frame_stamp_ns: int, robot_time_ns: int) -> None:
+        self.skews_ns.append(frame_stamp_ns - robot_time_ns)
+
+    def skew_ms(self) -> float | None:
+        """The camera's clock minus the robot's, median over the recent frames."""
+        if not self.skews_ns:
+            return None
+        return round(statistics.median(self.skews_ns) / 1e6, 1)
+
+    def problem(self) -> str | None:
+        skew = self.skew_ms()
+        if skew is None or abs(skew) <= self.max_skew_ms:
+            return None
+        side = "ahead of" if skew > 0 else "behind"
+        return (
+            f"clock: the camera's clock is {abs(skew):g} ms {side} the robot's "
+            f"(max ±{self.max_skew_ms:g} ms); its frames are not paired"
+        )
+
+
+class DeliveryFloor:
+    def __init__(self, drift: float) -> None:
+        self.drift = drift
+        self.floor_ns: int | None = None
+        self._arrival_ns = 0
+
+    def note(self, stamp_ns: int, arrival_ns: int) -> None:
+        delivery = arrival_ns - stamp_ns
+        if self.floor_ns is None:
+            self.floor_ns = delivery
+        else:
+            risen = self.floor_ns + self.drift * (arrival_ns - self._arrival_ns)
+            self.floor_ns = min(round(risen), delivery)
+        self._arrival_ns = arrival_ns
+
+    def reset(self) -> None:
+        """A new robot clock (a restarted stream): its delivery is learnt afresh."""
+        self.floor_ns = None
+
+    def lateness_ns(self, robot_time_ns: int, arrival_ns: int) -> int:
+        """How much later than usual the robot's clock ``robot_time_ns`` is, seen now."""
+        if self.floor_ns is None:
+            return 0
+        return (arrival_ns - robot_time_ns) - self.floor_ns
