@@ -24,6 +24,7 @@ from bench._harness import free_port, handover, result
 from common import keys, schemas
 from common.session import ZenohSettings, open_session
 from tools import fuzz
+from tools.chaos import SERVICES
 from tools.experiment import Lab, wait_for_pipeline
 
 ROBOT = "gen3"
@@ -68,7 +69,7 @@ def live(count: int) -> int:
         session = open_session(ZenohSettings(connect=[endpoint], connect_timeout_s=60))
         lab = Lab(session, ROBOT)
         try:
-            wait_for_pipeline(lab, 180, (*fuzz_services(),))
+            wait_for_pipeline(lab, 180, SERVICES)
             lab.query(f"{lab.prefix}/sim/reset?grasp=pinch")
             lab.grasp("pinch")
             lab.wait_for_holding()
@@ -100,12 +101,6 @@ def live(count: int) -> int:
         all_counted_no_crash=passed,
     )
     return 0 if passed else 1
-
-
-def fuzz_services() -> tuple[str, ...]:
-    from tools.chaos import SERVICES
-
-    return SERVICES
 
 
 def main() -> int:

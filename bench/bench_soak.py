@@ -18,7 +18,6 @@ import argparse
 import json
 import signal
 import socket
-import statistics
 import tempfile
 import threading
 import time
@@ -193,8 +192,7 @@ def main() -> int:
         and worst is not None
         and worst < 10
     )
-    print(f"logs and recording: {out}; median trial count per robot "
-          f"{statistics.median([report['trials'] / report['robots']])}")  # fmt: skip
+    print(f"logs and recording: {out}")
     return 0 if ok else 1
 
 

@@ -236,6 +236,11 @@ def _counted(status: dict[str, Any], before: dict[str, Any]) -> int:
     return status.get("rejected", 0) - before.get("rejected", 0)
 
 
+def _sent_to(status: dict[str, Any], sent: dict[str, int]) -> int:
+    """How many payloads went to the keys this service subscribes to."""
+    return sum(n for key, n in sent.items() if _subscribed(status, key))
+
+
 def _pace(
     session: zenoh.Session,
     robot: str,
@@ -256,9 +261,7 @@ def _pace(
         behind = [
             name
             for name in consumers
-            if sum(n for key, n in sent.items() if _subscribed(before[name], key))
-            - _counted(now.get(name, {}), before[name])
-            > PACE_CHUNK
+            if _sent_to(before[name], sent) - _counted(now.get(name, {}), before[name]) > PACE_CHUNK
         ]
         if not behind:
             return
@@ -313,17 +316,14 @@ def run_campaign(
         log.info("%s: %d payloads sent (%d valid candidates skipped)", key, len(payloads), skipped)
     send_s = time.monotonic() - started
     expected = {
-        name: sum(n for key, n in sent.items() if _subscribed(status, key))
-        for name, status in before.items()
-        if "inputs" in status
+        name: _sent_to(status, sent) for name, status in before.items() if "inputs" in status
     }
     deadline = time.monotonic() + settle_s
     after = before
     while time.monotonic() < deadline:
         time.sleep(0.5)
         after = _statuses(session, robot)
-        counted = {n: after.get(n, {}).get("rejected", 0) - before[n]["rejected"] for n in expected}
-        if all(counted[n] >= expected[n] for n in expected):
+        if all(_counted(after.get(n, {}), before[n]) >= want for n, want in expected.items()):
             break
     time.sleep(1.0)  # late decisions from the last payloads
     for watcher in watchers:
@@ -333,7 +333,7 @@ def run_campaign(
         now = after.get(name, {})
         services[name] = {
             "sent": want,
-            "rejected": now.get("rejected", 0) - before[name]["rejected"],
+            "rejected": _counted(now, before[name]),
             "same_process": now.get("pid") == before[name]["pid"]
             and now.get("uptime_s", 0) > before[name]["uptime_s"],
             "by_reason": {
