@@ -33,6 +33,8 @@ MAX_PAYLOAD = 1024 * 1024
 _IMAGE_SCHEMAS = (schemas.CompressedImage, schemas.DepthImage)
 # Rejections of one (key, reason) are logged on the first occurrence and then every Nth.
 LOG_EVERY_NTH_REJECTION = 1000
+# The main thread's longest uninterrupted wait: how late a stop signal can be acted on.
+STOP_POLL_S = 0.2
 
 M = TypeVar("M", bound=schemas.Message)
 Handler = Callable[[str, Any], None]
@@ -210,7 +212,7 @@ class Service:
 
     def loop(self) -> None:
         """The service's main-thread work; by default, wait for a stop signal."""
-        self.stop_event.wait()
+        wait_for_stop(self.stop_event)
 
     def teardown(self) -> None:
         """Release what :meth:`setup` made beyond declarations (threads, devices)."""
@@ -360,7 +362,10 @@ def query_parameters(query: zenoh.Query) -> dict[str, str]:
 
 
 def install_stop_signals(stop: threading.Event) -> None:
-    """SIGTERM and SIGINT set ``stop``; a second signal exits at once."""
+    """SIGTERM and SIGINT set ``stop``; a second signal exits at once.
+
+    The main thread must then wait with :func:`wait_for_stop`, never an untimed wait.
+    """
 
     def handler(signum: int, _frame: object) -> None:
         if stop.is_set():
@@ -369,6 +374,23 @@ def install_stop_signals(stop: threading.Event) -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+def wait_for_stop(stop: threading.Event, timeout_s: float | None = None) -> bool:
+    """Block the main thread until ``stop`` is set or ``timeout_s`` passes; True if set.
+
+    The wait is cut into slices of :data:`STOP_POLL_S`. The kernel may hand a SIGTERM sent
+    to the process to any of its threads, Zenoh's included. CPython then runs the Python
+    handler only when the main thread next comes back to the interpreter, which a lock wait
+    without a timeout never does: such a process ignores SIGTERM for good.
+    """
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while not stop.is_set():
+        left = STOP_POLL_S if deadline is None else min(STOP_POLL_S, deadline - time.monotonic())
+        if left <= 0:
+            return False
+        stop.wait(left)
+    return True
 
 
 def service_argument_parser(name: str, description: str | None) -> argparse.ArgumentParser:

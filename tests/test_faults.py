@@ -105,11 +105,6 @@ def test_every_process_killed_mid_action_keeps_the_object_safe_and_comes_back(
     assert router.router_back_s is not None and router.recovered_s is not None
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="open defect (issue 8): a process restarted after a SIGKILL (the router, once the "
-    "recorder) sometimes ignores SIGTERM for the 5 s grace and is killed",
-)
 def test_after_the_faults_the_stack_stops_cleanly_and_the_recordings_read_back(
     stack: Stack,
 ) -> None:

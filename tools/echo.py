@@ -15,7 +15,7 @@ import zenoh
 
 from common import keys, schemas
 from common.logs import add_logging_arguments, setup_logging
-from common.service import install_stop_signals
+from common.service import install_stop_signals, wait_for_stop
 from common.session import add_zenoh_arguments, open_session, settings_from_args
 
 
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                 stop.set()
 
     subscriber = session.declare_subscriber(args.key_expr, on_sample)
-    stop.wait()
+    wait_for_stop(stop)
     subscriber.undeclare()
     session.close()
     return 0

@@ -170,7 +170,7 @@ def export(source: Path, target: Path, compression: str = "zstd") -> dict[str, i
 def serve(args: argparse.Namespace) -> int:
     import foxglove
 
-    from common.service import install_stop_signals
+    from common.service import install_stop_signals, wait_for_stop
     from common.session import open_session, settings_from_args
 
     stop = threading.Event()
@@ -203,7 +203,7 @@ def serve(args: argparse.Namespace) -> int:
     log.info(
         "Foxglove WebSocket on ws://%s:%d for %s/%s/**", args.host, args.port, keys.ROOT, robot
     )
-    stop.wait()
+    wait_for_stop(stop)
     subscriber.undeclare()
     session.close()
     server.stop()

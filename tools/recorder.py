@@ -33,6 +33,7 @@ from common.service import (
     parse_service_arguments,
     query_parameters,
     service_argument_parser,
+    wait_for_stop,
 )
 
 # Pending samples beyond this many bytes are dropped (and counted): memory must stay bounded.
@@ -163,7 +164,7 @@ class Recorder(Service):
     def loop(self) -> None:
         if self.autostart:
             self.start_file(path=self.autostart if isinstance(self.autostart, Path) else None)
-        self.stop_event.wait(self.duration_s)
+        wait_for_stop(self.stop_event, self.duration_s)
 
     def start_file(self, name: str | None = None, path: Path | None = None) -> Path:
         """Start a file: ``name`` inside the output folder (from a query), or ``path``."""

@@ -10,7 +10,7 @@ import logging
 import threading
 
 from common.logs import add_logging_arguments, setup_logging
-from common.service import install_stop_signals
+from common.service import install_stop_signals, wait_for_stop
 from common.session import add_zenoh_arguments, open_session, settings_from_args
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", error)
         return 2
     log.info("router %s up (%s)", session.info.zid(), settings.describe())
-    stop.wait()
+    wait_for_stop(stop)
     session.close()
     log.info("router stopped")
     return 0
