@@ -21,3 +21,8 @@ services:
     command: ["gripper", "--backend", "sdh"]
     devices:
       - "${SDH_PORT:-/dev/ttyUSB0}:${SDH_PORT:-/dev/ttyUSB0}"
+
+  fusion:
+    # The arm's stamps keep real time (the bridge stamps on arrival), so joint states whose
+    # delivery keeps growing are queued on the link, not a slow simulated clock.
+    command: ["fusion", "--policy", "${HANDOVER_POLICY:-fusion}", "--clock-drift", "0.05"]

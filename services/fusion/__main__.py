@@ -3,11 +3,13 @@
 import dataclasses
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import services.fusion as package
 from common.service import parse_service_arguments, service_argument_parser
+from common.session import ZenohSettings
 from services.fusion.force import ForceConfig
 from services.fusion.machine import POLICIES, FusionConfig
 from services.fusion.service import Fusion
@@ -24,6 +26,7 @@ FLAGS = {  # FusionConfig field → type (each is also a --flag)
     "max_skew_ms": float,
     "skew_frames": int,
     "clock_drift": float,
+    "stall_gap_ms": float,
 }
 FORCE_FLAGS = {
     "threshold_n": float,
@@ -52,7 +55,8 @@ def build_config(policy: str, file: Path | None, overrides: dict[str, Any]) -> F
     return FusionConfig(**values, force=ForceConfig(**force_values))
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse(argv: Sequence[str] | None) -> tuple[list[str], ZenohSettings, FusionConfig]:
+    """The robots, the Zenoh settings and the configuration a command line asks for."""
     parser = service_argument_parser("fusion", (package.__doc__ or "").split("\n\n")[0])
     parser.add_argument("--policy", choices=POLICIES, default="fusion")
     parser.add_argument("--config", type=Path, help="JSON file of settings (flags override)")
@@ -70,7 +74,11 @@ def main(argv: list[str] | None = None) -> int:
         config = build_config(args.policy, args.config, overrides)
     except (ValueError, TypeError, OSError) as error:
         parser.error(str(error))
-    return Fusion(robots, settings, config).run()
+    return robots, settings, config
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return Fusion(*parse(argv)).run()
 
 
 if __name__ == "__main__":

@@ -9,9 +9,12 @@ that clock lie about freshness:
   a camera host whose clock is off shows as seconds. The median over recent frames decides.
 - :class:`DeliveryFloor`: joint states that arrive in a burst after a stalled link look
   fresh on the robot's clock, every one of them late. Arrival − stamp at its least is the
-  link's usual delivery; a sample above it by more than the freshness limit is late. The
-  floor may rise slowly (``drift`` seconds per second), since a simulated world below real
-  time falls behind the wall clock without anything being late.
+  link's usual delivery; a sample above it by more than the freshness limit is late. A
+  stall shows as a gap in arrivals followed by samples stamped long before they came. A
+  robot clock that runs slow shows as a delivery that grows while samples keep coming:
+  a simulated world on a loaded CPU falls behind the wall clock without anything being
+  late. So the floor rises by ``drift`` seconds per second of arrivals, but across a gap
+  it counts no more than ``max_gap_ns`` of it.
 """
 
 import statistics
@@ -44,8 +47,9 @@ class CameraSkew:
 
 
 class DeliveryFloor:
-    def __init__(self, drift: float) -> None:
+    def __init__(self, drift: float, max_gap_ns: int) -> None:
         self.drift = drift
+        self.max_gap_ns = max_gap_ns
         self.floor_ns: int | None = None
         self._arrival_ns = 0
 
@@ -54,8 +58,8 @@ class DeliveryFloor:
         if self.floor_ns is None:
             self.floor_ns = delivery
         else:
-            risen = self.floor_ns + self.drift * (arrival_ns - self._arrival_ns)
-            self.floor_ns = min(round(risen), delivery)
+            flowing = min(max(arrival_ns - self._arrival_ns, 0), self.max_gap_ns)
+            self.floor_ns = min(round(self.floor_ns + self.drift * flowing), delivery)
         self._arrival_ns = arrival_ns
 
     def reset(self) -> None:

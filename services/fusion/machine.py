@@ -58,9 +58,13 @@ class FusionConfig:
     release_timeout_ms: float = 3000.0  # a release the gripper never carried out
     acting_timeout_ms: float = 1500.0  # an early keep whose full window never came
     max_skew_ms: float = 500.0  # camera clock vs the robot's, median over recent frames
-    # How fast the robot's clock may fall behind ours without its samples counting as late
-    # (a simulated world below real time): 0.25 = a quarter of a second per second.
-    clock_drift: float = 0.25
+    # How fast the robot's clock may fall behind ours while its samples keep coming, without
+    # counting as late. 1.0, any rate: a simulated world slows down with the CPU it gets. A
+    # real arm's stamps keep real time (compose.hardware.yaml sets 0.05), so there a delivery
+    # that keeps growing is a backlog on the link.
+    clock_drift: float = 1.0
+    # An arrival gap longer than this is a stall: across it, the floor rises no further.
+    stall_gap_ms: float = 100.0
     skew_frames: int = 9
     force: ForceConfig = field(default_factory=ForceConfig)
 
@@ -69,6 +73,8 @@ class FusionConfig:
             raise ValueError(f"policy {self.policy!r} must be one of {POLICIES}")
         if self.vision_frames < 1 or self.queue_size < 1 or self.skew_frames < 1:
             raise ValueError("vision_frames, queue_size and skew_frames must be at least 1")
+        if not 0 <= self.clock_drift <= 1 or self.stall_gap_ms < 0:
+            raise ValueError("clock_drift must lie in [0, 1] and stall_gap_ms be at least 0")
 
 
 class ReleaseMachine:
@@ -103,7 +109,7 @@ class ReleaseMachine:
             "skewed_frames": 0,
         }
         self.camera_skew = CameraSkew(config.skew_frames, config.max_skew_ms)
-        self.delivery = DeliveryFloor(config.clock_drift)
+        self.delivery = DeliveryFloor(config.clock_drift, round(config.stall_gap_ms * 1e6))
 
     # ---- inputs ------------------------------------------------------------------------
     def liveliness(self, service: str, alive: bool) -> None:
