@@ -15,7 +15,8 @@ Trial control (queryables, JSON replies):
 - ``handover/{robot}/sim/trial?subject=s07;action=pull;index=0``: the subject performs the
   action now (Zenoh separates parameters with ``;``; ``&`` works too);
 - ``handover/{robot}/sim/result``: the current trial's phase, where the object is, onset,
-  release, the receiver's peak force and pull impulse before the release.
+  release, the receiver's peak force and pull impulse before the release, and the world's
+  clock now (``now_ns``: the stamps' clock, behind the wall clock when the CPU is short).
 """
 
 import json
@@ -54,9 +55,15 @@ class World(Service):
         feedback_rate: float = 1000.0,
         seed: int = 0,
         free_run: bool = False,
+        speed: float = 1.0,
     ) -> None:
         super().__init__("world", [robot], settings)
+        if not 0 < speed <= 1:
+            raise ValueError(f"speed {speed} must lie in (0, 1]")
         self.free_run = free_run  # as fast as it goes (benchmarks), stamps still on sim time
+        # Below 1, the world runs that much slower than the wall clock, as a world short of
+        # CPU does: its stamps fall behind, its acts take longer in our time.
+        self.speed = speed
         self.robot = robot
         self.lab = Lab(seed=seed, camera_size=camera_size)
         self.camera_rate = camera_rate if camera_size else 0.0
@@ -203,6 +210,7 @@ class World(Service):
             **self.trial_info,
             "phase": run.phase() if run else "idle",
             "object": self.lab.object_holder,
+            "now_ns": self.stamp_ns(),  # the world's clock, which lags ours on a loaded CPU
             "released_ns": None
             if released is None
             else self.wall_start_ns + round((released - self.lab_start) * 1e9),
@@ -306,7 +314,7 @@ class World(Service):
                 with self.lock:
                     started = self._anchor_clock()
                     next_feedback = next_frame = next_truth = 0.0
-            due = time.monotonic() - started
+            due = (time.monotonic() - started) * self.speed
             if self.free_run:
                 due = self.lab.time - self.lab_start + 0.05
             while self.lab.time - self.lab_start < due and not self.stop_event.is_set():
@@ -332,7 +340,8 @@ class World(Service):
                 time.monotonic() - run_started, 1e-9
             )
             if not self.free_run:
-                time.sleep(max(0.0, STEP_S - (wall - (self.lab.time - self.lab_start))))
+                next_step_wall = (self.lab.time - self.lab_start + STEP_S) / self.speed
+                time.sleep(max(0.0, next_step_wall - wall))
 
     def status_extra(self) -> dict[str, Any]:
         return {
@@ -360,9 +369,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--feedback-rate", type=float, default=1000.0, help="arm feedback (Hz)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--free-run", action="store_true", help="not paced to the wall clock")
+    parser.add_argument(
+        "--speed", type=float, default=1.0, help="the world's pace against the wall clock (≤ 1)"
+    )
     args, robots, settings = parse_service_arguments(parser, argv)
     if len(robots) != 1:
         parser.error("one world simulates one robot")
+    if not 0 < args.speed <= 1:
+        parser.error("--speed must lie in (0, 1]")
     world = World(
         robots[0],
         settings,
@@ -371,5 +385,6 @@ def main(argv: list[str] | None = None) -> int:
         feedback_rate=args.feedback_rate,
         seed=args.seed,
         free_run=args.free_run,
+        speed=args.speed,
     )
     return world.run()

@@ -148,17 +148,26 @@ def inject(
     killed_at = [0.0]
 
     def on_start(info: dict[str, Any]) -> None:
-        planned_s = (info["planned_onset_ns"] - info["start_ns"]) / 1e9
         after = rng.uniform(0.0, KILL_WITHIN_S)
+        due_ns = info["planned_onset_ns"] + round(after * 1e9)
 
-        def kill() -> None:
+        def kill_when_due() -> None:
+            # On the world's clock: a world below real time reaches the act later than ours.
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                try:
+                    if lab.query(f"{lab.prefix}/sim/result", timeout=1.0)["now_ns"] >= due_ns:
+                        break
+                except RuntimeError:
+                    pass
+                time.sleep(0.01)
             os.kill(fault.pid, signal.SIGKILL)
             killed_at[0] = time.monotonic()
             fault.killed_after_onset_s = round(after, 3)
             killed.set()
             log.info("killed %s (pid %d) %.2f s after the onset", victim, fault.pid, after)
 
-        threading.Timer(planned_s + after, kill).start()
+        threading.Thread(target=kill_when_due, name="chaos-kill", daemon=True).start()
 
     name = f"{victim}/{subject}_{action}_faulted.mcap"
     (out / victim).mkdir(parents=True, exist_ok=True)

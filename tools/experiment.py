@@ -43,6 +43,9 @@ log = logging.getLogger("handover.experiment")
 PIPELINE = ("world", "robot_bridge", "gripper", "torque_classifier", "fingertip_detector")
 SETTLE_S = 2.0  # after the planned onset: the latest decision seen came 1.81 s after it
 TRANSFER_S = 2.5  # after a release decision: the hand has opened (30 °/s) and let go
+# A trial runs on the world's clock, but gives up when that clock has run slower than a
+# tenth of ours (or the world stopped answering) for this many times the trial's length.
+WALL_LIMIT_FACTOR = 10
 PART_B_POLICIES = ("torque", "fusion", "force", "force+vision")
 PART_B_ACTIONS = ("pull", "pull-up", "hold", "pull", "pull-up")  # the receivings, in turn
 
@@ -148,6 +151,10 @@ def run_trial(
 
     A query the world does not answer (a router restarting) is asked again until the
     trial's time is up, so a trial survives a fault injected into the pipeline.
+
+    The trial's phases (the act, the settling, the transfer) are timed on the world's
+    clock. A simulated world on a loaded CPU runs below real time, and timing its acts on
+    the wall clock would end a trial before its receiver had acted.
     """
     for attempt in range(3):  # a grasp that does not settle is set up again
         try:
@@ -176,17 +183,23 @@ def run_trial(
         on_start(info)
     planned_s = (info["planned_onset_ns"] - info["start_ns"]) / 1e9
     trial_s = (info["ends_ns"] - info["start_ns"]) / 1e9
+    wall_limit_s = WALL_LIMIT_FACTOR * (trial_s + TRANSFER_S) + 30
     decided: float | None = None  # when the first release decision was seen
     result: dict[str, Any] = {"object": "robot"}
     while True:
         time.sleep(0.05)
-        elapsed = time.monotonic() - started
+        waited = time.monotonic() - started
         try:
             result = lab.query(f"{lab.prefix}/sim/result", timeout=2.0)
         except RuntimeError:
-            if elapsed < trial_s + TRANSFER_S + 30:
+            if waited < wall_limit_s:
                 continue
             raise
+        elapsed = (result["now_ns"] - info["start_ns"]) / 1e9  # the world's clock
+        if waited >= wall_limit_s:
+            raise RuntimeError(
+                f"the world's clock ran {elapsed:.1f} s of the trial in {waited:.0f} s"
+            )
         with lab.lock:
             releasing = any(d.release for d in lab.decisions)
         if (releasing or result.get("released_ns") is not None) and decided is None:
