@@ -144,8 +144,10 @@ class World(Service):
         with self.lock:
             self._reset(grasp)
         # The grasp settles in real time; answer once it has, so a trial may follow at once.
+        # The clock's re-anchoring comes first: a trial started before it would find the
+        # clock jumping ahead under it, mid-act.
         deadline = time.monotonic() + 5.0
-        while not self.lab.settled and time.monotonic() < deadline:
+        while (self._reanchor or not self.lab.settled) and time.monotonic() < deadline:
             time.sleep(0.01)
         self._reply(
             query, {"ok": self.lab.settled, "object": self.lab.object_holder, "grasp": grasp}
@@ -310,14 +312,21 @@ class World(Service):
         next_feedback = next_frame = next_truth = 0.0
         last_holder = self.lab.object_holder
         while not self.stop_event.is_set():
-            if self._reanchor and not self.free_run:
+            if self._reanchor:
                 with self.lock:
-                    started = self._anchor_clock()
-                    next_feedback = next_frame = next_truth = 0.0
+                    if self.free_run:
+                        self._reanchor = False  # its stamps stay on sim time: no anchor
+                    else:
+                        started = self._anchor_clock()
+                        next_feedback = next_frame = next_truth = 0.0
             due = (time.monotonic() - started) * self.speed
             if self.free_run:
                 due = self.lab.time - self.lab_start + 0.05
-            while self.lab.time - self.lab_start < due and not self.stop_event.is_set():
+            while (
+                self.lab.time - self.lab_start < due
+                and not self._reanchor  # a reset: catching up on the old anchor is moot
+                and not self.stop_event.is_set()
+            ):
                 with self.lock:
                     self._advance()
                     elapsed = self.lab.time - self.lab_start

@@ -158,3 +158,39 @@ def test_batch_trials_depend_on_nothing_but_the_trial(tmp_path) -> None:
         first = [m.payload for m in read_recording(runs[0] / relative)]
         second = [m.payload for m in read_recording(runs[1] / relative)]
         assert first == second, relative
+
+
+@pytest.mark.timeout(180)
+def test_a_world_short_of_cpu_reanchors_its_clock_before_a_reset_answers(
+    router, client, spawn
+) -> None:
+    # One core shared with a busy loop: the world falls behind the wall clock, and spends
+    # ever longer catching up. A reset re-anchors its clock to ours; were that left until
+    # the catching up was done, a trial would start on the old anchor and see the clock
+    # jump ahead, mid-act, by the whole lag.
+    hog = subprocess.Popen(["taskset", "-c", "0", sys.executable, "-c", "while True: pass"])
+    try:
+        spawn("world", "--connect", router, prefix=["taskset", "-c", "0"])
+        wait_for(lambda: alive_tokens(client, "handover/gen3/alive/world"), 60)
+
+        def lag_s() -> float:
+            now = query_json(client, "handover/gen3/sim/result", timeout=5)["now_ns"]
+            return (time.time_ns() - now) / 1e9
+
+        wait_for(lambda: lag_s() > 1.0, 60, every=0.5)  # behind
+        for index in range(2):
+            reset = query_json(client, "handover/gen3/sim/reset?grasp=pinch", timeout=10)
+            assert reset and reset["ok"], reset
+            trial = query_json(
+                client, f"handover/gen3/sim/trial?subject=s04;action=pull;index={index}"
+            )
+            assert trial and trial["ok"], trial
+            since = time.time_ns()
+            for _ in range(10):
+                time.sleep(0.3)
+                result = query_json(client, "handover/gen3/sim/result", timeout=5)
+                ran, waited = result["now_ns"] - trial["start_ns"], time.time_ns() - since
+                assert ran <= waited + 0.1e9, f"the clock jumped {(ran - waited) / 1e9:.2f} s"
+    finally:
+        hog.kill()
+        hog.wait()
