@@ -24,7 +24,14 @@ import zenoh
 
 from common import __version__, keys, schemas
 from common.logs import add_logging_arguments, setup_logging
-from common.session import ZenohSettings, add_zenoh_arguments, open_session, settings_from_args
+from common.session import (
+    ZenohSettings,
+    add_zenoh_arguments,
+    close_session,
+    exit_unless_closed,
+    open_session,
+    settings_from_args,
+)
 
 VERSION = __version__
 # A payload above this is refused before decoding (a 16UC1 4K depth frame is 16.6 MB).
@@ -182,6 +189,7 @@ class Service:
         self._declared: list[Any] = []
         self._publishers: list[TopicPublisher] = []
         self.inputs: list[str] = []  # the key expressions subscribed, shown in the status
+        self.closed_cleanly = True  # False when Zenoh's close hung at the stop
 
     # ---- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -229,7 +237,7 @@ class Service:
                 publisher.undeclare()
             self._declared.clear()
             self._publishers.clear()
-            self.session.close()
+            self.closed_cleanly = close_session(self.session)
             self.log.info("%s stopped", self.name)
 
     def run(self) -> int:
@@ -251,6 +259,7 @@ class Service:
             self.loop()
         finally:
             self.close()
+        exit_unless_closed(self.closed_cleanly)
         return 0
 
     # ---- input ------------------------------------------------------------------------------

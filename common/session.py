@@ -24,6 +24,9 @@ from dataclasses import dataclass, field
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# How long a stopping process lets Zenoh's close take: with the 0.2 s wait for the signal,
+# inside the 5 s grace that `handover up` gives before SIGKILL.
+CLOSE_TIMEOUT_S = 3.0
 MODES = ("client", "peer", "router")
 log = logging.getLogger("handover.session")
 
@@ -114,3 +117,35 @@ def open_session(settings: ZenohSettings, stop: threading.Event | None = None) -
                 log.warning("waiting for a Zenoh router (%s)", settings.describe())
                 warned = True
             time.sleep(0.2)
+
+
+def close_session(session: zenoh.Session, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
+    """Close ``session``; False, with a warning, when Zenoh's close has not returned in time.
+
+    A router stopping beside its clients was seen to sit in its close past the 5 s grace
+    (issue 8): Zenoh's close waits for its transports. A process that must stop does not
+    wait longer; the kernel closes its sockets when it exits.
+    """
+    closed = threading.Event()
+
+    def close() -> None:
+        try:
+            session.close()
+        finally:
+            closed.set()
+
+    threading.Thread(target=close, name="zenoh-close", daemon=True).start()
+    if closed.wait(timeout_s):
+        return True
+    log.warning("Zenoh's session close did not return within %.1f s; exiting without it", timeout_s)
+    return False
+
+
+def exit_unless_closed(closed: bool, code: int = 0) -> None:
+    """End the process at once when its session's close hung (see :func:`close_session`).
+
+    Interpreter shutdown could wait on the hung close again; logs are flushed first.
+    """
+    if not closed:
+        logging.shutdown()
+        os._exit(code)

@@ -1,7 +1,16 @@
 import argparse
 import json
+import threading
+import time
 
-from common.session import DEFAULT_ENDPOINT, add_zenoh_arguments, settings_from_args
+from common.session import (
+    DEFAULT_ENDPOINT,
+    ZenohSettings,
+    add_zenoh_arguments,
+    close_session,
+    open_session,
+    settings_from_args,
+)
 
 
 def _parse(argv: list[str], env: dict[str, str]) -> dict:
@@ -45,3 +54,29 @@ def test_config_file_is_the_base(tmp_path) -> None:
     assert parsed["multicast"] is False  # never multicast, whatever the file says
     parsed = _parse(["--listen", "tcp/127.0.0.1:8888"], {"ZENOH_CONFIG": str(path)})
     assert parsed["listen"] == ["tcp/127.0.0.1:8888"]
+
+
+def test_a_session_closes_within_the_bound(router) -> None:
+    session = open_session(ZenohSettings(connect=[router], connect_timeout_s=10))
+    started = time.monotonic()
+    assert close_session(session)
+    assert time.monotonic() - started < 1.0
+
+
+class _HungClose:
+    """A session whose close does not return: what a stopping router once did (issue 8)."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+
+    def close(self) -> None:
+        self.release.wait(30)
+
+
+def test_a_close_that_hangs_is_given_up_after_the_bound(caplog) -> None:
+    hung = _HungClose()
+    started = time.monotonic()
+    assert not close_session(hung, timeout_s=0.3)  # type: ignore[arg-type]
+    assert 0.3 <= time.monotonic() - started < 1.0
+    assert "did not return within 0.3 s" in caplog.text
+    hung.release.set()

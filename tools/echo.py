@@ -16,7 +16,13 @@ import zenoh
 from common import keys, schemas
 from common.logs import add_logging_arguments, setup_logging
 from common.service import install_stop_signals, wait_for_stop
-from common.session import add_zenoh_arguments, open_session, settings_from_args
+from common.session import (
+    add_zenoh_arguments,
+    close_session,
+    exit_unless_closed,
+    open_session,
+    settings_from_args,
+)
 
 
 def render(key: str, payload: bytes) -> dict[str, Any]:
@@ -63,5 +69,5 @@ def main(argv: list[str] | None = None) -> int:
     subscriber = session.declare_subscriber(args.key_expr, on_sample)
     wait_for_stop(stop)
     subscriber.undeclare()
-    session.close()
+    exit_unless_closed(close_session(session))
     return 0

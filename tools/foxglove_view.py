@@ -171,7 +171,12 @@ def serve(args: argparse.Namespace) -> int:
     import foxglove
 
     from common.service import install_stop_signals, wait_for_stop
-    from common.session import open_session, settings_from_args
+    from common.session import (
+        close_session,
+        exit_unless_closed,
+        open_session,
+        settings_from_args,
+    )
 
     stop = threading.Event()
     install_stop_signals(stop)
@@ -205,9 +210,10 @@ def serve(args: argparse.Namespace) -> int:
     )
     wait_for_stop(stop)
     subscriber.undeclare()
-    session.close()
+    closed = close_session(session)
     server.stop()
     log.info("stopped: %d converted, %d rejected", converter.converted, converter.rejected)
+    exit_unless_closed(closed)
     return 0
 
 

@@ -111,7 +111,14 @@ class Supervisor:
                     child.start()
 
     def stop_all(self) -> None:
+        """Services first, the router last: each closes its session while the router is up."""
         running = [c for c in reversed(self.children) if c.process and c.process.poll() is None]
+        self._stop([c for c in running if c.name != "router"])
+        self._stop([c for c in running if c.name == "router"])
+        log.info("all stopped")
+
+    @staticmethod
+    def _stop(running: list[Child]) -> None:
         for child in running:
             child.process.send_signal(signal.SIGTERM)  # type: ignore[union-attr]
         deadline = time.monotonic() + GRACE_S
@@ -123,7 +130,6 @@ class Supervisor:
                 log.warning("%s ignored SIGTERM; killing", child.name)
                 child.process.kill()
                 child.process.wait()
-        log.info("all stopped")
 
 
 def main(argv: list[str] | None = None) -> int:

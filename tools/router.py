@@ -11,7 +11,13 @@ import threading
 
 from common.logs import add_logging_arguments, setup_logging
 from common.service import install_stop_signals, wait_for_stop
-from common.session import add_zenoh_arguments, open_session, settings_from_args
+from common.session import (
+    add_zenoh_arguments,
+    close_session,
+    exit_unless_closed,
+    open_session,
+    settings_from_args,
+)
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 log = logging.getLogger("handover.router")
@@ -39,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     log.info("router %s up (%s)", session.info.zid(), settings.describe())
     wait_for_stop(stop)
-    session.close()
+    closed = close_session(session)
     log.info("router stopped")
+    exit_unless_closed(closed)
     return 0
