@@ -102,8 +102,13 @@ def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn
     wait_for(lambda: alive_tokens(client, "handover/gen3/alive/robot_bridge"), 20)
     time.sleep(1.0)
     got, arrivals, subscriber = _streams(client)
+    wall_from = time.time_ns()
+    world_from = query_json(client, "handover/gen3/sim/result")["now_ns"]
     time.sleep(4.0)
+    world_to = query_json(client, "handover/gen3/sim/result")["now_ns"]
+    wall_to = time.time_ns()
     subscriber.undeclare()
+    world_s = (world_to - world_from) / 1e9  # below 4 s when the CPU is short
     counts = {topic: (len(m), round(_rate(m), 2)) for topic, m in got.items() if len(m) > 1}
     world = query_json(client, "handover/gen3/status/world")
     detail = f"(count, rate) per topic {counts}; world RTF {world['real_time_factor']}"
@@ -112,7 +117,8 @@ def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn
     # measure the VM's scheduling instead: a stalled world catches up in a burst).
     intervals = np.diff([m.stamp_ns for m in got["joint_states"]]) / 1e9
     assert intervals.min() >= 0.5 / rate and intervals.max() <= 1.5 / rate, detail
-    assert len(got["joint_states"]) >= 0.9 * 4.0 * rate, detail
+    # As many as the world's time in the window holds (its own clock, not ours).
+    assert len(got["joint_states"]) >= 0.95 * world_s * rate, (world_s, detail)
     for camera in ("camera/color", "camera/depth"):
         assert _rate(got[camera]) == pytest.approx(30.0, rel=0.05), detail
     colour, depth, info = got["camera/color"][-1], got["camera/depth"][-1], got["camera/info"][-1]
@@ -121,10 +127,13 @@ def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn
     assert (info.width, info.height) == (424, 240) and info.fx > 0
     stamps = [m.stamp_ns for m in got["joint_states"]]
     assert stamps == sorted(stamps)
-    # Stamped at acquisition on this host's clock: each sample's stamp lies within the
-    # simulated world's lag behind the wall clock (it re-anchors at each reset) of its arrival.
+    # Stamped at acquisition on this host's clock: each sample arrives behind its stamp by
+    # the simulated world's lag behind the wall clock (which grows while the CPU is short;
+    # it re-anchors at each reset) plus a delivery of well under a second.
     lag_s = (np.asarray(arrivals["joint_states"]) - np.asarray(stamps)) / 1e9
-    assert np.median(lag_s) < 0.5 and lag_s.max() < 2.0 and lag_s.min() > -0.01, detail
+    world_lag_s = ((wall_from - world_from) / 1e9, (wall_to - world_to) / 1e9)
+    assert lag_s.min() > min(world_lag_s) - 0.1 and lag_s.min() > -0.01, (world_lag_s, detail)
+    assert lag_s.max() < max(world_lag_s) + 0.5, (world_lag_s, detail)
 
 
 def test_kortex_backend_without_its_library_says_how_to_install(router, spawn) -> None:
