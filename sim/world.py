@@ -384,16 +384,17 @@ def main(argv: list[str] | None = None) -> int:
     args, robots, settings = parse_service_arguments(parser, argv)
     if len(robots) != 1:
         parser.error("one world simulates one robot")
-    if not 0 < args.speed <= 1:
-        parser.error("--speed must lie in (0, 1]")
-    world = World(
-        robots[0],
-        settings,
-        camera_size=_size(args.camera),
-        camera_rate=args.camera_rate,
-        feedback_rate=args.feedback_rate,
-        seed=args.seed,
-        free_run=args.free_run,
-        speed=args.speed,
-    )
+    try:
+        world = World(
+            robots[0],
+            settings,
+            camera_size=_size(args.camera),
+            camera_rate=args.camera_rate,
+            feedback_rate=args.feedback_rate,
+            seed=args.seed,
+            free_run=args.free_run,
+            speed=args.speed,
+        )
+    except ValueError as error:
+        parser.error(str(error))
     return world.run()

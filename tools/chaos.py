@@ -153,14 +153,16 @@ def inject(
 
         def kill_when_due() -> None:
             # On the world's clock: a world below real time reaches the act later than ours.
+            # Half the time left, at most 50 ms: few queries to the world during the act.
             deadline = time.monotonic() + 120
             while time.monotonic() < deadline:
                 try:
-                    if lab.query(f"{lab.prefix}/sim/result", timeout=1.0)["now_ns"] >= due_ns:
-                        break
+                    left_ns = due_ns - lab.query(f"{lab.prefix}/sim/result", timeout=1.0)["now_ns"]
                 except RuntimeError:
-                    pass
-                time.sleep(0.01)
+                    left_ns = 10_000_000
+                if left_ns <= 0:
+                    break
+                time.sleep(min(0.05, max(0.005, left_ns / 2e9)))
             os.kill(fault.pid, signal.SIGKILL)
             killed_at[0] = time.monotonic()
             fault.killed_after_onset_s = round(after, 3)
