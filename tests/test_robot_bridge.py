@@ -102,13 +102,24 @@ def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn
     wait_for(lambda: alive_tokens(client, "handover/gen3/alive/robot_bridge"), 20)
     time.sleep(1.0)
     got, arrivals, subscriber = _streams(client)
-    wall_from = time.time_ns()
-    world_from = query_json(client, "handover/gen3/sim/result")["now_ns"]
+    polls: list[tuple[int, int]] = []  # (our clock as the query left, the world's clock)
+    polling = threading.Event()
+
+    def poll_world_clock() -> None:
+        while not polling.wait(0.1):
+            sent = time.time_ns()
+            result = query_json(client, "handover/gen3/sim/result")
+            if result is not None:
+                polls.append((sent, result["now_ns"]))
+
+    poller = threading.Thread(target=poll_world_clock, daemon=True)
+    poller.start()
     time.sleep(4.0)
-    world_to = query_json(client, "handover/gen3/sim/result")["now_ns"]
-    wall_to = time.time_ns()
+    polling.set()
+    poller.join(5)
     subscriber.undeclare()
-    world_s = (world_to - world_from) / 1e9  # below 4 s when the CPU is short
+    assert len(polls) >= 10, polls
+    world_s = (polls[-1][1] - polls[0][1]) / 1e9  # below the wall's time when the CPU is short
     counts = {topic: (len(m), round(_rate(m), 2)) for topic, m in got.items() if len(m) > 1}
     world = query_json(client, "handover/gen3/status/world")
     detail = f"(count, rate) per topic {counts}; world RTF {world['real_time_factor']}"
@@ -125,15 +136,24 @@ def test_bridge_streams_validate_at_their_configured_rates(router, client, spawn
     assert colour.format == "jpeg" and (colour.width, colour.height) == (424, 240)
     assert depth.encoding == "16UC1" and len(depth.data) == 424 * 240 * 2
     assert (info.width, info.height) == (424, 240) and info.fx > 0
-    stamps = [m.stamp_ns for m in got["joint_states"]]
-    assert stamps == sorted(stamps)
-    # Stamped at acquisition on this host's clock: each sample arrives behind its stamp by
-    # the simulated world's lag behind the wall clock (which grows while the CPU is short;
-    # it re-anchors at each reset) plus a delivery of well under a second.
-    lag_s = (np.asarray(arrivals["joint_states"]) - np.asarray(stamps)) / 1e9
-    world_lag_s = ((wall_from - world_from) / 1e9, (wall_to - world_to) / 1e9)
-    assert lag_s.min() > min(world_lag_s) - 0.1 and lag_s.min() > -0.01, (world_lag_s, detail)
-    assert lag_s.max() < max(world_lag_s) + 0.5, (world_lag_s, detail)
+    stamps = np.asarray([m.stamp_ns for m in got["joint_states"]])
+    assert list(stamps) == sorted(stamps)
+    # Stamped at acquisition on the world's clock, which lags ours by an amount that rises
+    # while the CPU is short and falls as the world catches up, so it is compared with the
+    # world's clock all through the window, not at its ends. A sample that reached us before
+    # a query left was stamped before the world answered it (a stamp taken at the bridge, on
+    # our clock, would be ahead of the world's whenever it lags), and the newest such sample
+    # is fresh: at most half a second of the world's time behind it.
+    arrived = np.asarray(arrivals["joint_states"])
+    assert ((arrived - stamps) / 1e9).min() > -0.01, detail
+    checked = 0
+    for sent_ns, world_ns in polls:
+        before = stamps[arrived < sent_ns]
+        if before.size:
+            checked += 1
+            behind_s = (world_ns - before.max()) / 1e9
+            assert -0.002 <= behind_s < 0.5, (behind_s, detail)
+    assert checked >= len(polls) - 2, (checked, len(polls))
 
 
 def test_kortex_backend_without_its_library_says_how_to_install(router, spawn) -> None:
