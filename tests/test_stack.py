@@ -49,22 +49,42 @@ def _run(argv: list[str], env: dict[str, str], timeout: float) -> subprocess.Com
     )
 
 
+# Every long-running service of the compose file, the order they are killed in, and the key
+# its status answers on.
+KILLED = ("robot_bridge", "torque_classifier", "fingertip_detector", "gripper", "recorder")
+STATUS_KEYS = {
+    **{name: f"handover/gen3/status/{name}" for name in (*KILLED, "fusion", "world")},
+    "recorder": "handover/recorder/status",
+}
+
+
+def _statuses(session: zenoh.Session, key: str) -> list[dict]:
+    replies = [r.ok for r in session.get(key, timeout=1.0) if r.ok is not None]
+    return [json.loads(r.payload.to_bytes()) for r in replies]
+
+
 def _kill_and_wait_for_restart(
     compose: list[str], env: dict[str, str], service: str, session: zenoh.Session
 ) -> tuple[int, float]:
-    """SIGKILL the service's process (the child of the container's init); time its return."""
+    """SIGKILL the service's process (the child of the container's init); time its return.
+
+    A service is back when its status answers from a process younger than the kill; the
+    router, when every service answers through it again (their sessions reconnected).
+    """
     container = _run([*compose, "ps", "-q", service], env, 60).stdout.strip()
     init_pid = int(_run(["docker", "inspect", "-f", "{{.State.Pid}}", container], env, 60).stdout)
     children = Path(f"/proc/{init_pid}/task/{init_pid}/children").read_text().split()
     assert len(children) == 1, children
     os.kill(int(children[0]), signal.SIGKILL)
     killed = time.monotonic()
-    key = f"handover/gen3/status/{service}"
     while time.monotonic() - killed < 60:
-        replies = [r.ok for r in session.get(key, timeout=1.0) if r.ok is not None]
-        uptimes = [json.loads(r.payload.to_bytes()).get("uptime_s", 1e9) for r in replies]
-        if uptimes and min(uptimes) < time.monotonic() - killed:
-            break
+        if service == "router":
+            if all(_statuses(session, key) for key in STATUS_KEYS.values()):
+                break
+        else:
+            uptimes = [s.get("uptime_s", 1e9) for s in _statuses(session, STATUS_KEYS[service])]
+            if uptimes and min(uptimes) < time.monotonic() - killed:
+                break
         time.sleep(0.2)
     back_s = round(time.monotonic() - killed, 2)
     count = _run(["docker", "inspect", "-f", "{{.RestartCount}}", container], env, 60)
@@ -82,7 +102,7 @@ def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
         "HANDOVER_IMAGE": IMAGE,
         "HANDOVER_PORT": str(port),
         "HANDOVER_RECORDINGS": str(recordings),
-        "HANDOVER_SUBJECTS": "1",
+        "HANDOVER_SUBJECTS": "5",  # trials enough to outlast the kills
         "COMPOSE_PROJECT_NAME": f"handover-test-{os.getpid()}",
         "COMPOSE_PROFILES": "sim",
     }
@@ -112,12 +132,17 @@ def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
             ps = _run([*compose, "ps"], env, 60)
             logs = _run([*compose, "logs", "--tail", "30"], env, 60)
             assert any(d.release for d in decisions), ps.stdout + logs.stdout[-6000:]
-            # A crash: fusion's process is killed from the host. Compose's restart policy
-            # brings the container back, and the trials still running get their releases.
+            # Crashes: each service's process is killed from the host, one after another,
+            # the router among them. Compose's restart policy brings each container back,
+            # and the trials still running get their releases.
+            back: dict[str, float] = {}
+            for service in (*KILLED, "router"):
+                restarts, back[service] = _kill_and_wait_for_restart(compose, env, service, session)
+                assert restarts == 1 and back[service] < 30, (service, restarts, back)
             with lock:
                 before = len(decisions)
-            restarts, back_s = _kill_and_wait_for_restart(compose, env, "fusion", session)
-            assert restarts == 1 and back_s < 30, (restarts, back_s)
+            restarts, back["fusion"] = _kill_and_wait_for_restart(compose, env, "fusion", session)
+            assert restarts == 1 and back["fusion"] < 30, (restarts, back)
             deadline = time.monotonic() + 120
             while time.monotonic() < deadline:
                 with lock:
@@ -128,7 +153,7 @@ def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
                 after = decisions[before:]
             logs = _run([*compose, "logs", "--tail", "30", "fusion", "trials"], env, 60)
             assert any(d.release for d in after), logs.stdout[-6000:]
-            print(f"RESULT compose_restart_fusion_s={back_s}")
+            print("RESULT " + " ".join(f"compose_restart_{k}_s={v}" for k, v in back.items()))
             subscriber.undeclare()
         finally:
             session.close()
