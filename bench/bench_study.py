@@ -11,6 +11,7 @@ Run: .venv/bin/python -m bench.bench_study [--part a] [--subjects 30] [--policie
 
 import argparse
 import csv
+import signal
 import statistics
 import subprocess
 import sys
@@ -46,7 +47,11 @@ def main() -> None:
     ]
     if args.policies:
         command += ["--policies", args.policies]
-    subprocess.run(command, cwd=ROOT, check=True)
+    experiment = subprocess.Popen(command, cwd=ROOT)
+    # SIGTERM here reaches the experiment too, which stops its services and keeps its report.
+    signal.signal(signal.SIGTERM, lambda *_: experiment.send_signal(signal.SIGTERM))
+    if experiment.wait() != 0:
+        raise SystemExit(f"handover experiment exited with {experiment.returncode}")
     with open(out / "trials.csv") as file:
         rows = list(csv.DictReader(file))
     for policy in dict.fromkeys(r["policy"] for r in rows):

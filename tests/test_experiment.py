@@ -7,6 +7,7 @@ then replayed into fresh fusion processes: the same decisions come out, twice al
 
 import csv
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -126,3 +127,55 @@ def test_replaying_a_trial_into_fusion_gives_its_decisions(study, router, client
         (d.release, d.action, d.grasped, d.onset_ns) for d in live
     ]
     assert first[0]["release"] and first[0]["action"] == "pull"
+
+
+def _processes_naming(word: str) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and word.encode() in (entry / "cmdline").read_bytes():
+                found.append(int(entry.name))
+        except OSError:
+            continue
+    return found
+
+
+@pytest.mark.timeout(300)
+def test_sigterm_ends_the_study_stops_its_services_and_keeps_what_ran(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "study"
+    argv = [sys.executable, "-m", "tools.cli", "experiment", "--part", "a", "--subjects", "1"]
+    argv += ["--policies", "torque", "--listen", endpoint, "--out", str(out)]
+    log = tmp_path / "stderr.log"  # a file: the services' warnings must not fill a pipe
+    with open(log, "w") as stderr_file:
+        proc = subprocess.Popen(
+            [*argv, "--log-level", "warning"],
+            cwd=ROOT,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=stderr_file,
+        )
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:  # the first trial done
+            if line.startswith("[   1/6]"):
+                break
+        else:
+            pytest.fail(log.read_text()[-3000:])
+        # SIGTERM in the middle of the second trial, once its recording is open.
+        wait_for(lambda: len(list(out.rglob("*.mcap"))) == 2, 60)
+        assert len(_processes_naming(endpoint)) >= 6  # router, world, the services, fusion
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 128 + signal.SIGTERM
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "SIGTERM: stopped after" in log.read_text(), log.read_text()[-3000:]
+    wait_for(lambda: not _processes_naming(endpoint), 10)
+    with open(out / "trials.csv") as file:
+        rows = list(csv.DictReader(file))
+    assert len(rows) == 1 and (out / "report.md").is_file()
+    recordings = sorted(out.rglob("*.mcap"))
+    assert len(recordings) == 2  # the trial cut short is closed as a valid file too
+    for path in recordings:
+        assert any(m.key.endswith("/joint_states") for m in read_recording(path)), path

@@ -1,5 +1,7 @@
 """torque_classifier: onset, windows, resampling, bag import, model, training, service."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -16,7 +18,9 @@ from services.torque_classifier.onset import (
     resample,
     window_at,
 )
-from services.torque_classifier.stream import MAX_GAP_S, RobotStream
+from services.torque_classifier.stream import ACT_S, MAX_GAP_S, RobotStream
+
+DATA = Path(__file__).resolve().parent / "data"
 
 # The simulated lab's sensor noise per joint (sim/lab.py): the wrist's is a third of the rest.
 NOISE_NM = np.array([0.06, 0.06, 0.05, 0.05, 0.02, 0.02, 0.02])
@@ -155,6 +159,40 @@ class TestRobotStream:
         crossing_ns = (84 + 12) * 25_000_000  # 3.0 − 12 × 0.25 = 0
         assert abs(ready[1].onset_ns - crossing_ns) <= 3 * 25_000_000
         assert ready[1].window[3, -1] < -2.5  # the pull, from where it turned away
+
+    def test_a_held_act_that_drifts_is_no_new_onset(self) -> None:
+        # The push held on; 0.3 s after its window the wrist swings 1.7 N·m over 0.3 s, as
+        # the arm yields (s23's push in the study, where it was cut as a new act).
+        drift = np.zeros(96)
+        drift[12:24] = np.linspace(0.0, -1.7, 12)
+        drift[24:] = -1.7
+        stamps, effort = self._act_and_after(np.full(96, 3.0))
+        effort[84:, 4] += drift[: 180 - 84]
+        stream = RobotStream()
+        ready = [r for r in self._feed(stream, stamps, effort) if r.complete]
+        assert len(ready) == 1 and stream.continuations >= 1
+
+    def test_a_new_act_from_rest_soon_after_a_bump_is_an_onset(self) -> None:
+        stamps = np.arange(240) * 25_000_000
+        effort = _quiet(240, seed=7)
+        effort[40:44, 1] += np.array([4.0, 8.0, 4.0, 0.0])  # a 100 ms knock, sprung back
+        effort[100:, 3] += np.minimum(np.arange(140) * 0.2, 4.0)  # a pull 0.5 s after its window
+        stream = RobotStream()
+        ready = [r for r in self._feed(stream, stamps, effort) if r.complete]
+        assert len(ready) == 2 and 96 <= ready[1].onset_ns // 25_000_000 <= 100
+        assert ready[1].window[3, -1] > 3.5
+
+    def test_the_last_act_is_forgotten_after_act_s(self) -> None:
+        # A load that changed for good (the object taken): +3 N·m from 1.0 s on. A change
+        # from that level, once ACT_S has passed since its window, is an act again.
+        stamps = np.arange(300) * 25_000_000
+        effort = _quiet(300, seed=3)
+        effort[40:, 3] += 3.0
+        later = 80 + int(ACT_S * RATE_HZ) + 10  # the window ended at sample 79
+        effort[later:, 3] += np.minimum(np.arange(300 - later) * 0.2, 3.0)
+        stream = RobotStream()
+        ready = [r for r in self._feed(stream, stamps, effort) if r.complete]
+        assert len(ready) == 2 and abs(ready[1].onset_ns // 25_000_000 - later) <= 3
 
     def test_a_gap_restarts_the_stream(self) -> None:
         stream = RobotStream()
@@ -530,3 +568,26 @@ def test_stamps_going_back_are_rejected_unless_the_stream_restarted() -> None:
     assert service.streams["gen3"].restarts == restarts + 1
     service._on_joint_state("gen3", key, state(base - 4_975_000_000, 1))
     assert service.counters.snapshot()["rejected"] == 2
+
+
+def test_the_studys_held_push_that_drifted_is_one_act_and_a_push() -> None:
+    """s23's push of the 30-subject study, as the arm reported it (40 Hz, N·m).
+
+    The push held on and drifted a second in; the window cut there, baselined in mid-push,
+    was a pull-up to the model (0.99) and the torque policy let the bottle fall. Now the
+    drift belongs to the push, whose one window the model calls a push.
+    """
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.service import DEFAULT_MODEL
+
+    recorded = np.load(DATA / "s23_push_torques.npz")
+    model = Classifier.load(DEFAULT_MODEL)
+    rule = OnsetRule.from_dict(model.config.onset) if model.config.onset else DEFAULT_RULE
+    stream = RobotStream(rule)
+    ready = []
+    for stamp, effort in zip(recorded["stamps_ns"], recorded["effort"], strict=True):
+        ready += [r for r in stream.push(int(stamp), effort) if r.complete]
+    assert len(ready) == 1 and stream.continuations >= 1
+    assert abs(ready[0].onset_ns - int(recorded["onset_ns"])) < 100_000_000
+    probabilities = model.probabilities(np.stack([r.window for r in ready]))
+    assert model.config.labels[int(np.argmax(probabilities[0]))] == "push"

@@ -17,11 +17,16 @@ CSV, plot) is written beside the recordings; see :mod:`tools.study`.
 ``--connect ENDPOINT`` runs the trials on a pipeline that is already running (the compose
 stack, ``handover up``, services on other machines) and starts nothing: the policy scored
 is the one its fusion service runs.
+
+SIGTERM, like Ctrl-C, ends the study between two polls of a trial: the trial's recording
+is closed, the services this command started are stopped, the report covers the trials
+that finished, and the exit status is 128 + the signal's number.
 """
 
 import argparse
 import json
 import logging
+import signal
 import sys
 import threading
 import time
@@ -135,6 +140,10 @@ class Lab:
     def close(self) -> None:
         self._subscriber.undeclare()
         self.commands.undeclare()
+        with self.lock:
+            writer, self.writer = self.writer, None
+        if writer is not None:  # a trial cut short: its recording still ends as a valid file
+            writer.close()
 
 
 def run_trial(
@@ -276,12 +285,12 @@ def run_attached(
     plan: list[tuple[str, str, int]],
     grasp: str,
     out: Path,
+    rows: list[dict[str, Any]],
     timeout_s: float = 300.0,
-) -> tuple[list[dict[str, Any]], str]:
-    """The plan on a running pipeline; returns the rows and the policy its fusion runs."""
+) -> str:
+    """The plan on a running pipeline, its rows appended to ``rows``; returns fusion's policy."""
     session = open_session(ZenohSettings(connect=[connect], connect_timeout_s=timeout_s))
     lab = Lab(session, robot)
-    rows: list[dict[str, Any]] = []
     try:
         wait_for_pipeline(lab, timeout_s, (*PIPELINE, "fusion"))
         policy = str((lab.status("fusion") or {}).get("policy"))
@@ -293,7 +302,33 @@ def run_attached(
     finally:
         lab.close()
         session.close()
-    return rows, policy
+    return policy
+
+
+class Interrupted:
+    """Turns SIGTERM into the KeyboardInterrupt Ctrl-C raises, and keeps which one came."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        signal.signal(signal.SIGTERM, self._raise)
+        signal.signal(signal.SIGINT, self._raise)
+
+    def _raise(self, signum: int, _frame: object) -> None:
+        if self.signum is None:
+            self.signum = signum
+            raise KeyboardInterrupt
+        # A second signal while the services are being stopped: give up at once.
+        signal.signal(signum, signal.SIG_DFL)
+        signal.raise_signal(signum)
+
+    def exit_status(self, done: int, planned: int) -> int:
+        assert self.signum is not None
+        name = signal.Signals(self.signum).name
+        print(
+            f"handover experiment: {name}: stopped after {done} of {planned} trials",
+            file=sys.stderr,
+        )
+        return 128 + self.signum
 
 
 def wait_for_pipeline(
@@ -344,20 +379,28 @@ def main(argv: list[str] | None = None) -> int:
         plan = [(s, a, 0) for s in subjects for a in schemas.ACTION_LABELS]
     else:
         plan = [(s, PART_B_ACTIONS[i % 5], i) for s in subjects for i in range(args.receivings)]
+    interrupted = Interrupted()
     if args.connect:
         began = time.monotonic()
+        rows: list[dict[str, Any]] = []
         try:
-            rows, policy = run_attached(
+            policy = run_attached(
                 args.connect,
                 args.robot,
                 args.policies.split(",") if args.policies else None,
                 plan,
                 args.grasp,
                 out,
+                rows,
             )
         except (RuntimeError, ConnectionError) as error:
             print(f"handover experiment: {error}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:
+            if rows:
+                policies = [str(rows[0]["policy"])]
+                study.write_report(out, args.part, rows, policies, time.monotonic() - began)
+            return interrupted.exit_status(len(rows), len(plan))
         report = study.write_report(out, args.part, rows, [policy], time.monotonic() - began)
         print(f"\n{report}\n\n{len(rows)} trials; report {out / 'report.md'}")
         return 0
@@ -372,26 +415,31 @@ def main(argv: list[str] | None = None) -> int:
     print(f"part {args.part}: {len(subjects)} subjects, {total} trials, policies {policies}")
     print(f"recordings and report: {out}")
     began = time.monotonic()
-    rows: list[dict[str, Any]] = []
-    supervisor.start_all()
-    watcher.start()
+    rows = []
     try:
-        session = open_session(ZenohSettings(connect=[connect], connect_timeout_s=30))
-        lab = Lab(session, args.robot)
+        supervisor.start_all()
+        watcher.start()
         try:
-            wait_for_pipeline(lab)
-            for policy in policies:
-                fusion = start_fusion(supervisor, args.robot, connect, policy, lab)
-                try:
-                    run_policy(lab, policy, plan, args.grasp, out, rows, total)
-                finally:
-                    stop_child(supervisor, fusion)
+            session = open_session(ZenohSettings(connect=[connect], connect_timeout_s=30))
+            lab = Lab(session, args.robot)
+            try:
+                wait_for_pipeline(lab)
+                for policy in policies:
+                    fusion = start_fusion(supervisor, args.robot, connect, policy, lab)
+                    try:
+                        run_policy(lab, policy, plan, args.grasp, out, rows, total)
+                    finally:
+                        stop_child(supervisor, fusion)
+            finally:
+                lab.close()
+                session.close()
         finally:
-            lab.close()
-            session.close()
-    finally:
-        supervisor.stop.set()
-        supervisor.stop_all()
+            supervisor.stop.set()
+            supervisor.stop_all()
+    except KeyboardInterrupt:
+        if rows:
+            study.write_report(out, args.part, rows, policies, time.monotonic() - began)
+        return interrupted.exit_status(len(rows), total)
     elapsed = time.monotonic() - began
     report = study.write_report(out, args.part, rows, policies, elapsed)
     print()

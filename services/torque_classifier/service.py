@@ -151,5 +151,6 @@ class TorqueClassifier(Service):
             "restarts": {r: s.restarts for r, s in self.streams.items()},
             # changes back towards the last act's baseline, not taken as onsets (stream.py)
             "onset_returns": {r: s.returns for r, s in self.streams.items()},
+            "onset_continuations": {r: s.continuations for r, s in self.streams.items()},
             "inference_ms_p99": round(recent[int(0.99 * (len(recent) - 1))], 3) if recent else None,
         }

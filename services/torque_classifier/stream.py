@@ -5,14 +5,26 @@ the model's 40 Hz grid. A gap longer than ``MAX_GAP_S`` restarts the stream (no 
 spans a gap, and the onset rule starts afresh), so a pause or a restarted publisher never
 yields a window stitched from two pieces.
 
-The end of an act is no new act. A push that lets go, a bump that springs back, a hold
-that loosens: each moves the torque back towards where it was before the act began, and
-its window looks like a pull in the other direction (the torque classifier released on
-such a "pull" after 37 % of the simulated pushes). So for ``RETURN_S`` after a window
-ends, a change that brings the torque nearer to that window's baseline is no onset. A
-change that carries it on past the baseline is one, from the sample where it turned away.
-Distances are in units of the onset rule's short thresholds, so each joint counts by its
-own noise.
+Neither the end of an act nor its middle is a new act; the model was trained on windows
+that start at rest. For ``ACT_S`` after a window ends:
+
+- A change that brings the torque nearer to that window's baseline is no onset. A push
+  that lets go, a bump that springs back, a hold that loosens: each moves the torque back
+  towards where it was before the act began, and its window looks like a pull in the other
+  direction (the torque classifier released on such a "pull" after 37 % of the simulated
+  pushes).
+- A change that starts while the torque is still away from that baseline (by more than
+  ``AT_REST`` of the changes one short span flags) is the act going on, no onset either.
+  A push held against the arm drifts as the arm yields: its wrist torque swung by 1.7 N·m
+  over 0.3 s a second into one, and the window cut there, baselined in mid-push, looked
+  like a pull-up to the classifier (0.99), which the torque policy released on.
+- A change that carries the torque on past the baseline is an onset, from the sample where
+  it came back near the baseline: a pull after a push.
+
+Distances are per joint in units of the change one short span flags (the onset rule's
+short threshold times the span), so each joint counts by its own noise. After ``ACT_S``
+anything goes again: a load that changed for good (the object taken, the arm moved) must
+not hide the next act for long.
 """
 
 from dataclasses import dataclass, field
@@ -28,7 +40,8 @@ from services.torque_classifier.onset import (
 )
 
 MAX_GAP_S = 0.25
-RETURN_S = 1.5
+ACT_S = 2.0
+AT_REST = 2.0
 
 
 @dataclass
@@ -48,6 +61,7 @@ class RobotStream:
     onset: StreamingOnset = field(init=False)
     restarts: int = 0
     returns: int = 0  # changes back towards the last act's baseline, not counted as onsets
+    continuations: int = 0  # changes while the last act's torque is still on, likewise
 
     def __post_init__(self) -> None:
         self.onset = StreamingOnset(self.rule, self.rate_hz)
@@ -91,8 +105,12 @@ class RobotStream:
         if self.collect_start is None:
             if not self.onset.push(sample):
                 return None
-            if self._returning(stamp_ns):
-                self.returns += 1
+            same_act = self._same_act(stamp_ns)
+            if same_act is not None:
+                if same_act == "return":
+                    self.returns += 1
+                else:
+                    self.continuations += 1
                 self.onset.reset()
                 self.onset.push(sample)
                 return None
@@ -112,11 +130,15 @@ class RobotStream:
         self.onset.reset()  # the act in progress must not fire again at once
         return WindowReady(start, stamp_ns, (values - values[0]).T.copy())
 
-    def _returning(self, stamp_ns: int) -> bool:
-        """Whether the change just detected brings the torque back towards the last act's start."""
-        if self.act_baseline is None or stamp_ns - self.act_end_ns > RETURN_S * 1e9:
-            return False
-        scale = np.asarray(self.rule.short_eps)
+    def _same_act(self, stamp_ns: int) -> str | None:
+        """``"return"`` or ``"continuation"`` when the change just detected is the last act's."""
+        if self.act_baseline is None or stamp_ns - self.act_end_ns > ACT_S * 1e9:
+            return None
+        scale = np.asarray(self.rule.short_eps) * self.rule.short / self.rate_hz
         before = np.linalg.norm((self.onset.recent[0] - self.act_baseline) / scale)
         after = np.linalg.norm((self.onset.recent[-1] - self.act_baseline) / scale)
-        return bool(after < before)
+        if after < before:
+            return "return"
+        if before > AT_REST:
+            return "continuation"
+        return None
