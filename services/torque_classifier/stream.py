@@ -105,12 +105,7 @@ class RobotStream:
         if self.collect_start is None:
             if not self.onset.push(sample):
                 return None
-            same_act = self._same_act(stamp_ns)
-            if same_act is not None:
-                if same_act == "return":
-                    self.returns += 1
-                else:
-                    self.continuations += 1
+            if self._same_act(stamp_ns):
                 self.onset.reset()
                 self.onset.push(sample)
                 return None
@@ -130,15 +125,17 @@ class RobotStream:
         self.onset.reset()  # the act in progress must not fire again at once
         return WindowReady(start, stamp_ns, (values - values[0]).T.copy())
 
-    def _same_act(self, stamp_ns: int) -> str | None:
-        """``"return"`` or ``"continuation"`` when the change just detected is the last act's."""
+    def _same_act(self, stamp_ns: int) -> bool:
+        """Whether the change just detected is the last act's (a return or a continuation)."""
         if self.act_baseline is None or stamp_ns - self.act_end_ns > ACT_S * 1e9:
-            return None
+            return False
         scale = np.asarray(self.rule.short_eps) * self.rule.short / self.rate_hz
         before = np.linalg.norm((self.onset.recent[0] - self.act_baseline) / scale)
         after = np.linalg.norm((self.onset.recent[-1] - self.act_baseline) / scale)
         if after < before:
-            return "return"
-        if before > AT_REST:
-            return "continuation"
-        return None
+            self.returns += 1
+        elif before > AT_REST:
+            self.continuations += 1
+        else:
+            return False
+        return True
