@@ -18,7 +18,7 @@ import torch
 
 from bench._harness import result
 from services.torque_classifier.model import Classifier, ModelConfig, arrange, build
-from services.torque_classifier.train import fit
+from services.torque_classifier.training import fit
 
 PUBLISHED = {"GunPoint": 1.000, "ItalyPowerDemand": 0.961, "BasicMotions": 1.000}
 

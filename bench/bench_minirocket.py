@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from bench._harness import percentile, result
+from common.vocabulary import RECEIVE_ACTIONS
 from services.torque_classifier.service import DEFAULT_MODEL
-from services.torque_classifier.train import RECEIVE
 
 
 def main() -> None:
@@ -44,7 +44,7 @@ def main() -> None:
     training_s = time.perf_counter() - started
     predicted = ridge.predict(rocket.transform(windows[test]))
     names = [str(n) for n in data["label_names"]]
-    receive = np.array([n in RECEIVE for n in names])
+    receive = np.array([n in RECEIVE_ACTIONS for n in names])
     accuracy = float((predicted == labels[test]).mean())
     receive_accuracy = float((receive[predicted] == receive[labels[test]]).mean())
     latencies = []

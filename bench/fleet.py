@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from common import keys, schemas
+from common import keys, schemas, vocabulary
 
 RECEIVE = frozenset({"hold", "pull", "pull-up"})
 JOINT_PERIOD_S = 0.025
@@ -38,7 +38,7 @@ class Act:
     torques: np.ndarray  # N × 7 at 40 Hz, from the reset to 1.2 s after the onset
 
 
-def simulate_acts(count: int, actions: tuple[str, ...] = schemas.ACTION_LABELS) -> list[Act]:
+def simulate_acts(count: int, actions: tuple[str, ...] = vocabulary.ACTION_LABELS) -> list[Act]:
     from sim.lab import Lab
     from sim.receiver import STUDY_SUBJECTS, plan_trial, subject
     from sim.trial import TICK_S, TrialRun
@@ -212,7 +212,7 @@ class Fleet:
                 play.phase, play.started, play.next_gripper = "gap", now, 0.0
 
     def _estimate(self, play: RobotPlay, trial: Trial, complete: bool) -> None:
-        probs = {label: 0.002 for label in schemas.ACTION_LABELS}
+        probs = {label: 0.002 for label in vocabulary.ACTION_LABELS}
         probs[trial.act.action] = 1 - 0.002 * (len(probs) - 1)
         now = time.time_ns()
         self._put(

@@ -19,14 +19,13 @@ from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 
+from common.vocabulary import Action, Grasp
+
 ROBOT_ID_PATTERN = "^[a-z0-9_-]+$"
 JOINT_NAMES = tuple(f"joint_{i}" for i in range(1, 8))
-ACTION_LABELS = ("no-action", "bump", "push", "hold", "pull", "pull-up")
-RECEIVE_ACTIONS = frozenset({"hold", "pull", "pull-up"})
 TACTILE_SHAPE = (6, 13, 6)
 TACTILE_MAX = 4095
 
-Label = Literal["no-action", "bump", "push", "hold", "pull", "pull-up"]
 NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
 PositiveInt = Annotated[int, msgspec.Meta(gt=0)]
 Vector7 = Annotated[list[float], msgspec.Meta(min_length=7, max_length=7)]
@@ -128,7 +127,7 @@ class Tactile(Message, tag="handover.Tactile/1"):
 
 class GripperState(Message, tag="handover.GripperState/1"):
     joints: Vector7
-    grasp: Literal["open", "closing", "power", "pinch", "releasing", "released"]
+    grasp: Grasp
     holding: bool
 
     def __post_init__(self) -> None:
@@ -160,8 +159,8 @@ class TorqueWindow(Message, tag="handover.TorqueWindow/1"):
 class ActionEstimate(Message, tag="handover.ActionEstimate/1"):
     onset_ns: NonNegInt
     window_end_ns: NonNegInt
-    label: Label
-    probs: dict[Label, Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]]
+    label: Action
+    probs: dict[Action, Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]]
     complete: bool
     model: str
     latency_ms: Annotated[float, msgspec.Meta(ge=0.0)]
@@ -194,7 +193,7 @@ class ReleaseDecision(Message, tag="handover.ReleaseDecision/1"):
     release: bool
     policy: Annotated[str, msgspec.Meta(min_length=1, max_length=64)]
     reason: str
-    action: Label | None
+    action: Action | None
     grasped: bool | None
     evidence_stamps: dict[str, NonNegInt]
     onset_ns: NonNegInt
@@ -217,7 +216,7 @@ class ReleaseDecision(Message, tag="handover.ReleaseDecision/1"):
 
 class GroundTruth(Message, tag="handover.GroundTruth/1"):
     subject: str
-    action: Label
+    action: Action
     phase: Literal["idle", "approach", "acting", "done"]
     onset_ns: NonNegInt | None
     object: Literal["robot", "human", "falling", "dropped"]
@@ -323,13 +322,32 @@ def decode_header(data: bytes | bytearray | memoryview) -> Header:
         raise SchemaError("nested too deeply to decode", "undecodable") from None
 
 
+def _inline_enums(node: Any) -> Any:
+    """Each ``$ref`` to a vocabulary written out as its values (sorted, as msgspec does).
+
+    A message's schema file stands alone: a reader needs no shared definitions to check it.
+    """
+    if isinstance(node, list):
+        return [_inline_enums(item) for item in node]
+    if not isinstance(node, dict):
+        return node
+    reference = node.get("$ref", "")
+    name = reference.removeprefix("#/$defs/")
+    if name in VOCABULARIES and len(node) == 1:
+        return {"enum": sorted(member.value for member in VOCABULARIES[name])}
+    return {key: _inline_enums(value) for key, value in node.items()}
+
+
+VOCABULARIES: dict[str, type[Action] | type[Grasp]] = {"Action": Action, "Grasp": Grasp}
+
+
 def json_schemas() -> dict[str, dict[str, Any]]:
     """One JSON Schema per message, keyed by file name (``JointState.schema.json``)."""
     out: dict[str, dict[str, Any]] = {}
     for message_type in MESSAGE_TYPES:
         schema = msgspec.json.schema(message_type)
         name = message_type.__name__
-        body = schema["$defs"][name]
+        body = _inline_enums(schema["$defs"][name])
         body = {
             "$schema": "https://json-schema.org/draft/2020-12/schema",
             "$id": f"urn:handover:schema:{name}",

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common import gen3, schemas
+from common import gen3, vocabulary
 
-ACTIONS = schemas.ACTION_LABELS
+ACTIONS = vocabulary.ACTION_LABELS
 DATASET_SUBJECTS = tuple(f"d{i:02d}" for i in range(1, 11))
 STUDY_SUBJECTS = tuple(f"s{i:02d}" for i in range(1, 31))
 OBJECT_WEIGHT_N = gen3.BOTTLE_MASS * 9.81

@@ -35,6 +35,7 @@ from common.service import (
     query_parameters,
     service_argument_parser,
 )
+from common.vocabulary import HOLDING_GRASPS, Grasp
 from sim import hardware
 from sim.lab import Lab
 from sim.receiver import ACTIONS, plan_trial, subject
@@ -137,8 +138,8 @@ class World(Service):
         )
 
     def _on_reset(self, query: zenoh.Query) -> None:
-        grasp = query_parameters(query).get("grasp") or "power"
-        if grasp not in ("power", "pinch"):
+        grasp = query_parameters(query).get("grasp") or Grasp.POWER
+        if grasp not in HOLDING_GRASPS:
             self._reply(query, {"ok": False, "error": "grasp must be power or pinch"})
             return
         with self.lock:
@@ -153,7 +154,7 @@ class World(Service):
             query, {"ok": self.lab.settled, "object": self.lab.object_holder, "grasp": grasp}
         )
 
-    def _reset(self, grasp: str = "power") -> None:
+    def _reset(self, grasp: str = Grasp.POWER) -> None:
         self.lab.reset(step=False, grasp=grasp)
         # The hand's set points, not its angles: the squeeze is the difference between them.
         fingers = np.degrees(self.lab.data.ctrl[self.lab.sdh_actuators])

@@ -2,14 +2,14 @@
 
 import math
 
-from common import schemas
+from common import schemas, vocabulary
 
 HEAD = {"stamp_ns": 1_765_000_000_000_000_000, "seq": 3, "robot": "gen3"}
 J7 = list(schemas.JOINT_NAMES)
 
 
 def examples() -> list[schemas.Message]:
-    probs = {label: 0.0 for label in schemas.ACTION_LABELS}
+    probs = {label: 0.0 for label in vocabulary.ACTION_LABELS}
     probs["pull"] = 0.9
     probs["hold"] = 0.1
     return [

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import gen3, schemas
+from common import gen3, schemas, vocabulary
 from services.fusion.__main__ import parse
 from services.fusion.force import ForceConfig, ForceMonitor
 from services.fusion.machine import FusionConfig, ReleaseMachine, required_services
@@ -64,7 +64,7 @@ class Rig:
                 self.gripper(last.grasp, last.holding)
 
     def action(self, label: str, onset_ms: float, complete: bool = True, stamp=None, probs=None):
-        probs = probs or {x: (0.95 if x == label else 0.01) for x in schemas.ACTION_LABELS}
+        probs = probs or {x: (0.95 if x == label else 0.01) for x in vocabulary.ACTION_LABELS}
         total = sum(probs.values())
         probs = {k: v / total for k, v in probs.items()}
         end = self.t if stamp is None else stamp
@@ -305,7 +305,7 @@ def test_without_any_joint_state_nothing_is_released() -> None:
 def test_contradictory_inputs_keep() -> None:
     rig = Rig("fusion").holding()
     rig.frame(grasped=True)
-    probs = {x: 0.0 for x in schemas.ACTION_LABELS} | {"push": 0.9, "pull": 0.1}
+    probs = {x: 0.0 for x in vocabulary.ACTION_LABELS} | {"push": 0.9, "pull": 0.1}
     [decision] = rig.action("pull", onset_ms=rig_onset(rig), probs=probs)
     assert not decision.release and "contradictory: action says pull" in decision.reason
     rig = Rig("fusion").holding()

@@ -7,7 +7,7 @@ import msgspec
 import pytest
 import zenoh
 
-from common import keys, schemas
+from common import keys, schemas, vocabulary
 from common.mcap_io import RecordingWriter
 from tests.conftest import query_json, wait_for
 
@@ -76,7 +76,7 @@ def scripted_handover(
                 schemas.encode(frame),
             )
         )
-    probs = {label: 0.002 for label in schemas.ACTION_LABELS}
+    probs = {label: 0.002 for label in vocabulary.ACTION_LABELS}
     probs[action] = 1 - 0.002 * 5
     put(
         1301,

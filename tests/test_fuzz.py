@@ -10,15 +10,10 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from common import keys, schemas
+from common import keys, schemas, vocabulary
 from common.sync import ApproximateTimeSynchronizer
-from services.fusion.machine import (
-    POLICIES,
-    RECEIVE_ACTIONS,
-    USES_TORQUE,
-    USES_VISION,
-    required_services,
-)
+from common.vocabulary import POLICIES, RECEIVE_ACTIONS
+from services.fusion.policies import POLICY_TABLE, required_services
 from tests.examples import examples
 from tests.test_fusion_machine import MS, T0, Rig
 from tools.fuzz import INPUT_TOPICS, FuzzCrashError, Oracle, candidates, refused_payloads
@@ -122,7 +117,7 @@ SERVICES = ("robot_bridge", "gripper", "torque_classifier", "fingertip_detector"
 near_or_far = st.one_of(st.integers(-40, 10), st.integers(-40, 10), st.integers(-2500, 2500))
 tips = st.one_of(st.just(4), st.integers(0, 5))
 receive_or_not = st.one_of(
-    st.sampled_from(sorted(RECEIVE_ACTIONS)), st.sampled_from(schemas.ACTION_LABELS)
+    st.sampled_from(sorted(RECEIVE_ACTIONS)), st.sampled_from(vocabulary.ACTION_LABELS)
 )
 act = st.tuples(
     st.just("action"),
@@ -181,7 +176,7 @@ def run_script(policy: str, script: list[tuple]) -> int:
             _, label, onset_ms, complete, stamp_ms, contradict = step
             probs = None
             if contradict:
-                probs = {x: (0.9 if x != label else 0.05) for x in schemas.ACTION_LABELS}
+                probs = {x: (0.9 if x != label else 0.05) for x in vocabulary.ACTION_LABELS}
             stamp = rig.t + stamp_ms * MS
             rig.action(
                 label,
@@ -207,9 +202,9 @@ def run_script(policy: str, script: list[tuple]) -> int:
             assert state is not None and state.holding and state.grasp in ("pinch", "power")
             for stream, age_ms in decision.ages_ms.items():
                 assert -config.slop_ms <= age_ms <= config.max_age_ms, (stream, decision.reason)
-            if policy in USES_TORQUE:
+            if POLICY_TABLE[policy].uses("action"):
                 assert decision.action in RECEIVE_ACTIONS and "action" in decision.ages_ms
-            if policy in USES_VISION:
+            if POLICY_TABLE[policy].uses("fingertips"):
                 assert decision.grasped is True and "fingertips" in decision.ages_ms
             if policy in ("force", "force+vision"):
                 assert decision.force_n is not None and "force" in decision.ages_ms
@@ -232,7 +227,7 @@ def _handover_walk(rng: random.Random, policy: str) -> list[tuple]:
     for _ in range(rng.randint(1, 3)):
         script.append(("gripper", rng.choice(("pinch", "power")), True))
         script.append(("advance", rng.randint(100, 600), 0.0))
-        label = rng.choice(schemas.ACTION_LABELS)
+        label = rng.choice(vocabulary.ACTION_LABELS)
         pull = rng.uniform(-40, 40)  # joint torque offset while the receiver acts
         for tick in range(rng.randint(4, 30)):
             script.append(("advance", 25, pull if force and tick > 2 else 0.0))

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from common import schemas
+from common import schemas, vocabulary
 from tools import study
 
 
@@ -52,7 +52,7 @@ def test_success_follows_lab_md(action, released_ns, holder, decided, success) -
         assert row["latency_ms"] == 250.0
 
 
-def _rows(policies, subjects=3, actions=schemas.ACTION_LABELS, seed=0):
+def _rows(policies, subjects=3, actions=vocabulary.ACTION_LABELS, seed=0):
     rng = random.Random(seed)
     rows = []
     for policy in policies:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from common.mcap_io import read_metadata
-from common.schemas import ACTION_LABELS
+from common.vocabulary import ACTION_LABELS
 from services.torque_classifier.onset import (
     DEFAULT_RULE,
     RATE_HZ,

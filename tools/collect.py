@@ -26,7 +26,7 @@ from typing import Any
 import zenoh
 from tqdm import tqdm
 
-from common import keys, schemas
+from common import keys, schemas, vocabulary
 from common.logs import add_logging_arguments, setup_logging
 from common.mcap_io import RecordingWriter
 from common.session import add_zenoh_arguments, open_session, settings_from_args
@@ -195,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("-o", "--out", type=Path, required=True)
     parser.add_argument("--robot", default=os.environ.get("HANDOVER_ROBOT", keys.DEFAULT_ROBOT))
-    parser.add_argument("--action", choices=schemas.ACTION_LABELS)
+    parser.add_argument("--action", choices=vocabulary.ACTION_LABELS)
     parser.add_argument("--subject")
     parser.add_argument("--trials", type=int, default=None, help="per subject and action")
     parser.add_argument("--first", type=int, default=0, help="number of the first trial")
@@ -213,8 +213,8 @@ def main(argv: list[str] | None = None) -> int:
         from sim.receiver import DATASET_SUBJECTS
 
         subjects = args.subjects.split(",") if args.subjects else list(DATASET_SUBJECTS)
-        actions = args.actions.split(",") if args.actions else list(schemas.ACTION_LABELS)
-        unknown = [a for a in actions if a not in schemas.ACTION_LABELS]
+        actions = args.actions.split(",") if args.actions else list(vocabulary.ACTION_LABELS)
+        unknown = [a for a in actions if a not in vocabulary.ACTION_LABELS]
         if unknown:
             parser.error(f"unknown actions {unknown}")
         return run_batch(

@@ -37,10 +37,11 @@ from typing import Any
 
 import zenoh
 
-from common import keys, schemas
+from common import keys, schemas, vocabulary
 from common.logs import add_logging_arguments, setup_logging
 from common.mcap_io import RecordingWriter
 from common.session import ZenohSettings, open_session
+from common.vocabulary import Grasp
 from tools import study
 from tools.launcher import Child, Supervisor, handover_command, plan_children
 
@@ -51,7 +52,7 @@ TRANSFER_S = 2.5  # after a release decision: the hand has opened (30 °/s) and 
 # A trial runs on the world's clock, but gives up when that clock has run slower than a
 # tenth of ours (or the world stopped answering) for this many times the trial's length.
 WALL_LIMIT_FACTOR = 10
-PART_B_POLICIES = ("torque", "fusion", "force", "force+vision")
+PART_B_POLICIES = tuple(p for p in vocabulary.POLICIES if p != vocabulary.Policy.VISION)
 PART_B_ACTIONS = ("pull", "pull-up", "hold", "pull", "pull-up")  # the receivings, in turn
 
 
@@ -354,7 +355,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--subjects", type=int, default=30, help="s01 … sNN (at most 30)")
     parser.add_argument("--policies", help="comma separated (default: all of the part's)")
     parser.add_argument("--receivings", type=int, default=5, help="part B: per policy")
-    parser.add_argument("--grasp", choices=("pinch", "power"), default="pinch")
+    parser.add_argument(
+        "--grasp", choices=[str(g) for g in vocabulary.HOLDING_GRASPS], default=Grasp.PINCH
+    )
     parser.add_argument("--robot", default="gen3")
     parser.add_argument("--listen", default="tcp/127.0.0.1:7447")
     parser.add_argument("--out", type=Path, help="folder for recordings and the report")
@@ -376,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     subjects = [f"s{i:02d}" for i in range(1, args.subjects + 1)]
     if args.part == "a":
-        plan = [(s, a, 0) for s in subjects for a in schemas.ACTION_LABELS]
+        plan = [(s, a, 0) for s in subjects for a in vocabulary.ACTION_LABELS]
     else:
         plan = [(s, PART_B_ACTIONS[i % 5], i) for s in subjects for i in range(args.receivings)]
     interrupted = Interrupted()

@@ -14,10 +14,10 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-from common import schemas
+from common import schemas, vocabulary
 
-PART_A_POLICIES = ("torque", "vision", "fusion", "force", "force+vision")
-RECEIVE = ("hold", "pull", "pull-up")
+PART_A_POLICIES = vocabulary.POLICIES
+RECEIVE = vocabulary.RECEIVE_ACTIONS
 # Thesis Table 4.2 (successes of 30 per action); force controllers were not in part A.
 THESIS_PART_A = {
     "torque": {"no-action": 30, "bump": 25, "push": 27, "hold": 24, "pull": 28, "pull-up": 28},
@@ -104,7 +104,7 @@ def part_a_table(rows: list[dict[str, Any]], policies: list[str]) -> str:
     thesis = [p for p in policies if p in THESIS_PART_A]
     head += "".join(f" | thesis {p} s/f" for p in thesis) + " |"
     lines = [head, "|" + "---|" * (2 + len(policies) + len(thesis))]
-    for action in schemas.ACTION_LABELS:
+    for action in vocabulary.ACTION_LABELS:
         trials = len([r for r in rows if r["action"] == action and r["policy"] == policies[0]])
         cells = ["{}/{}".format(*_tally(rows, p, action)) for p in policies]
         cells += [f"{THESIS_PART_A[p][action]}/{30 - THESIS_PART_A[p][action]}" for p in thesis]
@@ -225,13 +225,13 @@ def plot(out: Path, part: str, rows: list[dict[str, Any]], policies: list[str]) 
         width = 0.8 / len(policies)
         for i, p in enumerate(policies):
             rates = []
-            for action in schemas.ACTION_LABELS:
+            for action in vocabulary.ACTION_LABELS:
                 wins, fails = _tally(rows, p, action)
                 rates.append(100 * wins / max(wins + fails, 1))
-            positions = [j + i * width for j in range(len(schemas.ACTION_LABELS))]
+            positions = [j + i * width for j in range(len(vocabulary.ACTION_LABELS))]
             axis.bar(positions, rates, width, label=p)
-        axis.set_xticks([j + 0.4 - width / 2 for j in range(len(schemas.ACTION_LABELS))])
-        axis.set_xticklabels(schemas.ACTION_LABELS)
+        axis.set_xticks([j + 0.4 - width / 2 for j in range(len(vocabulary.ACTION_LABELS))])
+        axis.set_xticklabels(vocabulary.ACTION_LABELS)
         axis.set_ylabel("success (%)")
         axis.set_ylim(0, 105)
         axis.legend(loc="lower left", fontsize=8)

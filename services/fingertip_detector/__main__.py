@@ -7,6 +7,7 @@ import torch
 
 import services.fingertip_detector as package
 from common.service import parse_service_arguments, service_argument_parser
+from common.vocabulary import Grasp
 from services.fingertip_detector.detector import DEFAULT_MODEL
 from services.fingertip_detector.service import GRASPS, PAIR_TOLERANCE_MS, FingertipService
 
@@ -16,8 +17,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument(
         "--grasp",
-        choices=GRASPS,
-        default="power",
+        choices=[str(g) for g in GRASPS],
+        default=Grasp.POWER,
         help="how the hand holds the object until gripper/state says (sets the object's planes)",
     )
     parser.add_argument("--pair-tolerance-ms", type=float, default=PAIR_TOLERANCE_MS)

@@ -12,11 +12,12 @@ import numpy as np
 from common import keys, schemas
 from common.service import Service
 from common.sync import Pair, PairMatcher
+from common.vocabulary import HOLDING_GRASPS, Grasp
 from services.fingertip_detector.detector import DEFAULT_MODEL, FingertipDetector, frame_points
 from services.fingertip_detector.grasp_rule import THUMB
 
 PAIR_TOLERANCE_MS = 10.0  # colour and depth of one instant (registered streams: ~0)
-GRASPS = ("power", "pinch")
+GRASPS = HOLDING_GRASPS
 # Frames of one stream that may wait for their twin of the other: half a second at 30 fps.
 PAIR_BUFFER = 16
 
@@ -59,14 +60,14 @@ class FingertipService(Service):
         settings: Any,
         *,
         model_path: Path = DEFAULT_MODEL,
-        grasp: str = "power",
+        grasp: str = Grasp.POWER,
         pair_tolerance_ms: float = PAIR_TOLERANCE_MS,
         debug_image: bool = False,
         score_threshold: float | None = None,
     ) -> None:
         super().__init__("fingertip_detector", robots, settings)
         if grasp not in GRASPS:
-            raise ValueError(f"grasp {grasp!r} must be one of {GRASPS}")
+            raise ValueError(f"grasp {grasp!r} must be one of {', '.join(GRASPS)}")
         self.detector = FingertipDetector.load(model_path)
         if score_threshold is not None:
             self.detector.score_threshold = score_threshold

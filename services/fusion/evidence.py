@@ -1,22 +1,79 @@
-"""What a decision rests on: its trigger, the decision itself, and contradictions (pure)."""
+"""What a decision rests on: its trigger, each modality's evidence, the decision (pure).
 
+A *modality* is one kind of evidence fusion can weigh (an action estimate, a force
+excursion, fingertips frames). Each has one function here that turns what a decision has
+at hand (:class:`Weighing`) into an :class:`Evidence` record: the stream it stands for,
+the stamp it rests on, its verdict (release or not), the finding the reason states, and
+any problems with it (missing, contradictory). The state machine only combines records;
+which modalities a policy weighs is its row in :mod:`services.fusion.policies`.
+"""
+
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 from common import schemas
+from common.vocabulary import RECEIVE_ACTIONS
+from services.fusion.config import FusionConfig
 from services.fusion.force import ForceTrigger
+
+
+class TriggerKind(StrEnum):
+    """What set a decision off (``ReleaseDecision.trigger``)."""
+
+    ACTION = "action"  # an action estimate
+    FORCE = "force"  # a force excursion
+    VISION = "vision"  # a run of grasped frames
+    INPUT = "input"  # a refused input, while the robot acts on the object
+
+
+# Triggers stamped on the robot's own clock: their stamp may stand in for "now".
+ROBOT_CLOCK_TRIGGERS = frozenset({TriggerKind.ACTION, TriggerKind.FORCE})
 
 
 @dataclass
 class Trigger:
     """What set a decision off: an action estimate, a force excursion, a grasp seen."""
 
-    kind: str  # "action" | "force" | "vision"
+    kind: TriggerKind
     stamp_ns: int
     onset_ns: int
     action: schemas.ActionEstimate | None = None
     force: ForceTrigger | None = None
     frames: list[schemas.FingertipDetections] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Weighing:
+    """What a decision has at hand when it weighs each modality."""
+
+    trigger: Trigger
+    frame: schemas.FingertipDetections | None  # the frame paired with the trigger, if any
+    unpaired: bool  # the trigger waited for its frame in vain
+    last_frame: schemas.FingertipDetections | None  # the newest frame received
+    config: FusionConfig
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """One modality's part in a decision."""
+
+    stream: str  # its name in ``evidence_stamps`` and ``ages_ms``
+    stamp_ns: int | None  # None: missing
+    verdict: bool | None  # True: it says release; None: nothing to weigh
+    finding: str | None = None  # what the reason says it found
+    problems: tuple[str, ...] = ()  # each blocks the release
+    more_stamps: Mapping[str, int] = field(default_factory=dict)  # a run's first frame
+    fields: Mapping[str, Any] = field(default_factory=dict)  # the Decision fields it sets
+
+    def stamps(self) -> dict[str, int]:
+        own = {} if self.stamp_ns is None else {self.stream: self.stamp_ns}
+        return own | dict(self.more_stamps)
+
+
+# A modality's weighing: None when the decision has nothing of it (no action in a trigger).
+Weigh = Callable[[Weighing], Evidence | None]
 
 
 @dataclass
@@ -46,11 +103,11 @@ class Decision:
             "evidence_stamps": self.evidence_stamps,
             "onset_ns": self.onset_ns,
             "latency_ms": round(self.latency_ms, 3),
-            "trigger": self.trigger,
+            "trigger": str(self.trigger),
             "ages_ms": self.ages_ms,
             "force_n": self.force_n,
             "handover": self.handover,
-            "state": self.state,
+            "state": str(self.state),
         }
 
 
@@ -72,3 +129,76 @@ def frame_problem(frame: schemas.FingertipDetections) -> str | None:
     if frame.grasped and len(frame.boxes) < 3:
         return f"fingertips say grasped with {len(frame.boxes)} fingertips (the rule needs 3)"
     return None
+
+
+# ---- the modalities ---------------------------------------------------------------------
+def action_evidence(weighing: Weighing) -> Evidence | None:
+    """The receiver's act, as torque_classifier estimated it: a receive action releases."""
+    action = weighing.trigger.action
+    if action is None:
+        return None
+    kind = "full window" if action.complete else "early"
+    p = action.probs.get(action.label, 0.0)
+    receive = action.label in RECEIVE_ACTIONS
+    finding = f"action {action.label} (p={p:.2f}, {kind}, {action.model})" + (
+        "" if receive else " is not a receive action"
+    )
+    problem = action_problem(action)
+    return Evidence(
+        "action",
+        action.stamp_ns,
+        receive,
+        finding,
+        (f"contradictory: {problem}",) if problem else (),
+        fields={"action": action.label},
+    )
+
+
+def force_evidence(weighing: Weighing) -> Evidence | None:
+    """The force toward the receiver, estimated from the joint torques, held long enough."""
+    force = weighing.trigger.force
+    if force is None:
+        return None
+    threshold = weighing.config.force.threshold_n
+    finding = (
+        f"force toward the receiver {force.toward_n:.1f} N ≥ "
+        f"{threshold:g} N for {ms(force.stamp_ns - force.onset_ns):g} ms"
+    )
+    return Evidence("force", force.stamp_ns, True, finding)
+
+
+def fingertips_evidence(weighing: Weighing) -> Evidence:
+    """The receiver's fingertips around the object: the trigger's run, or its paired frame."""
+    trigger, frame = weighing.trigger, weighing.frame
+    frames = list(trigger.frames) + ([frame] if frame is not None else [])
+    if not frames:
+        missing = "no fingertips frame"
+        if weighing.unpaired:
+            newest = weighing.last_frame
+            near = (
+                "none received"
+                if newest is None
+                else f"newest {ms(newest.stamp_ns - trigger.stamp_ns):+g} ms away"
+            )
+            missing += f" within {weighing.config.slop_ms:g} ms of the trigger ({near})"
+        return Evidence("fingertips", None, None, problems=(f"missing: {missing}",))
+    grasped = all(f.grasped for f in frames)
+    tips = len(frames[-1].boxes)
+    finding = (
+        f"{'grasped' if grasped else 'not grasped'} ({tips} fingertips"
+        + (f", {len(frames)} frames" if len(frames) > 1 else "")
+        + (f", frame {ms(frame.stamp_ns - trigger.stamp_ns):+g} ms" if frame else "")
+        + ")"
+    )
+    problems = next(
+        ((f"contradictory: {p}",) for f in frames if (p := frame_problem(f)) is not None), ()
+    )
+    return Evidence(
+        "fingertips",
+        frames[-1].stamp_ns,
+        grasped,
+        finding,
+        problems,
+        more_stamps={"fingertips_first": frames[0].stamp_ns} if trigger.frames else {},
+        fields={"grasped": grasped},
+    )

@@ -14,18 +14,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.flags import setting
 from common.gen3 import Gen3Kinematics
+from common.vocabulary import HOLDING_GRASPS
 
 TOWARD_RECEIVER = np.array([1.0, 0.0, 0.0])  # base x points from the robot to the receiver
 
 
 @dataclass(frozen=True)
 class ForceConfig:
-    threshold_n: float = 3.0
-    quiet_n: float = 1.0  # below this the arm counts as untouched: the baseline follows it
-    min_duration_ms: float = 200.0  # longer than LAB.md's longest bump (150 ms)
-    baseline_ms: float = 500.0
-    baseline_gap_ms: float = 100.0  # the baseline ends this long before the present
+    threshold_n: float = setting(3.0, "force toward the receiver that releases (N)")
+    quiet_n: float = setting(1.0, "below this the arm counts as untouched: the baseline follows")
+    # Longer than LAB.md's longest bump (150 ms).
+    min_duration_ms: float = setting(200.0, "how long the force must stay above (ms)")
+    baseline_ms: float = setting(500.0, "the torque baseline's length (ms)")
+    baseline_gap_ms: float = setting(100.0, "the baseline ends this long before the present (ms)")
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,7 @@ class ForceMonitor:
 
     @classmethod
     def for_gen3(cls, config: ForceConfig) -> "ForceMonitor":
-        return cls(config, {grasp: Gen3Kinematics(grasp=grasp) for grasp in ("power", "pinch")})
+        return cls(config, {grasp: Gen3Kinematics(grasp=grasp) for grasp in HOLDING_GRASPS})
 
     def set_grasp(self, grasp: str) -> None:
         if grasp in self.kinematics and grasp != self.grasp:

@@ -16,75 +16,63 @@ than ``max_skew_ms`` off the robot's clock at their arrival (median of recent fr
 is paired. A release also needs every service the policy depends on to be alive
 (liveliness). Anything stale, missing, malformed or contradictory means keep holding, and
 the decision says why.
+
+What a policy triggers on and pairs with is its row in :mod:`services.fusion.policies`;
+each modality's evidence is weighed by its function in :mod:`services.fusion.evidence`.
+The body below only sequences inputs and combines evidence records.
 """
 
-from dataclasses import dataclass, field
+from enum import IntEnum, StrEnum
 from typing import Any
 
 from common import schemas
 from common.sync import ApproximateTimeSynchronizer, Synced
+from common.vocabulary import HOLDING_GRASPS
 from services.fusion.clocks import CameraSkew, DeliveryFloor
-from services.fusion.evidence import Decision, Trigger, action_problem, frame_problem, ms
-from services.fusion.force import ForceConfig, ForceMonitor
+from services.fusion.config import FusionConfig
+from services.fusion.evidence import (
+    ROBOT_CLOCK_TRIGGERS,
+    Decision,
+    Evidence,
+    Trigger,
+    TriggerKind,
+    Weighing,
+    frame_problem,
+    ms,
+)
+from services.fusion.force import ForceMonitor
+from services.fusion.policies import MODALITIES, POLICY_TABLE, required_services
 
-RECEIVE_ACTIONS = frozenset({"hold", "pull", "pull-up"})
-POLICIES = ("torque", "vision", "fusion", "force", "force+vision")
-USES_TORQUE = frozenset({"torque", "fusion"})
-USES_VISION = frozenset({"vision", "fusion", "force+vision"})
-USES_FORCE = frozenset({"force", "force+vision"})
-PAIRS_WITH_VISION = frozenset({"fusion", "force+vision"})
-HOLDING_GRASPS = ("power", "pinch")
-
-
-def required_services(policy: str) -> frozenset[str]:
-    needed = {"robot_bridge", "gripper"}
-    if policy in USES_TORQUE:
-        needed.add("torque_classifier")
-    if policy in USES_VISION:
-        needed.add("fingertip_detector")
-    return frozenset(needed)
+__all__ = ["FusionConfig", "FusionState", "ReleaseMachine", "required_services"]
 
 
-@dataclass(frozen=True)
-class FusionConfig:
-    policy: str = "fusion"
-    max_age_ms: float = 300.0  # evidence age at the decision, robot clock
-    slop_ms: float = 50.0  # trigger ↔ fingertips frame pairing
-    queue_size: int = 64
-    pair_wait_ms: float = 300.0  # a trigger waits this long (robot clock) for its frame
-    input_timeout_ms: float = 500.0  # gripper state and joint states, by arrival
-    vision_frames: int = 3  # vision policy: consecutive grasped frames
-    early: bool = True  # act on early action estimates (else full windows only)
-    release_timeout_ms: float = 3000.0  # a release the gripper never carried out
-    acting_timeout_ms: float = 1500.0  # an early keep whose full window never came
-    max_skew_ms: float = 500.0  # camera clock vs the robot's, median over recent frames
-    # How fast the robot's clock may fall behind ours while its samples keep coming, without
-    # counting as late. 1.0, any rate: a simulated world slows down with the CPU it gets. A
-    # real arm's stamps keep real time (compose.hardware.yaml sets 0.05), so there a delivery
-    # that keeps growing is a backlog on the link.
-    clock_drift: float = 1.0
-    # An arrival gap longer than this is a stall: across it, the floor rises no further.
-    stall_gap_ms: float = 100.0
-    skew_frames: int = 9
-    force: ForceConfig = field(default_factory=ForceConfig)
+class FusionState(StrEnum):
+    IDLE = "idle"  # the hand holds nothing it grasped
+    HOLDING = "holding"  # a handover is under way
+    ACTING = "acting"  # the receiver acts: a decision is pending
+    RELEASED = "released"  # released, until the gripper lets go
 
-    def __post_init__(self) -> None:
-        if self.policy not in POLICIES:
-            raise ValueError(f"policy {self.policy!r} must be one of {POLICIES}")
-        if self.vision_frames < 1 or self.queue_size < 1 or self.skew_frames < 1:
-            raise ValueError("vision_frames, queue_size and skew_frames must be at least 1")
-        if not 0 <= self.clock_drift <= 1 or self.stall_gap_ms < 0:
-            raise ValueError("clock_drift must lie in [0, 1] and stall_gap_ms be at least 0")
+
+# The states in which the robot holds the object out and evidence is weighed.
+ENGAGED = frozenset({FusionState.HOLDING, FusionState.ACTING})
+
+
+class Stream(IntEnum):
+    """The synchroniser's streams: a trigger, paired with a fingertips frame."""
+
+    TRIGGER = 0
+    FRAME = 1
 
 
 class ReleaseMachine:
     def __init__(self, config: FusionConfig, force: ForceMonitor | None = None) -> None:
-        if config.policy in USES_FORCE and force is None:
+        self.row = POLICY_TABLE[config.policy]
+        if self.row.uses("force") and force is None:
             raise ValueError(f"policy {config.policy} needs a ForceMonitor")
         self.config = config
         self.force = force
-        self.needs = required_services(config.policy)
-        self.state = "idle"
+        self.needs = self.row.needs
+        self.state = FusionState.IDLE
         self.handover = 0
         self.handover_start_ns: int | None = None
         self.now_ns: int | None = None
@@ -93,7 +81,7 @@ class ReleaseMachine:
         self.gripper_arrival_ns: int | None = None
         self.alive: set[str] = set()
         self.sync: ApproximateTimeSynchronizer[Any] = ApproximateTimeSynchronizer(
-            2, config.queue_size, round(config.slop_ms * 1e6)
+            len(Stream), config.queue_size, round(config.slop_ms * 1e6)
         )
         self.acting_onset_ns: int | None = None
         self.decided_onsets: set[int] = set()
@@ -120,12 +108,12 @@ class ReleaseMachine:
         grasping = state.holding and state.grasp in HOLDING_GRASPS
         if self.force is not None and state.grasp in HOLDING_GRASPS:
             self.force.set_grasp(state.grasp)
-        if self.state == "released" and not grasping:
-            self.state = "idle"  # the hand let go: this handover is over
-        elif self.state == "idle" and grasping:
+        if self.state == FusionState.RELEASED and not grasping:
+            self.state = FusionState.IDLE  # the hand let go: this handover is over
+        elif self.state == FusionState.IDLE and grasping:
             self._begin_handover()
-        elif self.state in ("holding", "acting") and not grasping:
-            self.state = "idle"  # gone without our release (an operator, a drop)
+        elif self.state in ENGAGED and not grasping:
+            self.state = FusionState.IDLE  # gone without our release (an operator, a drop)
         return []
 
     def joint_state(self, state: schemas.JointState, arrival_ns: int) -> list[Decision]:
@@ -134,31 +122,31 @@ class ReleaseMachine:
         self.clock_arrival_ns = arrival_ns
         self.delivery.note(state.stamp_ns, arrival_ns)
         decisions: list[Decision] = []
-        if self.force is not None and self.state in ("holding", "acting"):
+        if self.force is not None and self.state in ENGAGED:
             fired = self.force.push(state.stamp_ns, state.position, state.effort)
             if fired is not None:
-                trigger = Trigger("force", fired.stamp_ns, fired.onset_ns, force=fired)
-                decisions += self._triggered(trigger, arrival_ns)
+                trigger = Trigger(TriggerKind.FORCE, fired.stamp_ns, fired.onset_ns, force=fired)
+                decisions += self.triggered(trigger, arrival_ns)
         decisions += self._expire(arrival_ns)
         return decisions
 
     def action(self, action: schemas.ActionEstimate, arrival_ns: int) -> list[Decision]:
-        if self.config.policy not in USES_TORQUE:
+        if not self.row.uses("action"):
             return []
         if not action.complete and not self.config.early:
             return []
         if action.onset_ns in self.decided_onsets:
             return []  # this act has had its final decision
-        trigger = Trigger("action", action.stamp_ns, action.onset_ns, action=action)
-        if self.state not in ("holding", "acting"):
+        trigger = Trigger(TriggerKind.ACTION, action.stamp_ns, action.onset_ns, action=action)
+        if self.state not in ENGAGED:
             return [self._keep(trigger, arrival_ns, f"the robot is {self._state_words()}")]
         if self.handover_start_ns is not None and action.onset_ns < self.handover_start_ns:
             return [self._keep(trigger, arrival_ns, "its onset lies before this handover began")]
-        self.state, self.acting_onset_ns = "acting", action.onset_ns
-        return self._triggered(trigger, arrival_ns)
+        self.state, self.acting_onset_ns = FusionState.ACTING, action.onset_ns
+        return self.triggered(trigger, arrival_ns)
 
     def fingertips(self, frame: schemas.FingertipDetections, arrival_ns: int) -> list[Decision]:
-        if self.config.policy not in USES_VISION:
+        if not self.row.uses("fingertips"):
             return []
         self.last_frame = frame
         if self.now_ns is not None and self.clock_arrival_ns is not None:
@@ -168,25 +156,25 @@ class ReleaseMachine:
             self.counts["skewed_frames"] += 1
             self.vision_run, self.vision_fired = [], False
             return []  # never paired: on another clock, "within the slop" means nothing
-        if self.config.policy == "vision":
+        if self.row.trigger == "fingertips":
             return self._vision_frame(frame, arrival_ns)
-        return self._synced(self.sync.push(1, frame.stamp_ns, frame), arrival_ns)
+        return self._synced(self.sync.push(Stream.FRAME, frame.stamp_ns, frame), arrival_ns)
 
     def camera_skew_ms(self) -> float | None:
         return self.camera_skew.skew_ms()
 
     def malformed(self, stream: str, reason: str, arrival_ns: int) -> list[Decision]:
         """An input that was refused; while acting on the object, say why nothing happens."""
-        if self.state not in ("holding", "acting") or stream in self.malformed_noted:
+        if self.state not in ENGAGED or stream in self.malformed_noted:
             return []
         self.malformed_noted.add(stream)
         now = self.now_ns or 0
-        trigger = Trigger("input", now, self.acting_onset_ns or now)
+        trigger = Trigger(TriggerKind.INPUT, now, self.acting_onset_ns or now)
         return [self._keep(trigger, arrival_ns, f"a malformed {stream} was refused: {reason}")]
 
     # ---- logic ---------------------------------------------------------------------------
     def _begin_handover(self) -> None:
-        self.state = "holding"
+        self.state = FusionState.HOLDING
         self.handover += 1
         self.handover_start_ns = self.now_ns
         self.acting_onset_ns = None
@@ -194,7 +182,7 @@ class ReleaseMachine:
         self.vision_run, self.vision_fired = [], False
         self.malformed_noted.clear()
         self.released_at_ns = None
-        for stream in (0, 1):
+        for stream in Stream:
             for stamp, _ in self.sync.pending(stream):
                 self.sync.discard(stream, stamp)
         if self.force is not None:
@@ -202,12 +190,12 @@ class ReleaseMachine:
 
     def _state_words(self) -> str:
         return {
-            "idle": "not holding the object",
-            "released": "releasing it already (one release per handover)",
-        }.get(self.state, self.state)
+            FusionState.IDLE: "not holding the object",
+            FusionState.RELEASED: "releasing it already (one release per handover)",
+        }.get(self.state, str(self.state))
 
     def _vision_frame(self, frame: schemas.FingertipDetections, arrival_ns: int) -> list[Decision]:
-        if self.state not in ("holding", "acting"):
+        if self.state not in ENGAGED:
             self.vision_run = []
             return []
         problem = frame_problem(frame)
@@ -221,45 +209,48 @@ class ReleaseMachine:
             return []
         self.vision_fired = True
         run = self.vision_run[-self.config.vision_frames :]
-        trigger = Trigger("vision", frame.stamp_ns, self.vision_run[0].stamp_ns, frames=run)
-        self.state = "acting"
+        trigger = Trigger(
+            TriggerKind.VISION, frame.stamp_ns, self.vision_run[0].stamp_ns, frames=run
+        )
+        self.state = FusionState.ACTING
         return [self._decide(trigger, None, arrival_ns)]
 
-    def _triggered(self, trigger: Trigger, arrival_ns: int) -> list[Decision]:
-        if self.config.policy not in PAIRS_WITH_VISION:
+    def triggered(self, trigger: Trigger, arrival_ns: int) -> list[Decision]:
+        """A trigger from the policy's triggering modality: decide, or wait for its pair."""
+        if self.row.pairs_with is None:
             return [self._decide(trigger, None, arrival_ns)]
-        return self._synced(self.sync.push(0, trigger.stamp_ns, trigger), arrival_ns)
+        return self._synced(self.sync.push(Stream.TRIGGER, trigger.stamp_ns, trigger), arrival_ns)
 
     def _synced(self, synced: Synced[Any] | None, arrival_ns: int) -> list[Decision]:
         return [] if synced is None else [self._decide(*synced.items, arrival_ns)]
 
     def _expire(self, arrival_ns: int) -> list[Decision]:
         """Triggers whose frame did not come in time; a release the gripper never did."""
-        decisions = []
+        decisions: list[Decision] = []
         now = self.now_ns
         if now is None:
             return decisions
         wait_ns = round(self.config.pair_wait_ms * 1e6)
-        for stamp, trigger in self.sync.pending(0):
+        for stamp, trigger in self.sync.pending(Stream.TRIGGER):
             if now - stamp <= wait_ns:
                 continue
-            self.sync.discard(0, stamp)
+            self.sync.discard(Stream.TRIGGER, stamp)
             decisions.append(self._decide(trigger, None, arrival_ns, unpaired=True))
         acting_ns = round(self.config.acting_timeout_ms * 1e6)
         if (
-            self.state == "acting"
+            self.state == FusionState.ACTING
             and self.acting_onset_ns is not None
             and now - self.acting_onset_ns > acting_ns
         ):
-            self.state = "holding"  # the act's stream broke off (a gap, a restart)
+            self.state = FusionState.HOLDING  # the act's stream broke off (a gap, a restart)
         timeout_ns = round(self.config.release_timeout_ms * 1e6)
         if (
-            self.state == "released"
+            self.state == FusionState.RELEASED
             and self.released_at_ns is not None
             and now - self.released_at_ns > timeout_ns
         ):
             self.counts["unexecuted_release"] += 1
-            self.state = "holding"
+            self.state = FusionState.HOLDING
             self.released_at_ns = None
         return decisions
 
@@ -277,73 +268,26 @@ class ReleaseMachine:
     ) -> Decision:
         config = self.config
         now = self._robot_time(trigger)
-        problems: list[str] = []
-        findings: list[str] = []
+        weighing = Weighing(trigger, frame, unpaired, self.last_frame, config)
+        records: list[Evidence] = [
+            record
+            for name in self.row.weighs
+            if (record := MODALITIES[name].weigh(weighing)) is not None
+        ]
+        problems: list[str] = [] if forced_keep is None else [forced_keep]
+        findings = [record.finding for record in records if record.finding]
+        verdicts = [record.verdict for record in records if record.verdict is not None]
         evidence: dict[str, int] = {}
-        verdicts: list[bool] = []
-        action_label: str | None = None
-        grasped: bool | None = None
-        if forced_keep is not None:
-            problems.append(forced_keep)
-        if trigger.action is not None:
-            action = trigger.action
-            action_label = action.label
-            evidence["action"] = action.stamp_ns
-            kind = "full window" if action.complete else "early"
-            p = action.probs.get(action.label, 0.0)
-            receive = action.label in RECEIVE_ACTIONS
-            findings.append(
-                f"action {action.label} (p={p:.2f}, {kind}, {action.model})"
-                + ("" if receive else " is not a receive action")
-            )
-            verdicts.append(receive)
-            problem = action_problem(action)
-            if problem:
-                problems.append(f"contradictory: {problem}")
-        if trigger.force is not None:
-            force = trigger.force
-            evidence["force"] = force.stamp_ns
-            findings.append(
-                f"force toward the receiver {force.toward_n:.1f} N ≥ "
-                f"{config.force.threshold_n:g} N for {ms(force.stamp_ns - force.onset_ns):g} ms"
-            )
-            verdicts.append(True)
-        frames = list(trigger.frames) + ([frame] if frame is not None else [])
-        if config.policy in USES_VISION:
-            if not frames:
-                missing = "no fingertips frame"
-                if unpaired:
-                    newest = self.last_frame
-                    near = (
-                        "none received"
-                        if newest is None
-                        else f"newest {ms(newest.stamp_ns - trigger.stamp_ns):+g} ms away"
-                    )
-                    missing += f" within {config.slop_ms:g} ms of the trigger ({near})"
-                problems.append(f"missing: {missing}")
-            else:
-                grasped = all(f.grasped for f in frames)
-                evidence["fingertips"] = frames[-1].stamp_ns
-                if trigger.frames:
-                    evidence["fingertips_first"] = frames[0].stamp_ns
-                tips = len(frames[-1].boxes)
-                findings.append(
-                    f"{'grasped' if grasped else 'not grasped'} ({tips} fingertips"
-                    + (f", {len(frames)} frames" if len(frames) > 1 else "")
-                    + (f", frame {ms(frame.stamp_ns - trigger.stamp_ns):+g} ms" if frame else "")
-                    + ")"
-                )
-                verdicts.append(grasped)
-                for f in frames:
-                    problem = frame_problem(f)
-                    if problem:
-                        problems.append(f"contradictory: {problem}")
-                        break
+        fields: dict[str, Any] = {}
+        for record in records:
+            problems += record.problems
+            evidence |= record.stamps()
+            fields |= record.fields
         problems += self._input_problems(now, arrival_ns, evidence)
-        skew = self.camera_skew.problem() if config.policy in USES_VISION else None
+        skew = self.camera_skew.problem() if self.row.uses("fingertips") else None
         if skew is not None:
             problems.append(skew)
-        if self.state not in ("holding", "acting") and forced_keep is None:
+        if self.state not in ENGAGED and forced_keep is None:
             problems.append(f"the robot is {self._state_words()}")
         verdict = bool(verdicts) and all(verdicts)
         release = verdict and not problems
@@ -365,8 +309,8 @@ class ReleaseMachine:
             onset_ns=max(0, trigger.onset_ns),
             stamp_ns=now,
             latency_ms=(now - trigger.onset_ns) / 1e6,
-            action=action_label,
-            grasped=grasped,
+            action=fields.get("action"),
+            grasped=fields.get("grasped"),
             evidence_stamps=evidence,
             ages_ms=ages,
             force_n=list(trigger.force.force_n) if trigger.force else None,
@@ -385,7 +329,7 @@ class ReleaseMachine:
         is a clock fault, which the age checks must see.
         """
         now = self.now_ns
-        if trigger.kind not in ("action", "force"):
+        if trigger.kind not in ROBOT_CLOCK_TRIGGERS:
             return now if now is not None else trigger.stamp_ns
         if now is None:
             return trigger.stamp_ns
@@ -435,13 +379,13 @@ class ReleaseMachine:
     def _after(self, decision: Decision, trigger: Trigger) -> None:
         self.counts["release" if decision.release else "keep"] += 1
         if decision.release:
-            self.state = "released"
+            self.state = FusionState.RELEASED
             self.released_at_ns = decision.stamp_ns
             return
-        if self.state != "acting":
+        if self.state != FusionState.ACTING:
             return
         final = trigger.action is None or trigger.action.complete or not self.config.early
         if trigger.action is not None and final:
             self.decided_onsets.add(trigger.action.onset_ns)
-        if final and trigger.kind != "input":
-            self.state = "holding"
+        if final and trigger.kind != TriggerKind.INPUT:
+            self.state = FusionState.HOLDING

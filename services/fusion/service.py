@@ -8,15 +8,11 @@ import zenoh
 
 from common import keys, schemas
 from common.service import Service
+from services.fusion.config import FusionConfig
 from services.fusion.evidence import Decision
 from services.fusion.force import ForceMonitor
-from services.fusion.machine import (
-    USES_FORCE,
-    USES_TORQUE,
-    USES_VISION,
-    FusionConfig,
-    ReleaseMachine,
-)
+from services.fusion.machine import ReleaseMachine
+from services.fusion.policies import POLICY_TABLE
 
 RECENT = 1000  # decisions kept for the overhead figures in the status
 
@@ -32,10 +28,11 @@ class Fusion(Service):
     def __init__(self, robots: list[str], settings: Any, config: FusionConfig) -> None:
         super().__init__("fusion", robots, settings)
         self.config = config
+        row = POLICY_TABLE[config.policy]
         self.machines = {
             robot: ReleaseMachine(
                 config,
-                ForceMonitor.for_gen3(config.force) if config.policy in USES_FORCE else None,
+                ForceMonitor.for_gen3(config.force) if row.uses("force") else None,
             )
             for robot in robots
         }
@@ -43,11 +40,7 @@ class Fusion(Service):
         self.last_reason: dict[str, str] = {}
         self.overhead_ms: list[float] = []  # publication − newest evidence stamp (wall clock)
         self.processing_ms: list[float] = []  # publication − arrival of the input that decided
-        self.streams = {"gripper/state", "joint_states"}
-        if config.policy in USES_TORQUE:
-            self.streams.add("action")
-        if config.policy in USES_VISION:
-            self.streams.add("fingertips")
+        self.streams = set(row.topics)
 
     def setup(self) -> None:
         self.decision_pubs = {r: self.publisher(r, "decision") for r in self.robots}

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.vocabulary import Grasp
+
 TACTILE_FULL_SCALE = 4095
 # Finger joints (axes 1…6): proximal, distal of fingers 1, 2, 3.
 OPEN_POSE_DEG = np.array([0.0, -20.0, -20.0, -20.0, -20.0, -20.0, -20.0])
@@ -49,10 +51,10 @@ class GraspGains:
 
 
 POWER = GraspGains(
-    "power", (0.005, 0.01, 0.005, 0.01, 0.005, 0.01), (12.0,) * 6, (1.0,) * 6, coupled=False
+    Grasp.POWER, (0.005, 0.01, 0.005, 0.01, 0.005, 0.01), (12.0,) * 6, (1.0,) * 6, coupled=False
 )
 PINCH = GraspGains(
-    "pinch",
+    Grasp.PINCH,
     (-0.005, 0.005, -0.01, 0.01, -0.01, 0.01),
     (0.0, 30.0, 0.0, 10.0, 0.0, 10.0),
     (0.0, 2.0, 0.0, 1.0, 0.0, 1.0),

@@ -9,6 +9,7 @@ import numpy as np
 
 from common import keys, schemas
 from common.service import Service
+from common.vocabulary import Grasp
 from services.gripper.control import (
     OPEN_POSE_DEG,
     PINCH,
@@ -36,7 +37,7 @@ class Gripper(Service):
         self.gate = gate or CommandGate()
         self.commands: queue.SimpleQueue[tuple[int, schemas.GripperCommand]] = queue.SimpleQueue()
         self._pending: list[tuple[int, schemas.GripperCommand]] = []
-        self.grasp = "open"
+        self.grasp = Grasp.OPEN
         self.holding = False
         self.controller: GraspController | None = None
         # The grasp integrates on the hand's set points, as the SDH's velocity mode does:
@@ -76,7 +77,7 @@ class Gripper(Service):
             self.controller = GraspController(POWER if name == "grasp_power" else PINCH)
             self.setpoint_deg = self.sdh.targets()
             self.sdh.set_speeds(np.full(7, CLOSING_SPEED_DEG_S))
-            self.grasp = "closing"
+            self.grasp = Grasp.CLOSING
             # A new grasp is reported as closing at least once, even one that has nothing
             # to do: a controller downstream sees where one handover ends and the next begins.
             self._grasp_started = True
@@ -89,7 +90,7 @@ class Gripper(Service):
             self.sdh.set_speeds(np.full(7, RELEASE_SPEED_DEG_S))  # constant-speed release
             self.sdh.set_targets(target)
             self.sdh.move()
-            self.grasp = "releasing"
+            self.grasp = Grasp.RELEASING
         elif name == "hold":
             self.controller = None
             self.sdh.stop()
@@ -124,10 +125,10 @@ class Gripper(Service):
                 self.grasp = self.controller.gains.name
                 self.controller = None  # halted: the hand holds its set points
         elif (
-            self.grasp == "releasing"
+            self.grasp == Grasp.RELEASING
             and np.abs(angles[1:] - OPEN_POSE_DEG[1:]).max() <= OPEN_TOLERANCE_DEG
         ):
-            self.grasp = "released" if self.released_holding else "open"
+            self.grasp = Grasp.RELEASED if self.released_holding else Grasp.OPEN
         self.tactile_pub.publish(stamp_ns=stamp, pads=pads.tolist())
         self.state_pub.publish(
             stamp_ns=stamp,

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import schemas
+from common import schemas, vocabulary
 from common.mcap_io import read_metadata, read_recording
 from services.torque_classifier.onset import (
     DEFAULT_RULE,
@@ -39,7 +39,7 @@ from services.torque_classifier.onset import (
 
 NO_ACTION_WINDOW_S = 1.5
 MIN_QUIET_TRIALS = 20
-LABELS = schemas.ACTION_LABELS
+LABELS = vocabulary.ACTION_LABELS
 
 
 @dataclass

@@ -17,10 +17,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from services.torque_classifier.model import Classifier, arrange, build
-from services.torque_classifier.train import evaluate, fit, prepare
+from services.torque_classifier.model import MIN_PREFIX, Classifier, arrange, build
+from services.torque_classifier.training import evaluate, fit, prepare
 
-MIN_PREFIX = 4  # 100 ms at 40 Hz
 TARGET_ACCURACY = 0.985  # on validation, so that held-out subjects keep ≥ 97 %
 THRESHOLDS = np.round(np.arange(0.50, 0.9995, 0.005), 4)
 

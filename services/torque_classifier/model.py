@@ -17,6 +17,8 @@ import torch
 from torch import nn
 
 LAYOUTS = ("thesis", "channels")
+# The shortest prefix an early-decision model classifies: 100 ms at 40 Hz.
+MIN_PREFIX = 4
 
 
 @dataclass

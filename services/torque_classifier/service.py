@@ -9,7 +9,7 @@ import numpy as np
 
 from common import keys, schemas
 from common.service import Service
-from services.torque_classifier.model import Classifier
+from services.torque_classifier.model import MIN_PREFIX, Classifier
 from services.torque_classifier.stream import RobotStream, WindowReady
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "fcn.pt"
@@ -27,7 +27,6 @@ class TorqueClassifier(Service):
         onset_scale: float = 1.0,
     ) -> None:
         super().__init__("torque_classifier", robots, settings)
-        from services.torque_classifier.early import MIN_PREFIX
         from services.torque_classifier.onset import DEFAULT_RULE, OnsetRule
 
         if not onset_scale > 0:

@@ -1,0 +1,88 @@
+"""Command-line flags made from a settings dataclass: names, types, defaults and help in one place.
+
+A settings class declares each field with :func:`setting` (a default and a help text). Then
+:func:`add_flags` gives the parser one ``--field-name`` per field, typed from the field's
+annotation (an enum becomes a choice; a bool a ``--name/--no-name`` pair), and a nested
+settings dataclass its fields under a prefix (``--force-threshold-n``). :func:`given_flags`
+reads back only what the command line gave, as the nested mapping the dataclass takes, so a
+JSON file's values can sit under it and defaults stay the dataclass's own.
+"""
+
+import argparse
+import dataclasses
+import enum
+import types
+import typing
+from typing import Any
+
+
+def setting(default: Any, help: str, *, flag: bool = True) -> Any:
+    """A dataclass field with a default and the help text of its flag (``flag=False``: none)."""
+    return dataclasses.field(default=default, metadata={"help": help, "flag": flag})
+
+
+def _flag_name(prefix: str, name: str) -> str:
+    return "--" + f"{prefix}{name}".replace("_", "-")
+
+
+def _dest(prefix: str, name: str) -> str:
+    return f"{prefix}{name}".replace("-", "_")
+
+
+def _plain_type(annotation: Any) -> tuple[Any, bool]:
+    """The annotation without ``| None``, and whether None was allowed."""
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
+        members = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if len(members) == 1:
+            return members[0], True
+    return annotation, False
+
+
+def add_flags(parser: argparse.ArgumentParser, settings: type, prefix: str = "") -> None:
+    """One flag per field of the dataclass ``settings`` (nested dataclasses under a prefix)."""
+    hints = typing.get_type_hints(settings)
+    for field in dataclasses.fields(settings):
+        if not field.metadata.get("flag", True):
+            continue
+        kind, _optional = _plain_type(hints[field.name])
+        if dataclasses.is_dataclass(kind):
+            add_flags(parser, kind, f"{prefix}{field.name}_")  # type: ignore[arg-type]
+            continue
+        default = field.default
+        help_text = field.metadata.get("help", "")
+        if default is not dataclasses.MISSING:
+            help_text = f"{help_text} (default {default})" if help_text else f"default {default}"
+        options: dict[str, Any] = {"dest": _dest(prefix, field.name), "default": None}
+        if kind is bool:
+            options["action"] = argparse.BooleanOptionalAction
+        elif isinstance(kind, type) and issubclass(kind, enum.Enum):
+            options["choices"] = [str(member.value) for member in kind]
+        elif kind in (int, float, str):
+            options["type"] = kind
+            options["metavar"] = {int: "N", float: "X", str: "TEXT"}[kind]
+        else:
+            raise TypeError(f"{settings.__name__}.{field.name}: no flag for type {kind!r}")
+        parser.add_argument(_flag_name(prefix, field.name), help=help_text, **options)
+
+
+def given_flags(args: argparse.Namespace, settings: type, prefix: str = "") -> dict[str, Any]:
+    """The fields the command line set, nested as the dataclass takes them."""
+    hints = typing.get_type_hints(settings)
+    given: dict[str, Any] = {}
+    for field in dataclasses.fields(settings):
+        if not field.metadata.get("flag", True):
+            continue
+        kind, _optional = _plain_type(hints[field.name])
+        if dataclasses.is_dataclass(kind):
+            nested = given_flags(args, kind, f"{prefix}{field.name}_")  # type: ignore[arg-type]
+            if nested:
+                given[field.name] = nested
+            continue
+        value = getattr(args, _dest(prefix, field.name), None)
+        if value is not None:
+            given[field.name] = value
+    return given
+
+
+def field_names(settings: type) -> set[str]:
+    return {field.name for field in dataclasses.fields(settings)}

@@ -1,0 +1,51 @@
+"""Fusion's settings: one frozen dataclass that checks itself (pure).
+
+Each field's ``help`` metadata is its flag's help text: ``handover fusion`` builds its
+command line from these fields (:mod:`common.flags`), so a new setting is one field here.
+"""
+
+from dataclasses import dataclass, field
+
+from common.flags import setting
+from common.vocabulary import POLICIES, Policy
+from services.fusion.force import ForceConfig
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    policy: Policy = setting(Policy.FUSION, "the release policy", flag=False)
+    max_age_ms: float = setting(300.0, "evidence age at the decision, on the robot's clock (ms)")
+    slop_ms: float = setting(50.0, "trigger ↔ fingertips frame pairing tolerance (ms)")
+    queue_size: int = setting(64, "messages kept per synchronised stream")
+    pair_wait_ms: float = setting(300.0, "how long a trigger waits for its frame (robot ms)")
+    input_timeout_ms: float = setting(
+        500.0, "gripper state and joint states older than this by arrival are stale (ms)"
+    )
+    vision_frames: int = setting(3, "vision policy: consecutive grasped frames")
+    early: bool = setting(True, "act on early action estimates (else full windows only)")
+    release_timeout_ms: float = setting(3000.0, "a release the gripper never carried out (ms)")
+    acting_timeout_ms: float = setting(1500.0, "an early keep whose full window never came (ms)")
+    max_skew_ms: float = setting(
+        500.0, "camera clock vs the robot's, median over recent frames (ms)"
+    )
+    # A simulated world slows down with the CPU it gets, so by default (1.0) the robot's
+    # clock may fall behind ours at any rate while its samples keep coming. A real arm's
+    # stamps keep real time (compose.hardware.yaml sets 0.05): there a delivery that keeps
+    # growing is a backlog on the link.
+    clock_drift: float = setting(
+        1.0, "how fast the robot's clock may fall behind ours without counting as late (0…1)"
+    )
+    stall_gap_ms: float = setting(
+        100.0, "an arrival gap longer than this is a stall: the delivery floor stops rising (ms)"
+    )
+    skew_frames: int = setting(9, "frames in the camera skew's median")
+    force: ForceConfig = field(default_factory=ForceConfig)
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy {self.policy!r} must be one of {', '.join(POLICIES)}")
+        object.__setattr__(self, "policy", Policy(self.policy))
+        if self.vision_frames < 1 or self.queue_size < 1 or self.skew_frames < 1:
+            raise ValueError("vision_frames, queue_size and skew_frames must be at least 1")
+        if not 0 <= self.clock_drift <= 1 or self.stall_gap_ms < 0:
+            raise ValueError("clock_drift must lie in [0, 1] and stall_gap_ms be at least 0")
