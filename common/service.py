@@ -16,7 +16,7 @@ import os
 import signal
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
@@ -44,7 +44,40 @@ LOG_EVERY_NTH_REJECTION = 1000
 STOP_POLL_S = 0.2
 
 M = TypeVar("M", bound=schemas.Message)
+D = TypeVar("D")
 Handler = Callable[[str, Any], None]
+
+
+class RollingStats:
+    """The newest ``capacity`` values of a measure and their percentiles (thread-safe).
+
+    For the figures a status reports (an inference's time, a decision's overhead): memory
+    stays bounded however long the service runs, and the figures describe the recent past.
+    """
+
+    def __init__(self, capacity: int = 1000) -> None:
+        if capacity < 1:
+            raise ValueError("capacity must be at least 1")
+        self._values: deque[float] = deque(maxlen=capacity)
+        self._lock = threading.Lock()
+
+    def add(self, value: float) -> None:
+        with self._lock:
+            self._values.append(value)
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._values)
+
+    def percentile(self, q: float) -> float | None:
+        """The nearest-rank ``q`` quantile (0…1) of the values kept, or None if none are."""
+        if not 0 <= q <= 1:
+            raise ValueError(f"q must lie in [0, 1], got {q}")
+        with self._lock:
+            ordered = sorted(self._values)
+        if not ordered:
+            return None
+        return round(ordered[min(len(ordered) - 1, int(q * len(ordered)))], 3)
 
 
 class Counters:
@@ -186,7 +219,7 @@ class Service:
         self.stop_event = threading.Event()
         self.started_monotonic = time.monotonic()
         self.session: zenoh.Session
-        self._declared: list[Any] = []
+        self._declared: list[Any] = []  # what close() undeclares: see declare()
         self._publishers: list[TopicPublisher] = []
         self.inputs: list[str] = []  # the key expressions subscribed, shown in the status
         self.closed_cleanly = True  # False when Zenoh's close hung at the stop
@@ -195,13 +228,11 @@ class Service:
     def start(self) -> None:
         self.session = open_session(self.settings, self.stop_event)
         for key in self.status_keys():
-            self._declared.append(
-                self.session.declare_queryable(key, lambda q, k=key: self._on_status(q, k))
-            )
+            self.queryable(key, lambda query, k=key: self._on_status(query, k))
         self.setup()
         # Liveliness last: a peer that sees the token can rely on the service being ready.
         for key in self.alive_keys():
-            self._declared.append(self.session.liveliness().declare_token(key))
+            self.declare(self.session.liveliness().declare_token(key))
         self.log.info(
             "%s up, answering %s (%s)",
             self.name,
@@ -231,11 +262,9 @@ class Service:
             self.teardown()
         finally:
             # Subscribers first: a callback still running must not find its publisher gone.
-            for declared in reversed(self._declared):
-                declared.undeclare()
+            self.undeclare_all()
             for publisher in self._publishers:
                 publisher.undeclare()
-            self._declared.clear()
             self._publishers.clear()
             self.closed_cleanly = close_session(self.session)
             self.log.info("%s stopped", self.name)
@@ -261,6 +290,42 @@ class Service:
             self.close()
         exit_unless_closed(self.closed_cleanly)
         return 0
+
+    # ---- declarations ---------------------------------------------------------------------
+    def declare(self, declared: D) -> D:
+        """Keep a Zenoh declaration (anything with ``undeclare()``) until :meth:`close`.
+
+        Declarations are undeclared in reverse order, before the publishers, so that a
+        callback still running never finds what it publishes on gone.
+        """
+        self._declared.append(declared)
+        return declared
+
+    def undeclare_all(self) -> None:
+        """Undeclare every declaration now, newest first (a service that must stop its input
+        before its teardown finishes; :meth:`close` does it in any case)."""
+        for declared in reversed(self._declared):
+            declared.undeclare()
+        self._declared.clear()
+
+    def queryable(self, key_expr: str, handler: Callable[[zenoh.Query], None]) -> None:
+        """Answer queries on ``key_expr`` with ``handler(query)`` until the service closes."""
+        self.declare(self.session.declare_queryable(key_expr, handler))
+
+    def liveliness_subscriber(
+        self, key_expr: str, handler: Callable[[zenoh.Sample], None], *, history: bool = True
+    ) -> None:
+        """Follow liveliness tokens on ``key_expr``: a PUT as one appears, a DELETE as it goes.
+
+        With ``history`` the tokens already alive are delivered first.
+        """
+        self.declare(
+            self.session.liveliness().declare_subscriber(key_expr, handler, history=history)
+        )
+
+    def raw_subscriber(self, key_expr: str, handler: Callable[[zenoh.Sample], None]) -> None:
+        """Samples on ``key_expr`` as they come, undecoded (for a tool that stores payloads)."""
+        self.declare(self.session.declare_subscriber(key_expr, handler))
 
     # ---- input ------------------------------------------------------------------------------
     def subscribe(
@@ -288,7 +353,7 @@ class Service:
                 self.counters.note_error(f"{key}: handler failed: {error!r}")
                 self.log.exception("handler for %s failed", key)
 
-        self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
+        self.raw_subscriber(key_expr, on_sample)
         self.inputs.append(key_expr)
 
     def accept(

@@ -101,8 +101,9 @@ class World(Service):
             (f"{keys.robot_prefix(self.robot)}/sim/trial", self._on_trial),
             (f"{keys.robot_prefix(self.robot)}/sim/result", self._on_result),
         ):
-            self._declared.append(s.declare_queryable(name, handler))
-        self._declared += [self.feedback_pub, self.color_pub, self.depth_pub]
+            self.queryable(name, handler)
+        for publisher in (self.feedback_pub, self.color_pub, self.depth_pub):
+            self.declare(publisher)
 
     @staticmethod
     def _reply(query: zenoh.Query, body: dict[str, Any]) -> None:

@@ -35,6 +35,7 @@ from common.service import (
     service_argument_parser,
     wait_for_stop,
 )
+from common.session import ZenohSettings
 
 # Pending samples beyond this many bytes are dropped (and counted): memory must stay bounded.
 MAX_PENDING_BYTES = 2 * 1024**3
@@ -44,7 +45,7 @@ _SAFE_NAME = re.compile(r"[A-Za-z0-9._-]+\.mcap")
 class Recorder(Service):
     def __init__(
         self,
-        settings: Any,
+        settings: ZenohSettings,
         key_exprs: list[str],
         out_dir: Path,
         *,
@@ -87,12 +88,12 @@ class Recorder(Service):
 
     # ---- recording ----------------------------------------------------------------------
     def setup(self) -> None:
-        self._declared.append(self.session.declare_queryable(keys.RECORDER_START, self._on_start))
-        self._declared.append(self.session.declare_queryable(keys.RECORDER_STOP, self._on_stop))
+        self.queryable(keys.RECORDER_START, self._on_start)
+        self.queryable(keys.RECORDER_STOP, self._on_stop)
         self._writer_thread = threading.Thread(target=self._write_loop, name="mcap-writer")
         self._writer_thread.start()
         for key_expr in self.key_exprs:
-            self._declared.append(self.session.declare_subscriber(key_expr, self._on_sample))
+            self.raw_subscriber(key_expr, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         received_ns = time.time_ns()
@@ -199,9 +200,7 @@ class Recorder(Service):
             time.sleep(0.01)
 
     def teardown(self) -> None:
-        for declared in self._declared:  # no new samples while the file is finished
-            declared.undeclare()
-        self._declared.clear()
+        self.undeclare_all()  # no new samples while the file is finished
         if self._writer is not None:
             self.stop_file()
         self._queue.put(None)

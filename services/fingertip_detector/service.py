@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 
 from common import keys, schemas
-from common.service import Service
+from common.service import RollingStats, Service
+from common.session import ZenohSettings
 from common.sync import Pair, PairMatcher
 from common.vocabulary import HOLDING_GRASPS, Grasp
 from services.fingertip_detector.detector import DEFAULT_MODEL, FingertipDetector, frame_points
@@ -57,7 +58,7 @@ class FingertipService(Service):
     def __init__(
         self,
         robots: list[str],
-        settings: Any,
+        settings: ZenohSettings,
         *,
         model_path: Path = DEFAULT_MODEL,
         grasp: str = Grasp.POWER,
@@ -85,7 +86,7 @@ class FingertipService(Service):
         self.frames = 0
         self.dropped = 0  # paired frames overtaken by a newer one before they were processed
         self.grasped_frames = 0
-        self.process_ms: list[float] = []  # per frame: decode, its share of the batch, publish
+        self.process_ms = RollingStats()  # per frame: decode, its share of the batch, publish
         self.batches = 0
         self.batched_frames = 0
 
@@ -255,11 +256,9 @@ class FingertipService(Service):
         self.frames += 1
         self.grasped_frames += int(verdict)
         finish_ms = (time.perf_counter() - started) * 1e3
-        self.process_ms.append(frame.prepare_ms + frame.detect_ms + finish_ms)
-        del self.process_ms[:-1000]
+        self.process_ms.add(frame.prepare_ms + frame.detect_ms + finish_ms)
 
     def status_extra(self) -> dict[str, Any]:
-        recent = sorted(self.process_ms)
         unpaired = sum(m.unpaired for m in self.matchers.values())
         return {
             "model": self.detector.name,
@@ -269,8 +268,8 @@ class FingertipService(Service):
             "unpaired": unpaired,
             "grasp": dict(self.grasp),
             "camera_info": {r: r in self.info for r in self.robots},
-            "process_ms_p50": recent[len(recent) // 2] if recent else None,
-            "process_ms_p99": recent[int(len(recent) * 0.99)] if recent else None,
+            "process_ms_p50": self.process_ms.percentile(0.5),
+            "process_ms_p99": self.process_ms.percentile(0.99),
             "frames_per_batch": (
                 round(self.batched_frames / self.batches, 2) if self.batches else None
             ),

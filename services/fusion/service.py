@@ -7,25 +7,17 @@ from typing import Any
 import zenoh
 
 from common import keys, schemas
-from common.service import Service
+from common.service import RollingStats, Service
+from common.session import ZenohSettings
 from services.fusion.config import FusionConfig
 from services.fusion.evidence import Decision
 from services.fusion.force import ForceMonitor
 from services.fusion.machine import ReleaseMachine
 from services.fusion.policies import POLICY_TABLE
 
-RECENT = 1000  # decisions kept for the overhead figures in the status
-
-
-def _percentile(values: list[float], q: float) -> float | None:
-    if not values:
-        return None
-    ordered = sorted(values)
-    return round(ordered[min(len(ordered) - 1, int(q * len(ordered)))], 3)
-
 
 class Fusion(Service):
-    def __init__(self, robots: list[str], settings: Any, config: FusionConfig) -> None:
+    def __init__(self, robots: list[str], settings: ZenohSettings, config: FusionConfig) -> None:
         super().__init__("fusion", robots, settings)
         self.config = config
         row = POLICY_TABLE[config.policy]
@@ -38,8 +30,8 @@ class Fusion(Service):
         }
         self.locks = {robot: threading.Lock() for robot in robots}
         self.last_reason: dict[str, str] = {}
-        self.overhead_ms: list[float] = []  # publication − newest evidence stamp (wall clock)
-        self.processing_ms: list[float] = []  # publication − arrival of the input that decided
+        self.overhead_ms = RollingStats()  # publication − newest evidence stamp (wall clock)
+        self.processing_ms = RollingStats()  # publication − arrival of the input that decided
         self.streams = set(row.topics)
 
     def setup(self) -> None:
@@ -59,12 +51,9 @@ class Fusion(Service):
                     lambda _key, message, r=robot, h=handlers[topic]: self._feed(r, h, message),
                     check_stamps=topic != "joint_states",
                 )
-            self._declared.append(
-                self.session.liveliness().declare_subscriber(
-                    f"{keys.robot_prefix(robot)}/alive/*",
-                    lambda sample, r=robot: self._on_alive(r, sample),
-                    history=True,
-                )
+            self.liveliness_subscriber(
+                f"{keys.robot_prefix(robot)}/alive/*",
+                lambda sample, r=robot: self._on_alive(r, sample),
             )
 
     def _on_alive(self, robot: str, sample: zenoh.Sample) -> None:
@@ -114,9 +103,8 @@ class Fusion(Service):
             )
         published_wall, published = time.time_ns(), time.monotonic_ns()
         evidence = [s for k, s in decision.evidence_stamps.items() if k != "gripper/state"]
-        self.overhead_ms.append((published_wall - max(evidence)) / 1e6)
-        self.processing_ms.append((published - arrival_ns) / 1e6)
-        del self.overhead_ms[:-RECENT], self.processing_ms[:-RECENT]
+        self.overhead_ms.add((published_wall - max(evidence)) / 1e6)
+        self.processing_ms.add((published - arrival_ns) / 1e6)
         self.last_reason[robot] = decision.reason
         log = self.log.info if decision.release or decision.trigger != "input" else self.log.debug
         log(
@@ -136,7 +124,7 @@ class Fusion(Service):
             "alive": {r: sorted(m.alive) for r, m in self.machines.items()},
             "last_reason": dict(self.last_reason),
             "camera_skew_ms": {r: m.camera_skew_ms() for r, m in self.machines.items()},
-            "overhead_ms_p50": _percentile(self.overhead_ms, 0.5),
-            "overhead_ms_p99": _percentile(self.overhead_ms, 0.99),
-            "processing_ms_p99": _percentile(self.processing_ms, 0.99),
+            "overhead_ms_p50": self.overhead_ms.percentile(0.5),
+            "overhead_ms_p99": self.overhead_ms.percentile(0.99),
+            "processing_ms_p99": self.processing_ms.percentile(0.99),
         }

@@ -9,6 +9,7 @@ import numpy as np
 
 from common import keys, schemas
 from common.service import Service
+from common.session import ZenohSettings
 from common.vocabulary import Grasp
 from services.gripper.control import (
     OPEN_POSE_DEG,
@@ -29,7 +30,12 @@ OPEN_TOLERANCE_DEG = 3.0
 
 class Gripper(Service):
     def __init__(
-        self, robot: str, settings: Any, *, client_factory: Any, gate: CommandGate | None = None
+        self,
+        robot: str,
+        settings: ZenohSettings,
+        *,
+        client_factory: Any,
+        gate: CommandGate | None = None,
     ) -> None:
         super().__init__("gripper", [robot], settings)
         self.robot = robot

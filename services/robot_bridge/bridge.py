@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 
 from common.service import Service
+from common.session import ZenohSettings
 from services.robot_bridge.backends import Backend, KortexBackend, SimBackend
 from services.robot_bridge.feedback import FeedbackError, RateLimiter, joint_state_fields
 
@@ -18,7 +19,7 @@ class RobotBridge(Service):
     def __init__(
         self,
         robot: str,
-        settings: Any,
+        settings: ZenohSettings,
         *,
         backend: str,
         rate_hz: float,

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 
 from common import keys, schemas
-from common.service import Service
+from common.service import RollingStats, Service
+from common.session import ZenohSettings
 from services.torque_classifier.model import MIN_PREFIX, Classifier
 from services.torque_classifier.stream import RobotStream, WindowReady
 
@@ -20,7 +21,7 @@ class TorqueClassifier(Service):
     def __init__(
         self,
         robots: list[str],
-        settings: Any,
+        settings: ZenohSettings,
         *,
         model_path: Path = DEFAULT_MODEL,
         early_model_path: Path | None = None,
@@ -49,7 +50,7 @@ class TorqueClassifier(Service):
         self.decided_early: dict[str, int] = {}  # robot → the onset decided early
         self.windows = 0
         self.early_decisions = 0
-        self.inference_ms: list[float] = []
+        self.inference_ms = RollingStats()
 
     def setup(self) -> None:
         self.window_pubs = {r: self.publisher(r, "torque/window") for r in self.robots}
@@ -97,8 +98,7 @@ class TorqueClassifier(Service):
     def _probabilities(self, classifier: Classifier, window: np.ndarray) -> np.ndarray:
         started = time.perf_counter()
         probabilities = classifier.probabilities(window[None])[0]
-        self.inference_ms.append((time.perf_counter() - started) * 1e3)
-        del self.inference_ms[:-1000]
+        self.inference_ms.add((time.perf_counter() - started) * 1e3)
         return probabilities / probabilities.sum()  # sums to one exactly on the wire
 
     def _publish(
@@ -140,7 +140,6 @@ class TorqueClassifier(Service):
         )
 
     def status_extra(self) -> dict[str, Any]:
-        recent = sorted(self.inference_ms)
         return {
             "model": self.model_name,
             "onset_rule": self.onset_rule.to_dict(),
@@ -151,5 +150,5 @@ class TorqueClassifier(Service):
             # changes back towards the last act's baseline, not taken as onsets (stream.py)
             "onset_returns": {r: s.returns for r, s in self.streams.items()},
             "onset_continuations": {r: s.continuations for r, s in self.streams.items()},
-            "inference_ms_p99": round(recent[int(0.99 * (len(recent) - 1))], 3) if recent else None,
+            "inference_ms_p99": self.inference_ms.percentile(0.99),
         }
