@@ -9,7 +9,7 @@
 
 services:
   robot_bridge:
-    command: ["robot_bridge", "--backend", "kortex"]
+    command: ["robot_bridge", "--arm", "kortex", "--camera", "kortex"]
     environment:
       HANDOVER_ROBOT: ${HANDOVER_ROBOT:-gen3}
       HANDOVER_CONNECT: ${HANDOVER_CONNECT:-tcp/router:7447}
@@ -18,7 +18,7 @@ services:
       KORTEX_PASSWORD: ${KORTEX_PASSWORD:-admin}
 
   gripper:
-    command: ["gripper", "--backend", "sdh"]
+    command: ["gripper", "--hand", "sdh"]
     devices:
       - "${SDH_PORT:-/dev/ttyUSB0}:${SDH_PORT:-/dev/ttyUSB0}"
 

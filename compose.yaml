@@ -56,7 +56,7 @@ services:
 
   robot_bridge:
     <<: *handover
-    command: ["robot_bridge", "--backend", "${HANDOVER_ARM_BACKEND:-sim}"]
+    command: ["robot_bridge", "--arm", "${HANDOVER_ARM:-sim}", "--camera", "${HANDOVER_CAMERA:-sim}"]
     environment:
       <<: *environment
       KORTEX_IP: ${KORTEX_IP:-192.168.1.10}
@@ -66,7 +66,7 @@ services:
 
   gripper:
     <<: *handover
-    command: ["gripper", "--backend", "${HANDOVER_GRIPPER_BACKEND:-sim}"]
+    command: ["gripper", "--hand", "${HANDOVER_HAND:-sim}"]
     environment:
       <<: *environment
       SDH_PORT: ${SDH_PORT:-/dev/ttyUSB0}

@@ -11,14 +11,29 @@ JSON file's values can sit under it and defaults stay the dataclass's own.
 import argparse
 import dataclasses
 import enum
+import os
 import types
 import typing
-from typing import Any
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 
-def setting(default: Any, help: str, *, flag: bool = True) -> Any:
-    """A dataclass field with a default and the help text of its flag (``flag=False``: none)."""
-    return dataclasses.field(default=default, metadata={"help": help, "flag": flag})
+def setting(
+    default: Any,
+    help: str,
+    *,
+    flag: bool = True,
+    env: str | None = None,
+    aliases: tuple[str, ...] = (),
+) -> Any:
+    """A dataclass field with a default and the help text of its flag (``flag=False``: none).
+
+    ``env`` names an environment variable that stands in for the flag when it is not given;
+    ``aliases`` are further option strings for the same flag (an older name).
+    """
+    metadata = {"help": help, "flag": flag, "env": env, "aliases": aliases}
+    return dataclasses.field(default=default, metadata=metadata)
 
 
 def _flag_name(prefix: str, name: str) -> str:
@@ -38,7 +53,7 @@ def _plain_type(annotation: Any) -> tuple[Any, bool]:
     return annotation, False
 
 
-def add_flags(parser: argparse.ArgumentParser, settings: type, prefix: str = "") -> None:
+def add_flags(parser: "argparse._ActionsContainer", settings: type, prefix: str = "") -> None:
     """One flag per field of the dataclass ``settings`` (nested dataclasses under a prefix)."""
     hints = typing.get_type_hints(settings)
     for field in dataclasses.fields(settings):
@@ -48,8 +63,13 @@ def add_flags(parser: argparse.ArgumentParser, settings: type, prefix: str = "")
         if dataclasses.is_dataclass(kind):
             add_flags(parser, kind, f"{prefix}{field.name}_")  # type: ignore[arg-type]
             continue
+        name = _flag_name(prefix, field.name)
+        if name in parser._option_string_actions:
+            continue  # another settings class shares it (one arm's address for two sources)
         default = field.default
         help_text = field.metadata.get("help", "")
+        if field.metadata.get("env"):
+            help_text += f" ({field.metadata['env']})"
         if default is not dataclasses.MISSING:
             help_text = f"{help_text} (default {default})" if help_text else f"default {default}"
         options: dict[str, Any] = {"dest": _dest(prefix, field.name), "default": None}
@@ -62,7 +82,8 @@ def add_flags(parser: argparse.ArgumentParser, settings: type, prefix: str = "")
             options["metavar"] = {int: "N", float: "X", str: "TEXT"}[kind]
         else:
             raise TypeError(f"{settings.__name__}.{field.name}: no flag for type {kind!r}")
-        parser.add_argument(_flag_name(prefix, field.name), help=help_text, **options)
+        aliases = field.metadata.get("aliases", ())
+        parser.add_argument(name, *aliases, help=help_text, **options)
 
 
 def given_flags(args: argparse.Namespace, settings: type, prefix: str = "") -> dict[str, Any]:
@@ -79,9 +100,28 @@ def given_flags(args: argparse.Namespace, settings: type, prefix: str = "") -> d
                 given[field.name] = nested
             continue
         value = getattr(args, _dest(prefix, field.name), None)
+        env = field.metadata.get("env")
+        if value is None and env and env in os.environ:
+            value = _from_text(kind, os.environ[env], env)
         if value is not None:
             given[field.name] = value
     return given
+
+
+def _from_text(kind: Any, text: str, where: str) -> Any:
+    if kind is bool:
+        if text.lower() not in ("1", "0", "true", "false", "yes", "no"):
+            raise ValueError(f"{where}={text!r} is not a yes or no")
+        return text.lower() in ("1", "true", "yes")
+    try:
+        return kind(text)
+    except ValueError as error:
+        raise ValueError(f"{where}={text!r}: {error}") from None
+
+
+def build(settings: type[T], args: argparse.Namespace, prefix: str = "") -> T:
+    """The settings the command line (and the environment) ask for; they check themselves."""
+    return settings(**given_flags(args, settings, prefix))
 
 
 def field_names(settings: type) -> set[str]:

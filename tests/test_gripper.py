@@ -251,7 +251,7 @@ def test_a_release_that_meets_an_sdh_fault_is_retried_while_fresh(router) -> Non
 
     flaky = FlakyTransport()
     gripper = Gripper(
-        "gen3", ZenohSettings(connect=[router]), client_factory=lambda _session: SdhClient(flaky)
+        "gen3", ZenohSettings(connect=[router]), hand_factory=lambda _session: SdhClient(flaky)
     )
     gripper.start()
     try:

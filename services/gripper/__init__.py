@@ -1,6 +1,6 @@
 """gripper: the Schunk SDH's grasp and release.
 
-``handover gripper --backend sim|sdh --robot ID --connect ENDPOINT [--port /dev/ttyUSB0]``
+``handover gripper --hand sim|sdh --robot ID --connect ENDPOINT [--sdh-port /dev/ttyUSB0]``
 
 Runs the power and pinch grasp controllers (proportional control on tactile pressure with
 LAB.md §2's gains and halt thresholds) and the release (opening at a constant speed),

@@ -1,33 +1,44 @@
 """``handover gripper`` / ``python -m services.gripper``."""
 
-import os
+import logging
 import sys
 
 import zenoh
 
 import services.gripper as package
 from common.service import parse_service_arguments, service_argument_parser
-from services.gripper.sdh import SdhClient, SdhError, SerialLineTransport, ZenohLineTransport
+from services.gripper.hands import HANDS, Hand, HandContext
+from services.gripper.sdh import SdhError
 from services.gripper.service import Gripper
+
+log = logging.getLogger("handover.gripper")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = service_argument_parser("gripper", (package.__doc__ or "").split("\n\n")[0])
-    parser.add_argument("--backend", choices=("sim", "sdh"), default="sim")
-    parser.add_argument("--port", default=os.environ.get("SDH_PORT", "/dev/ttyUSB0"))
-    parser.add_argument("--baudrate", type=int, default=115200)
+    parser.add_argument(
+        "--backend",
+        choices=HANDS.names(),
+        help="deprecated (one release): the same as --hand",
+    )
+    HANDS.add_arguments(parser, default="sim")
     args, robots, settings = parse_service_arguments(parser, argv)
     if len(robots) != 1:
         parser.error("one gripper service drives one hand")
     robot = robots[0]
+    if args.backend is not None:
+        log.warning("--backend is deprecated: use --hand %s", args.backend)
+        args.hand = args.backend
+    try:
+        hand_settings = HANDS.settings_from(args.hand, args)
+    except (ValueError, TypeError) as error:
+        parser.error(str(error))
 
-    def client(session: zenoh.Session) -> SdhClient:
-        if args.backend == "sim":
-            return SdhClient(ZenohLineTransport(session, robot))
-        return SdhClient(SerialLineTransport(args.port, args.baudrate))
+    def hand(session: zenoh.Session) -> Hand:
+        return HANDS.create(args.hand, hand_settings, HandContext(session, robot))
 
     try:
-        return Gripper(robot, settings, client_factory=client).run()
+        return Gripper(robot, settings, hand_factory=hand, hand_name=args.hand).run()
     except SdhError as error:
         print(f"handover gripper: {error}", file=sys.stderr)
         return 2

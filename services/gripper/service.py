@@ -1,11 +1,13 @@
-"""The gripper service: the SDH's grasp and release, tactile and state on the wire."""
+"""The gripper service: a hand's grasp and release, tactile and state on the wire."""
 
 import queue
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from common import keys, schemas
 from common.service import Service
@@ -21,7 +23,8 @@ from services.gripper.control import (
     clamp_targets,
     is_holding,
 )
-from services.gripper.sdh import SdhClient, SdhError
+from services.gripper.hands import Hand
+from services.gripper.sdh import SdhError
 
 LOOP_HZ = 50.0
 CLOSING_SPEED_DEG_S = 60.0
@@ -34,12 +37,14 @@ class Gripper(Service):
         robot: str,
         settings: ZenohSettings,
         *,
-        client_factory: Any,
+        hand_factory: Callable[[zenoh.Session], Hand],
+        hand_name: str = "sim",
         gate: CommandGate | None = None,
     ) -> None:
         super().__init__("gripper", [robot], settings)
         self.robot = robot
-        self._client_factory = client_factory
+        self._hand_factory = hand_factory
+        self.hand_name = hand_name
         self.gate = gate or CommandGate()
         self.commands: queue.SimpleQueue[tuple[int, schemas.GripperCommand]] = queue.SimpleQueue()
         self._pending: list[tuple[int, schemas.GripperCommand]] = []
@@ -55,7 +60,7 @@ class Gripper(Service):
         self._thread: threading.Thread | None = None
 
     def setup(self) -> None:
-        self.sdh: SdhClient = self._client_factory(self.session)
+        self.hand: Hand = self._hand_factory(self.session)
         self.tactile_pub = self.publisher(self.robot, "tactile")
         self.state_pub = self.publisher(self.robot, "gripper/state")
         self.subscribe(keys.topic_key(self.robot, "gripper/command"), self._on_command)
@@ -81,8 +86,8 @@ class Gripper(Service):
         name = command.command
         if name in ("grasp_power", "grasp_pinch"):
             self.controller = GraspController(POWER if name == "grasp_power" else PINCH)
-            self.setpoint_deg = self.sdh.targets()
-            self.sdh.set_speeds(np.full(7, CLOSING_SPEED_DEG_S))
+            self.setpoint_deg = self.hand.targets()
+            self.hand.set_speeds(np.full(7, CLOSING_SPEED_DEG_S))
             self.grasp = Grasp.CLOSING
             # A new grasp is reported as closing at least once, even one that has nothing
             # to do: a controller downstream sees where one handover ends and the next begins.
@@ -93,13 +98,13 @@ class Gripper(Service):
             target = OPEN_POSE_DEG.copy()
             target[0] = angles[0]  # the base rotation stays where it is
             target = clamp_targets(target)
-            self.sdh.set_speeds(np.full(7, RELEASE_SPEED_DEG_S))  # constant-speed release
-            self.sdh.set_targets(target)
-            self.sdh.move()
+            self.hand.set_speeds(np.full(7, RELEASE_SPEED_DEG_S))  # constant-speed release
+            self.hand.set_targets(target)
+            self.hand.move()
             self.grasp = Grasp.RELEASING
         elif name == "hold":
             self.controller = None
-            self.sdh.stop()
+            self.hand.stop()
         self.executed.append(
             {
                 "command": name,
@@ -113,8 +118,8 @@ class Gripper(Service):
         )
 
     def _tick(self) -> None:
-        pads = self.sdh.tactile()
-        angles = self.sdh.positions()
+        pads = self.hand.tactile()
+        angles = self.hand.positions()
         stamp = time.time_ns()
         self.holding = is_holding(pads)
         while not self.commands.empty():
@@ -125,8 +130,8 @@ class Gripper(Service):
         elif self.controller is not None and self.setpoint_deg is not None:
             targets = self.controller.step(pads, self.setpoint_deg, 1.0 / LOOP_HZ)
             self.setpoint_deg = targets
-            self.sdh.set_targets(targets)
-            self.sdh.move()
+            self.hand.set_targets(targets)
+            self.hand.move()
             if self.controller.done:
                 self.grasp = self.controller.gains.name
                 self.controller = None  # halted: the hand holds its set points
@@ -204,9 +209,14 @@ class Gripper(Service):
     def teardown(self) -> None:
         if self._thread is not None:
             self._thread.join(timeout=3)
-        sdh = getattr(self, "sdh", None)
-        if sdh is not None:
-            sdh.close()
+        hand = getattr(self, "hand", None)
+        if hand is not None:
+            hand.close()
 
     def status_extra(self) -> dict[str, Any]:
-        return {"grasp": self.grasp, "holding": self.holding, "executed": self.executed[-10:]}
+        return {
+            "hand": self.hand_name,
+            "grasp": self.grasp,
+            "holding": self.holding,
+            "executed": self.executed[-10:],
+        }

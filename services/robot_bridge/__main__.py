@@ -1,44 +1,53 @@
 """``handover robot_bridge`` / ``python -m services.robot_bridge``."""
 
-import os
+import logging
 import sys
 
 import services.robot_bridge as package
+from common.registry import BackendError
 from common.service import parse_service_arguments, service_argument_parser
-from services.robot_bridge.backends import BackendError, check_kortex_available
+from services.robot_bridge.arms import ARMS
 from services.robot_bridge.bridge import RobotBridge
+from services.robot_bridge.cameras import CAMERAS
+
+log = logging.getLogger("handover.robot_bridge")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = service_argument_parser("robot_bridge", (package.__doc__ or "").split("\n\n")[0])
-    parser.add_argument("--backend", choices=("sim", "kortex"), default="sim")
     parser.add_argument("--rate", type=float, default=40.0, help="joint states (Hz, ≤ 1000)")
-    parser.add_argument("--kortex-ip", default=os.environ.get("KORTEX_IP", "192.168.1.10"))
-    parser.add_argument("--kortex-user", default=os.environ.get("KORTEX_USER", "admin"))
-    parser.add_argument("--kortex-password", default=os.environ.get("KORTEX_PASSWORD", "admin"))
+    parser.add_argument(
+        "--backend",
+        choices=sorted(set(ARMS.names()) & set(CAMERAS.names())),
+        help="deprecated (one release): sets --arm and --camera together",
+    )
+    ARMS.add_arguments(parser, default="sim")
+    CAMERAS.add_arguments(parser, default="sim")
     args, robots, settings = parse_service_arguments(parser, argv)
     if len(robots) != 1:
         parser.error("one bridge serves one arm")
     if not 0 < args.rate <= 1000:
         parser.error("--rate must be in (0, 1000] Hz")
+    if args.backend is not None:
+        log.warning("--backend is deprecated: use --arm %s --camera %s", args.backend, args.backend)
+        args.arm = args.camera = args.backend
     try:
-        if args.backend == "kortex":
-            check_kortex_available()
-    except BackendError as error:
-        print(f"handover robot_bridge: {error}", file=sys.stderr)
-        return 2
-    bridge = RobotBridge(
-        robots[0],
-        settings,
-        backend=args.backend,
-        rate_hz=args.rate,
-        kortex={
-            "ip": args.kortex_ip,
-            "username": args.kortex_user,
-            "password": args.kortex_password,
-        },
-    )
+        arm_settings = ARMS.settings_from(args.arm, args)
+        camera_settings = CAMERAS.settings_from(args.camera, args)
+    except (ValueError, TypeError) as error:
+        parser.error(str(error))
     try:
+        ARMS.check(args.arm)
+        CAMERAS.check(args.camera)
+        bridge = RobotBridge(
+            robots[0],
+            settings,
+            arm=args.arm,
+            camera=args.camera,
+            rate_hz=args.rate,
+            arm_settings=arm_settings,
+            camera_settings=camera_settings,
+        )
         return bridge.run()
     except BackendError as error:
         print(f"handover robot_bridge: {error}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""The robot_bridge service: backend data in, PROTOCOL.md messages out."""
+"""The robot_bridge service: an arm source and a camera source in, PROTOCOL.md messages out."""
 
 import threading
 from typing import Any
@@ -8,7 +8,8 @@ import numpy as np
 
 from common.service import Service
 from common.session import ZenohSettings
-from services.robot_bridge.backends import Backend, KortexBackend, SimBackend
+from services.robot_bridge.arms import ARMS, ArmSource, SourceContext
+from services.robot_bridge.cameras import CAMERAS, CameraSource
 from services.robot_bridge.feedback import FeedbackError, RateLimiter, joint_state_fields
 
 CAMERA_INFO_PERIOD_S = 1.0  # and on change: a change is published at the next tick
@@ -16,42 +17,44 @@ JPEG_QUALITY = 90
 
 
 class RobotBridge(Service):
+    """One arm source and one camera source, each picked by name, as one robot's topics."""
+
     def __init__(
         self,
         robot: str,
         settings: ZenohSettings,
         *,
-        backend: str,
+        arm: str = "sim",
+        camera: str = "sim",
         rate_hz: float,
-        kortex: dict[str, str] | None = None,
+        arm_settings: Any = None,
+        camera_settings: Any = None,
     ) -> None:
         super().__init__("robot_bridge", [robot], settings)
         self.robot = robot
-        self.backend_name = backend
+        self.arm_name, self.camera_name = arm, camera
+        self.arm_settings = arm_settings or ARMS[arm].settings()
+        self.camera_settings = camera_settings or CAMERAS[camera].settings()
         self.rate_hz = rate_hz
-        self.kortex = kortex or {}
         self.limiter = RateLimiter(rate_hz)
         self._lock = threading.Lock()
         self._intrinsics: dict[str, float] | None = None
         self._last_frame_stamp: int | None = None
         self._info_thread: threading.Thread | None = None
         self.frames = {"color": 0, "depth": 0}
+        self.arm: ArmSource | None = None
+        self.camera: CameraSource | None = None
 
     def setup(self) -> None:
         self.joints = self.publisher(self.robot, "joint_states")
         self.color = self.publisher(self.robot, "camera/color")
         self.depth = self.publisher(self.robot, "camera/depth")
         self.info = self.publisher(self.robot, "camera/info")
-        if self.backend_name == "sim":
-            self.backend: Backend = SimBackend(self.session, self.robot)
-        else:
-            self.backend = KortexBackend(
-                self.kortex["ip"],
-                self.kortex["username"],
-                self.kortex["password"],
-                max(self.rate_hz, 100.0),
-            )
-        self.backend.start(self._on_feedback, self._on_color, self._on_depth, self._on_bad)
+        context = SourceContext(self.session, self.robot, self.rate_hz)
+        self.arm = ARMS.create(self.arm_name, self.arm_settings, context)
+        self.camera = CAMERAS.create(self.camera_name, self.camera_settings, context)
+        self.arm.start(self._on_feedback, self._on_bad)
+        self.camera.start(self._on_color, self._on_depth, self._on_bad)
         # Intrinsics are a request to the device: asked from a thread of our own, never
         # from inside a data callback.
         self._info_thread = threading.Thread(target=self._info_loop, name="camera-info")
@@ -106,8 +109,10 @@ class RobotBridge(Service):
             stamp_ns = self._last_frame_stamp
             if stamp_ns is None:
                 continue
+            if self.camera is None:
+                continue
             try:
-                intrinsics = self.backend.intrinsics()
+                intrinsics = self.camera.intrinsics()
             except Exception as error:  # the device may be gone; keep asking
                 self.counters.note_error(f"camera intrinsics: {error!r}")
                 continue
@@ -131,9 +136,14 @@ class RobotBridge(Service):
     def teardown(self) -> None:
         if self._info_thread is not None:
             self._info_thread.join(timeout=3)
-        backend = getattr(self, "backend", None)
-        if backend is not None:
-            backend.close()
+        for source in (self.camera, self.arm):
+            if source is not None:
+                source.close()
 
     def status_extra(self) -> dict[str, Any]:
-        return {"backend": self.backend_name, "rate_hz": self.rate_hz, "frames": dict(self.frames)}
+        return {
+            "arm": self.arm_name,
+            "camera": self.camera_name,
+            "rate_hz": self.rate_hz,
+            "frames": dict(self.frames),
+        }
