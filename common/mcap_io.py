@@ -171,7 +171,7 @@ def salvage_recording(path: str | Path) -> SalvageResult:
     channels: dict[int, Channel] = {}
     messages: list[RecordedMessage] = []
     with open(path, "rb") as stream:
-        reader = StreamReader(io.BufferedReader(stream), validate_crcs=True)  # type: ignore[arg-type]
+        reader = StreamReader(io.BufferedReader(stream), validate_crcs=True)
         try:
             for record in reader.records:
                 if isinstance(record, Channel):

@@ -74,7 +74,7 @@ class Registry(Generic[T]):
         )
         for backend in self._backends.values():
             group = parser.add_argument_group(f"{self.kind} backend {backend.name}")
-            add_flags(group, backend.settings, f"{backend.name}_")  # type: ignore[arg-type]
+            add_flags(group, backend.settings, f"{backend.name}_")
 
     def settings_from(self, name: str, args: argparse.Namespace) -> Any:
         """The chosen backend's settings from the command line (ValueError if invalid)."""

@@ -309,7 +309,7 @@ def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None
         raise SchemaError(
             f"expected {schema_name(expected)}, got {schema_name(type(message))}", "schema"
         )
-    return message  # type: ignore[return-value]
+    return message
 
 
 def decode_header(data: bytes | bytearray | memoryview) -> Header:

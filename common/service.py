@@ -10,6 +10,7 @@ service cleanly (the session is closed, tokens vanish) well inside 2 s.
 """
 
 import argparse
+import functools
 import json
 import logging
 import os
@@ -228,7 +229,7 @@ class Service:
     def start(self) -> None:
         self.session = open_session(self.settings, self.stop_event)
         for key in self.status_keys():
-            self.queryable(key, lambda query, k=key: self._on_status(query, k))
+            self.queryable(key, functools.partial(self._on_status, key=key))
         self.setup()
         # Liveliness last: a peer that sees the token can rely on the service being ready.
         for key in self.alive_keys():

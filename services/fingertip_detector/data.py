@@ -72,7 +72,7 @@ def load_split(root: Path, split: str, limit: int | None = None) -> list[Sample]
 
 
 def _photometric(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    out = image.astype(np.float32)
+    out: np.ndarray = image.astype(np.float32)
     if rng.uniform() < 0.5:
         out += rng.uniform(-32, 32)
     if rng.uniform() < 0.5:

@@ -172,6 +172,8 @@ class VGG16Backbone(nn.Module):
 class SSD(nn.Module):
     """Backbone plus one 3×3 conv per feature map for offsets and one for class scores."""
 
+    priors: torch.Tensor  # a buffer: it moves and saves with the model, never trains
+
     def __init__(self, config: DetectorConfig) -> None:
         super().__init__()
         self.config = config

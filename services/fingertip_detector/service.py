@@ -1,5 +1,6 @@
 """The fingertip_detector service: camera frames in, fingertips and the grasp verdict out."""
 
+import functools
 import threading
 import time
 from dataclasses import dataclass
@@ -102,25 +103,25 @@ class FingertipService(Service):
             for stream, topic in enumerate(("camera/color", "camera/depth")):
                 self.subscribe(
                     keys.topic_key(robot, topic),
-                    lambda k, m, r=robot, i=stream: self._on_image(r, i, k, m),
+                    functools.partial(self._on_image, robot, stream),
                     check_stamps=False,
                 )
             self.subscribe(
                 keys.topic_key(robot, "camera/info"),
-                lambda k, m, r=robot: self._on_info(r, m),
+                functools.partial(self._on_info, robot),
                 check_stamps=False,
             )
             self.subscribe(
                 keys.topic_key(robot, "gripper/state"),
-                lambda k, m, r=robot: self._on_gripper(r, m),
+                functools.partial(self._on_gripper, robot),
                 check_stamps=False,
             )
 
-    def _on_gripper(self, robot: str, state: schemas.GripperState) -> None:
+    def _on_gripper(self, robot: str, _key: str, state: schemas.GripperState) -> None:
         if state.grasp in GRASPS:
             self.grasp[robot] = state.grasp
 
-    def _on_info(self, robot: str, info: schemas.CameraInfo) -> None:
+    def _on_info(self, robot: str, _key: str, info: schemas.CameraInfo) -> None:
         self.info[robot] = info
 
     def _on_image(self, robot: str, stream: int, key: str, message: schemas.Message) -> None:

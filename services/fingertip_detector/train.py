@@ -54,7 +54,7 @@ def fit(
     model: ssd_model.SSD,
     samples: list[Sample],
     iterations: int,
-    batch: int = THESIS["batch"],
+    batch: int = int(THESIS["batch"]),
     lr: float = THESIS["lr"],
     momentum: float = THESIS["momentum"],
     weight_decay: float = THESIS["weight_decay"],

@@ -10,6 +10,7 @@ compares against, with joint torques standing in for the sensor.
 """
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,7 +80,12 @@ class ForceMonitor:
             return None
         return np.mean(samples, axis=0)
 
-    def push(self, stamp_ns: int, position: np.ndarray, effort: np.ndarray) -> ForceTrigger | None:
+    def push(
+        self,
+        stamp_ns: int,
+        position: "Sequence[float] | np.ndarray",
+        effort: "Sequence[float] | np.ndarray",
+    ) -> ForceTrigger | None:
         effort = np.asarray(effort, dtype=float)
         # While any force is applied, the baseline stays the one from before it began: a
         # sustained push must not become the reference that its own end looks like a pull to.
@@ -111,4 +117,5 @@ class ForceMonitor:
         if self.fired or held_ms < self.config.min_duration_ms:
             return None
         self.fired = True
-        return ForceTrigger(self.above_since, stamp_ns, tuple(map(float, force)), toward)
+        estimate = (float(force[0]), float(force[1]), float(force[2]))
+        return ForceTrigger(self.above_since, stamp_ns, estimate, toward)

@@ -222,7 +222,10 @@ class ReleaseMachine:
         return self._synced(self.sync.push(Stream.TRIGGER, trigger.stamp_ns, trigger), arrival_ns)
 
     def _synced(self, synced: Synced[Any] | None, arrival_ns: int) -> list[Decision]:
-        return [] if synced is None else [self._decide(*synced.items, arrival_ns)]
+        if synced is None:
+            return []
+        trigger, frame = synced.items
+        return [self._decide(trigger, frame, arrival_ns)]
 
     def _expire(self, arrival_ns: int) -> list[Decision]:
         """Triggers whose frame did not come in time; a release the gripper never did."""

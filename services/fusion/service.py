@@ -1,5 +1,6 @@
 """The fusion service: the Zenoh edge of the release state machine."""
 
+import functools
 import threading
 import time
 from typing import Any
@@ -48,12 +49,12 @@ class Fusion(Service):
             for topic in sorted(self.streams):
                 self.subscribe(
                     keys.topic_key(robot, topic),
-                    lambda _key, message, r=robot, h=handlers[topic]: self._feed(r, h, message),
+                    functools.partial(self._feed, robot, handlers[topic]),
                     check_stamps=topic != "joint_states",
                 )
             self.liveliness_subscriber(
                 f"{keys.robot_prefix(robot)}/alive/*",
-                lambda sample, r=robot: self._on_alive(r, sample),
+                functools.partial(self._on_alive, robot),
             )
 
     def _on_alive(self, robot: str, sample: zenoh.Sample) -> None:
@@ -61,7 +62,7 @@ class Fusion(Service):
         with self.locks[robot]:
             self.machines[robot].liveliness(service, sample.kind == zenoh.SampleKind.PUT)
 
-    def _feed(self, robot: str, handler: Any, message: schemas.Message) -> None:
+    def _feed(self, robot: str, handler: Any, _key: str, message: schemas.Message) -> None:
         arrival = time.monotonic_ns()
         with self.locks[robot]:
             if isinstance(message, schemas.JointState):

@@ -48,7 +48,7 @@ class Gripper(Service):
         self.gate = gate or CommandGate()
         self.commands: queue.SimpleQueue[tuple[int, schemas.GripperCommand]] = queue.SimpleQueue()
         self._pending: list[tuple[int, schemas.GripperCommand]] = []
-        self.grasp = Grasp.OPEN
+        self.grasp: str = Grasp.OPEN
         self.holding = False
         self.controller: GraspController | None = None
         # The grasp integrates on the hand's set points, as the SDH's velocity mode does:

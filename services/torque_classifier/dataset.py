@@ -20,6 +20,7 @@ import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -136,7 +137,7 @@ def read_bag_trial(path: Path) -> Trial:
         if not connections:
             raise ValueError(f"{path}: no sensor_msgs/JointState topic")
         for connection, _, raw in reader.messages(connections=connections):
-            message = reader.deserialize(raw, connection.msgtype)
+            message: Any = reader.deserialize(raw, connection.msgtype)
             order = {name: i for i, name in enumerate(message.name)}
             if not set(schemas.JOINT_NAMES) <= order.keys():
                 continue  # e.g. the gripper's joint states on the same topic

@@ -1,5 +1,6 @@
 """The torque_classifier service: joint states in, onset windows and actions out."""
 
+import functools
 import threading
 import time
 from pathlib import Path
@@ -58,7 +59,7 @@ class TorqueClassifier(Service):
         for robot in self.robots:
             self.subscribe(
                 keys.topic_key(robot, "joint_states"),
-                lambda key, m, r=robot: self._on_joint_state(r, key, m),
+                functools.partial(self._on_joint_state, robot),
                 check_stamps=False,
             )
 
