@@ -6,7 +6,6 @@ Modules load lazily, so a tool never pays for torch or MuJoCo it does not use.
 """
 
 import importlib
-import importlib.util
 import sys
 
 # command → (module with main(argv), one-line help)
@@ -30,33 +29,22 @@ TOOLS: dict[str, tuple[str, str]] = {
     "experiment": ("tools.experiment", "the thesis's study on the simulated lab"),
 }
 
-# The pipeline's processes, in start order, with the issue that delivers each.
-SERVICES: dict[str, tuple[str, str, int]] = {
-    "world": ("sim", "the simulated lab (MuJoCo): arm, hand, bottle, receiver, camera", 3),
-    "robot_bridge": ("services.robot_bridge", "Kinova Gen3 I/O: joint states and camera", 3),
-    "gripper": ("services.gripper", "Schunk SDH I/O and grasp control", 3),
-    "torque_classifier": ("services.torque_classifier", "receiver action from torques", 4),
-    "fingertip_detector": ("services.fingertip_detector", "fingertips and grasp rule", 5),
-    "fusion": ("services.fusion", "the release controller", 6),
+# The pipeline's processes, in start order: command → (package with __main__, one-line help).
+SERVICES: dict[str, tuple[str, str]] = {
+    "world": ("sim", "the simulated lab (MuJoCo): arm, hand, bottle, receiver, camera"),
+    "robot_bridge": ("services.robot_bridge", "an arm and a camera: joint states and frames"),
+    "gripper": ("services.gripper", "a hand (the Schunk SDH): grasp, release, tactile"),
+    "torque_classifier": ("services.torque_classifier", "receiver action from torques"),
+    "fingertip_detector": ("services.fingertip_detector", "fingertips and grasp rule"),
+    "fusion": ("services.fusion", "the release controller"),
 }
-
-
-def service_available(name: str) -> bool:
-    """True once the service's package has an entry point (``__main__``)."""
-    package = SERVICES[name][0]
-    try:
-        return importlib.util.find_spec(f"{package}.__main__") is not None
-    except ModuleNotFoundError:
-        return False
 
 
 def usage() -> str:
     lines = ["usage: handover <command> [options]", "", "tools:"]
     lines += [f"  {name:<20} {text}" for name, (_, text) in TOOLS.items()]
     lines += ["", "services:"]
-    for name, (_, text, issue) in SERVICES.items():
-        note = "" if service_available(name) else f"  [not built yet: issue {issue}]"
-        lines.append(f"  {name:<20} {text}{note}")
+    lines += [f"  {name:<20} {text}" for name, (_, text) in SERVICES.items()]
     return "\n".join(lines)
 
 
@@ -70,10 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         module = importlib.import_module(TOOLS[command][0])
         return int(module.main(rest) or 0)
     if command in SERVICES:
-        package, _, issue = SERVICES[command]
-        if not service_available(command):
-            print(f"handover: {command} is not built yet (issue {issue})", file=sys.stderr)
-            return 2
+        package, _ = SERVICES[command]
         module = importlib.import_module(f"{package}.__main__")
         return int(module.main(rest) or 0)
     print(f"handover: unknown command {command!r}\n\n{usage()}", file=sys.stderr)

@@ -408,10 +408,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{report}\n\n{len(rows)} trials; report {out / 'report.md'}")
         return 0
     connect = args.listen.replace("0.0.0.0", "127.0.0.1")
-    children, missing = plan_children(args.robot, args.listen, connect, services=list(PIPELINE))
-    if missing:
-        print(f"handover experiment: not built: {', '.join(missing)}", file=sys.stderr)
-        return 3
+    children = plan_children(args.robot, args.listen, connect, services=list(PIPELINE))
     supervisor = Supervisor(children, threading.Event())
     watcher = threading.Thread(target=supervisor.supervise, daemon=True)
     total = len(plan) * len(policies)

@@ -1,4 +1,4 @@
-"""``handover up``: the router and every built service as separate, supervised processes.
+"""``handover up``: the router and every service as separate, supervised processes.
 
 Each child is started with the same command line that ``compose.yaml`` runs
 (``handover <service> --robot ID --connect ENDPOINT``). A child that exits on its own is
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from common.keys import DEFAULT_ROBOT
 from common.logs import add_logging_arguments, setup_logging
 from common.service import install_stop_signals
-from tools.cli import SERVICES, service_available
+from tools.cli import SERVICES
 
 log = logging.getLogger("handover.up")
 GRACE_S = 5.0
@@ -56,16 +56,13 @@ def plan_children(
     record_dir: str | None = None,
     record_keys: list[str] | None = None,
     extra: dict[str, list[str]] | None = None,
-) -> tuple[list[Child], list[str]]:
-    """The children to run, and the pipeline services that are not built yet."""
+) -> list[Child]:
+    """The children to run, in start order."""
     children: list[Child] = []
     if router:
         children.append(Child("router", handover_command("router", "--listen", listen)))
     wanted = services if services is not None else list(SERVICES)
-    missing = [name for name in wanted if not service_available(name)]
     for name in wanted:
-        if name in missing:
-            continue
         argv = handover_command(name, "--robot", robot, "--connect", connect)
         children.append(Child(name, argv + (extra or {}).get(name, [])))
     if record_dir:
@@ -73,7 +70,7 @@ def plan_children(
         for key in record_keys or []:
             argv += ["--key", key]
         children.append(Child("recorder", argv))
-    return children, missing
+    return children
 
 
 class Supervisor:
@@ -151,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown services {unknown}; known: {', '.join(SERVICES)}")
     connect = args.connect or args.listen.replace("0.0.0.0", "127.0.0.1")
-    children, missing = plan_children(
+    children = plan_children(
         args.robot,
         args.listen,
         connect,
@@ -160,8 +157,6 @@ def main(argv: list[str] | None = None) -> int:
         record_dir=args.record,
         record_keys=args.record_key,
     )
-    for name in missing:
-        log.warning("%s is not built yet (issue %d); not started", name, SERVICES[name][2])
     stop = threading.Event()
     install_stop_signals(stop)
     supervisor = Supervisor(children, stop)

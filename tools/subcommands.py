@@ -3,8 +3,8 @@
 import importlib
 import sys
 
-# verb → model → the module whose main() does it, or the issue that will deliver it.
-TABLE: dict[str, dict[str, str | int]] = {
+# verb → model → the module whose main() does it.
+TABLE: dict[str, dict[str, str]] = {
     "dataset": {
         "torque": "services.torque_classifier.dataset",
         "fingertips": "tools.fingertip_dataset",
@@ -22,8 +22,4 @@ def run(verb: str, argv: list[str] | None) -> int:
     if not argv or argv[0] not in models:
         print(f"usage: handover {verb} {{{'|'.join(models)}}} …", file=sys.stderr)
         return 2
-    target = models[argv[0]]
-    if isinstance(target, int):
-        print(f"handover {verb} {argv[0]}: not built yet (issue {target})", file=sys.stderr)
-        return 2
-    return int(importlib.import_module(target).main(argv[1:]) or 0)
+    return int(importlib.import_module(models[argv[0]]).main(argv[1:]) or 0)

@@ -11,20 +11,19 @@ that start at rest. For ``ACT_S`` after a window ends:
 - A change that brings the torque nearer to that window's baseline is no onset. A push
   that lets go, a bump that springs back, a hold that loosens: each moves the torque back
   towards where it was before the act began, and its window looks like a pull in the other
-  direction (the torque classifier released on such a "pull" after 37 % of the simulated
-  pushes).
+  direction.
 - A change that starts while the torque is still away from that baseline (by more than
   ``AT_REST`` of the changes one short span flags) is the act going on, no onset either.
-  A push held against the arm drifts as the arm yields: its wrist torque swung by 1.7 N·m
-  over 0.3 s a second into one, and the window cut there, baselined in mid-push, looked
-  like a pull-up to the classifier (0.99), which the torque policy released on.
+  A push held against the arm drifts as the arm yields, and a window cut in mid-push,
+  baselined there, looks like a pull-up.
 - A change that carries the torque on past the baseline is an onset, from the sample where
   it came back near the baseline: a pull after a push.
 
 Distances are per joint in units of the change one short span flags (the onset rule's
 short threshold times the span), so each joint counts by its own noise. After ``ACT_S``
 anything goes again: a load that changed for good (the object taken, the arm moved) must
-not hide the next act for long.
+not hide the next act for long. Why each rule is there (the false releases that led to it)
+is told in docs/incidents.md.
 """
 
 from dataclasses import dataclass, field
