@@ -13,5 +13,5 @@ and frames from the simulated lab (``handover world``). Every arm's feedback goe
 one mapping (:mod:`.feedback`). ``--backend NAME`` (deprecated) sets both.
 
 Without an arm, the kortex path's feedback mapping is tested with recorded values; the
-session set-up, the RTSP streams and the intrinsics call are not (see the README).
+session set-up, the RTSP streams and the intrinsics call are not (see docs/sim.md).
 """
