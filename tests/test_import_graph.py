@@ -162,3 +162,37 @@ def test_the_live_torque_classifier_does_not_load_its_training_loop_or_tqdm() ->
     assert live & training == set()
     assert all("tqdm" not in external_imports(module) for module in live)
     assert "services.torque_classifier.model" in live  # MIN_PREFIX and inference live there
+
+
+def _named_paths(text: str) -> set[str]:
+    """Every `path` in backticks that names a file or folder of the project."""
+    import re
+
+    found = set()
+    for name in re.findall(r"`([A-Za-z_./<>-]+)`", text):
+        if "<" in name or not name.startswith(
+            ("common/", "services/", "tools/", "tests/", "docs/")
+        ):
+            continue
+        found.add(name.rstrip("/"))
+    return found
+
+
+def test_the_readme_and_the_extension_guide_name_only_files_that_exist() -> None:
+    for page in ("README.md", "docs/extending.md"):
+        missing = sorted(
+            p for p in _named_paths((ROOT / page).read_text()) if not (ROOT / p).exists()
+        )
+        assert missing == [], page
+
+
+def test_the_readme_layout_names_every_module_of_common_and_of_each_service() -> None:
+    readme = (ROOT / "README.md").read_text()
+    layout = readme[readme.index("## Layout") : readme.index("## The wire contract")]
+    common = {p.stem for p in (ROOT / "common").glob("*.py") if p.stem != "__init__"}
+    assert sorted(m for m in common if f"`{m}`" not in layout) == []
+    for service in sorted(p for p in (ROOT / "services").iterdir() if (p / "__main__.py").exists()):
+        row = next(line for line in layout.splitlines() if f"`services/{service.name}/`" in line)
+        modules = {p.stem for p in service.glob("*.py")} - {"__init__", "__main__"}
+        named = {m for m in modules if f"`{m}.py`" in row or f"`{m}`" in row}
+        assert sorted(modules - named) == [], service.name
