@@ -20,7 +20,10 @@ also as a ``release`` on ``gripper/command`` naming the decision's seq, which th
 requires. A release needs fresh evidence (``max_age_ms`` on the robot's clock), a live
 gripper, arm and every service the policy uses (liveliness); anything stale, missing,
 malformed or contradictory keeps the object held, and the decision names the reason.
-One release per handover. The state machine is :mod:`services.fusion.machine` (what a
-decision rests on, :mod:`services.fusion.evidence`), the force estimate
+One release per handover. Each policy is one row of :mod:`services.fusion.policies` (what
+triggers it, what it pairs with, what must be alive); each modality's evidence is weighed
+by one function of :mod:`services.fusion.evidence`; the state machine
+(:mod:`services.fusion.machine`) only sequences inputs and combines the evidence. The
+settings are :mod:`services.fusion.config` (every field is also a flag), the force estimate
 :mod:`services.fusion.force`; all are pure and tested directly.
 """

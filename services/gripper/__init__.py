@@ -7,6 +7,8 @@ LAB.md §2's gains and halt thresholds) and the release (opening at a constant s
 publishes ``tactile`` and ``gripper/state`` at 50 Hz, and carries out ``gripper/command``
 only when it is fresh; a ``release`` (or an ``open`` while holding) only when it names a
 ``ReleaseDecision`` with ``release = true`` that the gripper has received. Refused commands
-are counted as rejected with the reason. Backends: ``sim`` (the simulated lab's SDH) and
-``sdh`` (the real hand's RS232 line protocol through pyserial).
+are counted as rejected with the reason. It drives a ``Hand`` (:mod:`.hands`), picked by
+name with ``--hand``: ``sim`` (the simulated lab's SDH) or ``sdh`` (the real hand's RS232
+line protocol through pyserial); both are the SDH client (:mod:`.sdh`) on another
+transport. ``--backend`` (deprecated) is the same as ``--hand``.
 """
