@@ -1,4 +1,4 @@
-"""Kortex feedback → JointState fields: the one mapping both backends use.
+"""Kortex feedback → JointState fields: the one mapping every arm source uses.
 
 Kortex reports actuator positions in degrees in [0, 360), velocities in degrees per second
 and torques in N·m, positive about each joint's axis (LAB.md §1's sign convention). Joint
