@@ -303,7 +303,7 @@ def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None
         raise SchemaError(text, "invalid") from None
     except msgspec.DecodeError as error:
         raise SchemaError(f"not MessagePack: {error}", "undecodable") from None
-    except RecursionError:  # found by `handover fuzz`: maps nested 100 000 deep
+    except RecursionError:  # maps nested deeper than the interpreter recurses
         raise SchemaError("nested too deeply to decode", "undecodable") from None
     if expected is not None and not isinstance(message, expected):
         raise SchemaError(

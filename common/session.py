@@ -122,9 +122,9 @@ def open_session(settings: ZenohSettings, stop: threading.Event | None = None) -
 def close_session(session: zenoh.Session, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
     """Close ``session``; False, with a warning, when Zenoh's close has not returned in time.
 
-    A router stopping beside its clients was seen to sit in its close past the 5 s grace
-    (issue 8): Zenoh's close waits for its transports. A process that must stop does not
-    wait longer; the kernel closes its sockets when it exits.
+    Zenoh's close waits for its transports, which can outlast a stop's grace period. A
+    process that must stop does not wait longer; the kernel closes its sockets when it
+    exits (docs/incidents.md).
     """
     closed = threading.Event()
 
