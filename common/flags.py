@@ -14,6 +14,7 @@ import enum
 import os
 import types
 import typing
+from collections.abc import Iterator
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -44,26 +45,35 @@ def _dest(prefix: str, name: str) -> str:
     return f"{prefix}{name}".replace("-", "_")
 
 
-def _plain_type(annotation: Any) -> tuple[Any, bool]:
-    """The annotation without ``| None``, and whether None was allowed."""
+def _plain_type(annotation: Any) -> Any:
+    """The annotation without ``| None``."""
     if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
         members = [a for a in typing.get_args(annotation) if a is not type(None)]
         if len(members) == 1:
-            return members[0], True
-    return annotation, False
+            return members[0]
+    return annotation
 
 
-def add_flags(parser: "argparse._ActionsContainer", settings: type, prefix: str = "") -> None:
-    """One flag per field of the dataclass ``settings`` (nested dataclasses under a prefix)."""
+def _flag_fields(
+    settings: type, prefix: str = "", path: tuple[str, ...] = ()
+) -> Iterator[tuple[dataclasses.Field[Any], Any, str, tuple[str, ...]]]:
+    """(field, its type, its flag prefix, the nested fields it sits under) for every flag."""
     hints = typing.get_type_hints(settings)
     for field in dataclasses.fields(settings):
         if not field.metadata.get("flag", True):
             continue
-        kind, _optional = _plain_type(hints[field.name])
+        kind = _plain_type(hints[field.name])
         if dataclasses.is_dataclass(kind):
-            add_flags(parser, kind, f"{prefix}{field.name}_")  # type: ignore[arg-type]
-            continue
-        name = _flag_name(prefix, field.name)
+            nested_prefix = f"{prefix}{field.name}_"
+            yield from _flag_fields(kind, nested_prefix, (*path, field.name))  # type: ignore[arg-type]
+        else:
+            yield field, kind, prefix, path
+
+
+def add_flags(parser: "argparse._ActionsContainer", settings: type, prefix: str = "") -> None:
+    """One flag per field of the dataclass ``settings`` (nested dataclasses under a prefix)."""
+    for field, kind, field_prefix, _path in _flag_fields(settings, prefix):
+        name = _flag_name(field_prefix, field.name)
         if name in parser._option_string_actions:
             continue  # another settings class shares it (one arm's address for two sources)
         default = field.default
@@ -72,7 +82,7 @@ def add_flags(parser: "argparse._ActionsContainer", settings: type, prefix: str 
             help_text += f" ({field.metadata['env']})"
         if default is not dataclasses.MISSING:
             help_text = f"{help_text} (default {default})" if help_text else f"default {default}"
-        options: dict[str, Any] = {"dest": _dest(prefix, field.name), "default": None}
+        options: dict[str, Any] = {"dest": _dest(field_prefix, field.name), "default": None}
         if kind is bool:
             options["action"] = argparse.BooleanOptionalAction
         elif isinstance(kind, type) and issubclass(kind, enum.Enum):
@@ -88,23 +98,18 @@ def add_flags(parser: "argparse._ActionsContainer", settings: type, prefix: str 
 
 def given_flags(args: argparse.Namespace, settings: type, prefix: str = "") -> dict[str, Any]:
     """The fields the command line set, nested as the dataclass takes them."""
-    hints = typing.get_type_hints(settings)
     given: dict[str, Any] = {}
-    for field in dataclasses.fields(settings):
-        if not field.metadata.get("flag", True):
-            continue
-        kind, _optional = _plain_type(hints[field.name])
-        if dataclasses.is_dataclass(kind):
-            nested = given_flags(args, kind, f"{prefix}{field.name}_")  # type: ignore[arg-type]
-            if nested:
-                given[field.name] = nested
-            continue
-        value = getattr(args, _dest(prefix, field.name), None)
+    for field, kind, field_prefix, path in _flag_fields(settings, prefix):
+        value = getattr(args, _dest(field_prefix, field.name), None)
         env = field.metadata.get("env")
         if value is None and env and env in os.environ:
             value = _from_text(kind, os.environ[env], env)
-        if value is not None:
-            given[field.name] = value
+        if value is None:
+            continue
+        place = given
+        for part in path:
+            place = place.setdefault(part, {})
+        place[field.name] = value
     return given
 
 

@@ -20,6 +20,11 @@ from common.flags import add_flags, build
 T = TypeVar("T")
 
 
+@dataclass(frozen=True)
+class NoSettings:
+    """The settings of a backend that needs none beyond its service's context."""
+
+
 class BackendError(RuntimeError):
     """A backend that cannot start: its library is missing, its device does not answer."""
 

@@ -15,7 +15,7 @@ import numpy as np
 import zenoh
 
 from common.flags import setting
-from common.registry import Registry
+from common.registry import NoSettings, Registry
 from services.gripper.sdh import SdhClient, SerialLineTransport, ZenohLineTransport
 
 
@@ -46,11 +46,6 @@ class HandContext:
 
 
 @dataclass(frozen=True)
-class SimHandConfig:
-    """The simulated lab's SDH needs nothing but the service's session and robot."""
-
-
-@dataclass(frozen=True)
 class SdhConfig:
     port: str = setting("/dev/ttyUSB0", "the SDH's RS232 port", env="SDH_PORT", aliases=("--port",))
     baudrate: int = setting(115200, "the SDH's baud rate", aliases=("--baudrate",))
@@ -66,7 +61,7 @@ HANDS: Registry[Hand] = Registry("hand")
 HANDS.register(
     "sim",
     "the simulated lab's SDH (handover world)",
-    SimHandConfig,
+    NoSettings,
     lambda _config, context: SdhClient(ZenohLineTransport(context.session, context.robot)),
 )
 HANDS.register(

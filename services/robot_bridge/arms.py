@@ -19,7 +19,7 @@ import msgpack
 import zenoh
 
 from common.flags import setting
-from common.registry import BackendError, Registry
+from common.registry import BackendError, NoSettings, Registry
 
 FeedbackHandler = Callable[[int, list[Any]], None]
 BadHandler = Callable[[str, str], None]
@@ -51,11 +51,6 @@ class SourceContext:
 
 
 # ---- sim ------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class SimArmConfig:
-    """The simulated lab's arm needs nothing but the bridge's session and robot."""
-
-
 class SimArm:
     """The simulated lab's arm (``simhw/{robot}/arm/feedback``, see sim/hardware.py)."""
 
@@ -168,7 +163,7 @@ ARMS: Registry[ArmSource] = Registry("arm")
 ARMS.register(
     "sim",
     "the simulated lab (handover world)",
-    SimArmConfig,
+    NoSettings,
     lambda _config, context: SimArm(context.session, context.robot),
 )
 ARMS.register(

@@ -18,13 +18,12 @@ import msgpack
 import numpy as np
 import zenoh
 
-from common.registry import BackendError, Registry
+from common.registry import BackendError, NoSettings, Registry
 from services.robot_bridge.arms import (
     KORTEX_INSTALL,
     BadHandler,
     KortexConfig,
     KortexSession,
-    SimArmConfig,
     check_kortex_available,
 )
 
@@ -42,9 +41,6 @@ class CameraSource(Protocol):
 
 
 # ---- sim ------------------------------------------------------------------------------------
-SimCameraConfig = SimArmConfig  # the simulated lab's camera needs no settings either
-
-
 class SimCamera:
     """The simulated lab's wrist camera (``simhw/{robot}/camera/…``, see sim/hardware.py)."""
 
@@ -155,7 +151,7 @@ CAMERAS: Registry[CameraSource] = Registry("camera")
 CAMERAS.register(
     "sim",
     "the simulated lab's wrist camera (handover world)",
-    SimCameraConfig,
+    NoSettings,
     lambda _config, context: SimCamera(context.session, context.robot),
 )
 CAMERAS.register(
