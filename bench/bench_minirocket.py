@@ -19,7 +19,7 @@ import numpy as np
 
 from bench._harness import percentile, result
 from common.vocabulary import RECEIVE_ACTIONS
-from services.torque_classifier.service import DEFAULT_MODEL
+from services.torque_classifier.service import THESIS_MODEL as DEFAULT_MODEL
 
 
 def main() -> None:

@@ -112,7 +112,12 @@ def _inertial_urdf(inertial: Inertial) -> str:
     )
 
 
-def urdf(payload_mass: float = HAND_MASS, with_bottle: bool = True, grasp: str = "power") -> str:
+def urdf(
+    payload_mass: float = HAND_MASS,
+    with_bottle: bool = True,
+    grasp: str = "power",
+    bottle_mass: float = BOTTLE_MASS,
+) -> str:
     """The arm, the hand and (optionally) the bottle as one URDF, for pinocchio."""
     links = [f'<link name="{name}">{_inertial_urdf(i)}</link>' for name, i in INERTIALS.items()]
     joints = []
@@ -137,8 +142,8 @@ def urdf(payload_mass: float = HAND_MASS, with_bottle: bool = True, grasp: str =
     )
     if with_bottle:
         r, h = BOTTLE_RADIUS, BOTTLE_HEIGHT
-        lateral = BOTTLE_MASS * (3 * r * r + h * h) / 12
-        bottle = Inertial((0, 0, 0), BOTTLE_MASS, (lateral, lateral, BOTTLE_MASS * r * r / 2))
+        lateral = bottle_mass * (3 * r * r + h * h) / 12
+        bottle = Inertial((0, 0, 0), bottle_mass, (lateral, lateral, bottle_mass * r * r / 2))
         links.append(f'<link name="bottle">{_inertial_urdf(bottle)}</link>')
         joints.append(
             '<joint name="bottle_fixed" type="fixed"><parent link="tool"/><child link="bottle"/>'
@@ -150,13 +155,21 @@ def urdf(payload_mass: float = HAND_MASS, with_bottle: bool = True, grasp: str =
 class Gen3Kinematics:
     """Gravity, Jacobians and force estimates from pinocchio, built from the tables above."""
 
-    def __init__(self, with_bottle: bool = True, grasp: str = "power") -> None:
+    def __init__(
+        self,
+        with_bottle: bool = True,
+        grasp: str = "power",
+        payload_mass: float = HAND_MASS,
+        bottle_mass: float = BOTTLE_MASS,
+    ) -> None:
         import pinocchio
 
         if grasp not in GRASP_CENTRES_TOOL:
             raise ValueError(f"grasp {grasp!r} must be one of {sorted(GRASP_CENTRES_TOOL)}")
         self._pin = pinocchio
-        self.model = pinocchio.buildModelFromXML(urdf(with_bottle=with_bottle, grasp=grasp))
+        self.model = pinocchio.buildModelFromXML(
+            urdf(payload_mass, with_bottle=with_bottle, grasp=grasp, bottle_mass=bottle_mass)
+        )
         self.data = self.model.createData()
         frame = "bottle" if with_bottle else "tool"
         self.object_frame = self.model.getFrameId(frame)
@@ -197,6 +210,18 @@ class Gen3Kinematics:
             linear = linear - np.cross(offset, angular.T).T  # v_p = v_o + ω × r
         return np.asarray(linear)
 
+    def object_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """6 × 7 Jacobian (linear, then angular) of the object's centre, base-frame axes."""
+        pin = self._pin
+        config = self._q(q)
+        pin.computeJointJacobians(self.model, self.data, config)
+        pin.updateFramePlacements(self.model, self.data)
+        return np.asarray(
+            pin.getFrameJacobian(
+                self.model, self.data, self.object_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+            )
+        )
+
     def object_position(self, q: np.ndarray) -> np.ndarray:
         self._pin.framesForwardKinematics(self.model, self.data, self._q(q))
         return np.asarray(self.data.oMf[self.object_frame].translation)
@@ -205,6 +230,19 @@ class Gen3Kinematics:
         self._pin.framesForwardKinematics(self.model, self.data, self._q(q))
         placement = self.data.oMf[self.tool_frame]
         return np.asarray(placement.translation), np.asarray(placement.rotation)
+
+    def handover_rotation(self, q: np.ndarray) -> np.ndarray:
+        """The handover frame at ``q`` (LAB.md §7), its axes as columns in the base frame:
+        x the tool axis made level (toward the receiver), z up, y = z × x."""
+        _, rotation = self.tool_pose(q)
+        axis = rotation[:, 2].copy()
+        axis[2] = 0.0
+        norm = float(np.linalg.norm(axis))
+        if norm < 1e-6:
+            raise ValueError("the tool axis is vertical: the pose has no handover direction")
+        x = axis / norm
+        z = np.array([0.0, 0.0, 1.0])
+        return np.column_stack([x, np.cross(z, x), z])
 
     def estimate_force(self, q: np.ndarray, tau: np.ndarray, tau_before: np.ndarray) -> np.ndarray:
         """F ≈ −(Jᵀ)⁺ (τ − τ₀): the force the receiver applies at the object (LAB.md §1)."""

@@ -30,6 +30,9 @@ TOPICS: dict[str, type[schemas.Message]] = {
     # Not in PROTOCOL.md: the detector's optional debug view (its boxes drawn on the frame).
     "fingertips/debug": schemas.CompressedImage,
     "decision": schemas.ReleaseDecision,
+    # Not in PROTOCOL.md (issue 16): a wrist force/torque sensor's wrench at the object, for
+    # arms without joint torque sensors (the thesis's §5.1); torque_classifier --wrench-topic.
+    "wrench": schemas.Wrench,
     "sim/truth": schemas.GroundTruth,
 }
 

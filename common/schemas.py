@@ -156,6 +156,20 @@ class TorqueWindow(Message, tag="handover.TorqueWindow/1"):
         _check_rows_finite("effort", self.effort)
 
 
+class Wrench(Message, tag="handover.Wrench/1"):
+    """The receiver's wrench at the held object: force (N) and moment (N·m) about the
+    object's centre, base-frame axes (LAB.md §1), without the object's and the hand's weight.
+    From a wrist force/torque sensor (``ft_sensor``), or estimated from joint torques."""
+
+    force: Vector3
+    torque: Vector3
+    source: Literal["ft_sensor", "estimate"]
+
+    def __post_init__(self) -> None:
+        _check_finite("force", self.force)
+        _check_finite("torque", self.torque)
+
+
 class ActionEstimate(Message, tag="handover.ActionEstimate/1"):
     onset_ns: NonNegInt
     window_end_ns: NonNegInt
@@ -239,6 +253,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     FingertipDetections,
     ReleaseDecision,
     GroundTruth,
+    Wrench,
 )
 
 M = TypeVar("M", bound=Message)
@@ -280,6 +295,7 @@ _any_decoder = msgspec.msgpack.Decoder(
     | FingertipDetections
     | ReleaseDecision
     | GroundTruth
+    | Wrench
 )
 _header_decoder = msgspec.msgpack.Decoder(Header)
 

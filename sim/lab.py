@@ -91,6 +91,8 @@ class Lab:
         self.robot_weld = m.equality("robot_grasp").id
         self.grasp = "power"
         self.receiver_force = np.zeros(3)
+        # Where the force acts, from the object's centre in its own frame (a moment with it).
+        self.receiver_point = np.zeros(3)
         self.receiver_holding = False  # the receiver's hand is closed around the bottle
         self.object_holder = "robot"  # "robot" | "human" | "falling" | "dropped"
         self.released_at: float | None = None
@@ -115,6 +117,7 @@ class Lab:
         step: bool = True,
         grasp: str = "power",
         keep_clock: bool = True,
+        q: tuple[float, ...] | np.ndarray = gen3.Q_HANDOVER,
     ) -> None:
         """Arm at the handover pose, the bottle grasped, the receiver away.
 
@@ -123,7 +126,8 @@ class Lab:
         lab's clock never goes back: a reset continues from the time it happened (unless not
         ``keep_clock``: batch trials start at 0, so nothing depends on what ran before). ``grasp``
         is how the hand holds it: ``power`` (both phalanges wrap it) or ``pinch`` (it sits
-        further out, between the distal pads).
+        further out, between the distal pads). ``q`` is the pose to hold (LAB.md §1's
+        handover pose unless a varied lab says otherwise).
         """
         if grasp not in GRASP_POSES:
             raise ValueError(f"grasp {grasp!r} must be one of {sorted(GRASP_POSES)}")
@@ -132,7 +136,7 @@ class Lab:
         now = d.time if keep_clock else 0.0
         mujoco.mj_resetData(m, d)
         d.time = now
-        d.qpos[self.arm_qpos] = gen3.Q_HANDOVER
+        d.qpos[self.arm_qpos] = q
         self.set_finger_targets(self.grasp_targets())
         d.qpos[self.sdh_qpos] = self.grasp_targets(squeeze=False)
         mujoco.mj_forward(m, d)
@@ -144,8 +148,9 @@ class Lab:
             d.eq_active[hand["weld"]] = 0
         self._set_weld_to_current(self.robot_weld, m.body("tool").id)
         self.park_receiver()
-        self._hold_arm_at(np.asarray(gen3.Q_HANDOVER))
+        self._hold_arm_at(np.asarray(q, dtype=float))
         self.receiver_force[:] = 0
+        self.receiver_point[:] = 0
         self.receiver_holding = False
         self.object_holder = "robot"
         self.released_at = None
@@ -180,6 +185,11 @@ class Lab:
         gravity = d.qfrc_bias[self.arm_dof].copy()
         kp = m.actuator_gainprm[: len(q), 0]
         d.ctrl[: len(q)] = q + gravity / kp
+
+    def command_arm(self, q: np.ndarray) -> None:
+        """Set points that track ``q`` in motion (the sag at the present pose fed forward)."""
+        kp = self.model.actuator_gainprm[: len(q), 0]
+        self.data.ctrl[: len(q)] = q + self.data.qfrc_bias[self.arm_dof] / kp
 
     def grasp_targets(self, squeeze: bool = True) -> np.ndarray:
         """The finger set points that hold the bottle in the current grasp."""
@@ -237,9 +247,13 @@ class Lab:
         steps = max(1, round(seconds / self.model.opt.timestep))
         d = self.data
         # Once the receiver holds the bottle (or it falls) their force no longer reaches the arm.
-        d.xfrc_applied[self.bottle_body, :3] = (
-            self.receiver_force if self.object_holder == "robot" else 0.0
-        )
+        acting = self.object_holder == "robot"
+        d.xfrc_applied[self.bottle_body, :3] = self.receiver_force if acting else 0.0
+        if acting and self.receiver_point.any():
+            lever = d.xmat[self.bottle_body].reshape(3, 3) @ self.receiver_point
+            d.xfrc_applied[self.bottle_body, 3:] = np.cross(lever, self.receiver_force)
+        else:
+            d.xfrc_applied[self.bottle_body, 3:] = 0.0
         mujoco.mj_step(self.model, d, nstep=steps)
         self._since_check += steps
         if self._since_check >= HOLDER_CHECK_STEPS or self.object_holder != "robot":

@@ -32,6 +32,7 @@ TREMOR_AMPLITUDE_RANGE = (0.2, 1.0)
 RISE_RANGE = (0.2, 0.8)
 BUMP_DURATION_RANGE = (0.03, 0.15)
 PUSH_HOLD_MIN_S = 0.5
+PUSH_HOLD_MAX_S = 6.0  # the longest push in the varied acts (issue 16)
 
 
 def _seed(*parts: str) -> int:
@@ -126,11 +127,24 @@ class Trial:
         return force
 
 
-def plan_trial(who: Subject, action: str, trial_index: int, onset_s: float | None = None) -> Trial:
-    """A trial of ``who`` performing ``action``; the same (subject, action, index) repeats."""
+def plan_trial(
+    who: Subject,
+    action: str,
+    trial_index: int,
+    onset_s: float | None = None,
+    full_ranges: bool = False,
+) -> Trial:
+    """A trial of ``who`` performing ``action``; the same (subject, action, index) repeats.
+
+    ``full_ranges`` (the ``acts`` family of sim/variation.py) draws from LAB.md §5's whole
+    ranges rather than around the subject's habits: any rise, pulls up to ±30° in
+    elevation, pushes that let go after 0.5–6 s. Its draws come from a generator of their
+    own, so the default trials stay what they were.
+    """
     if action not in ACTIONS:
         raise ValueError(f"unknown action {action!r}; one of {ACTIONS}")
     rng = np.random.default_rng(_seed("trial", who.id, action, str(trial_index)))
+    wide = np.random.default_rng(_seed("trial-full", who.id, action, str(trial_index)))
     onset = float(rng.uniform(1.0, 1.8)) if onset_s is None else onset_s
     common = {
         "subject": who.id,
@@ -140,6 +154,8 @@ def plan_trial(who: Subject, action: str, trial_index: int, onset_s: float | Non
         "approach_yaw": _within(rng, who.approach_yaw, 0.1, -0.5, 0.5),
     }
     rise = _within(rng, who.rise_s, 0.12, *RISE_RANGE)
+    if full_ranges:
+        rise = float(wide.uniform(*RISE_RANGE))
     if action == "no-action":
         return Trial(**common, direction=(0.0, 0.0, 0.0), peak_n=0.0, rise_s=0.0, hold_s=0.0)
     if action in PEAK_RANGE:
@@ -176,7 +192,9 @@ def plan_trial(who: Subject, action: str, trial_index: int, onset_s: float | Non
             direction=tuple(direction),
             peak_n=peak,
             rise_s=rise,
-            hold_s=math.inf,
+            hold_s=(
+                float(wide.uniform(PUSH_HOLD_MIN_S, PUSH_HOLD_MAX_S)) if full_ranges else math.inf
+            ),
             grasps=True,
         )
     if action == "hold":
@@ -205,6 +223,8 @@ def plan_trial(who: Subject, action: str, trial_index: int, onset_s: float | Non
     azimuth = _within(rng, who.pull_azimuth, 0.12, -math.radians(30), math.radians(30))
     if action == "pull":
         elevation = float(rng.uniform(-0.15, 0.15))
+        if full_ranges:
+            elevation = float(wide.uniform(-math.radians(30), math.radians(30)))
     else:
         elevation = _within(rng, who.pull_up_elevation, 0.1, math.radians(20), math.radians(60))
     direction = _unit(azimuth, elevation, np.array([1.0, 0.0, 0.0]))

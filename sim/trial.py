@@ -38,10 +38,14 @@ class Sample:
 class TrialRun:
     """Drives one trial in a :class:`Lab` that was just reset."""
 
-    def __init__(self, lab: Lab, trial: Trial) -> None:
+    def __init__(self, lab: Lab, trial: Trial, frame: np.ndarray | None = None) -> None:
+        """``frame``: the handover frame's axes in the base frame (a varied pose, LAB.md §7);
+        the receiver's directions and where they stand are taken in it."""
         self.lab = lab
         self.trial = trial
         self.start_time = lab.time
+        self.frame = np.eye(3) if frame is None else np.asarray(frame, dtype=float)
+        self.frame_yaw = math.atan2(self.frame[1, 0], self.frame[0, 0])
         self.grasp_offset = _yaw_rotation(trial.approach_yaw) @ np.array(
             [RECEIVER_PALM_OFFSET, 0.0, 0.0]
         )
@@ -57,7 +61,8 @@ class TrialRun:
         trial = self.trial
         if trial.action == "no-action":
             return trial.onset_s
-        return trial.onset_s + trial.rise_s + min(trial.hold_s, TRIAL_S)
+        hold = trial.hold_s if math.isfinite(trial.hold_s) else TRIAL_S
+        return trial.onset_s + trial.rise_s + hold
 
     def phase(self) -> str:
         t, trial = self.t, self.trial
@@ -82,7 +87,8 @@ class TrialRun:
                 self._taken_palm = lab.data.mocap_pos[lab.palm_mocap].copy()
                 self.taken_at = t
             away = min(1.0, (t - (self.taken_at or t)) / 1.0)
-            lab.data.mocap_pos[lab.palm_mocap] = self._taken_palm + away * np.array([0.25, 0, 0.05])
+            drawn = self.frame @ np.array([0.25, 0, 0.05])
+            lab.data.mocap_pos[lab.palm_mocap] = self._taken_palm + away * drawn
             return
         if trial.action == "bump":
             direction = np.asarray(trial.direction)
@@ -94,7 +100,7 @@ class TrialRun:
             if abs(t - trial.onset_s) > 0.4:
                 lab.park_receiver()
             else:
-                lab.place_receiver(offset, yaw, trial.hand)
+                lab.place_receiver(self.frame @ offset, yaw + self.frame_yaw, trial.hand)
             return
         approach = np.clip((t - (trial.onset_s - APPROACH_S)) / APPROACH_S, 0.0, 1.0)
         if approach <= 0.0:
@@ -102,13 +108,13 @@ class TrialRun:
             return
         eased = 0.5 - 0.5 * math.cos(math.pi * approach)
         offset = self.grasp_offset + (1.0 - eased) * (_yaw_rotation(trial.approach_yaw) @ AWAY)
-        lab.place_receiver(offset, trial.approach_yaw, trial.hand)
+        lab.place_receiver(self.frame @ offset, trial.approach_yaw + self.frame_yaw, trial.hand)
 
     def tick(self, dt: float = TICK_S) -> None:
         """Advance the trial by ``dt`` seconds."""
         lab, trial = self.lab, self.trial
         self._place_hand()
-        lab.receiver_force[:] = trial.force(self.t)
+        lab.receiver_force[:] = self.frame @ trial.force(self.t)
         # Their fingers are closed around it once the force has half risen.
         lab.receiver_holding = bool(
             trial.takes_object and self.t >= trial.onset_s + 0.5 * trial.rise_s

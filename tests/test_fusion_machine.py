@@ -38,12 +38,17 @@ class Rig:
         self.seq += 1
         return {"stamp_ns": self.t if stamp is None else stamp, "seq": self.seq, "robot": "gen3"}
 
-    def joint(self, effort: list[float] | None = None, position: list[float] | None = None):
+    def joint(
+        self,
+        effort: list[float] | None = None,
+        position: list[float] | None = None,
+        velocity: list[float] | None = None,
+    ):
         message = schemas.JointState(
             **self._head(),
             name=list(schemas.JOINT_NAMES),
             position=list(position or gen3.Q_HANDOVER),
-            velocity=[0.0] * 7,
+            velocity=list(velocity or [0.0] * 7),
             effort=list(effort or [0.0] * 7),
         )
         self.decisions += self.machine.joint_state(message, self.arrival)
@@ -131,6 +136,31 @@ def test_torque_releases_on_a_pull_once_per_handover() -> None:
     rig.advance(50)
     rig.gripper("pinch", holding=True)
     assert rig.machine.state == "holding" and rig.machine.handover == 2
+
+
+def test_no_release_while_the_arm_moves_and_the_reason_names_the_joint() -> None:
+    rig = Rig("torque").holding()
+    for _ in range(4):  # the arm is carried to another pose: joint 3 at 0.3 rad/s
+        rig.t += 25 * MS
+        rig.arrival += 25 * MS
+        rig.joint(velocity=[0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not decision.release
+    assert "moving: the arm moves (joint_3 at 0.300 rad/s" in decision.reason
+
+
+def test_no_release_while_the_arm_settles_after_a_move_then_a_pull_releases() -> None:
+    rig = Rig("torque").holding()
+    for _ in range(12):
+        rig.t += 25 * MS
+        rig.arrival += 25 * MS
+        rig.joint(velocity=[0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    rig.advance(200)  # stopped, still settling (500 ms)
+    [settling] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not settling.release and "is settling" in settling.reason
+    rig.advance(500)
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig) + 1)
+    assert decision.release, decision.reason
 
 
 def rig_onset(rig: Rig) -> float:

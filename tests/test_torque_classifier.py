@@ -185,11 +185,12 @@ class TestRobotStream:
     def test_the_last_act_is_forgotten_after_act_s(self) -> None:
         # A load that changed for good (the object taken): +3 N·m from 1.0 s on. A change
         # from that level, once ACT_S has passed since its window, is an act again.
-        stamps = np.arange(300) * 25_000_000
-        effort = _quiet(300, seed=3)
-        effort[40:, 3] += 3.0
         later = 80 + int(ACT_S * RATE_HZ) + 10  # the window ended at sample 79
-        effort[later:, 3] += np.minimum(np.arange(300 - later) * 0.2, 3.0)
+        length = later + 100
+        stamps = np.arange(length) * 25_000_000
+        effort = _quiet(length, seed=3)
+        effort[40:, 3] += 3.0
+        effort[later:, 3] += np.minimum(np.arange(length - later) * 0.2, 3.0)
         stream = RobotStream()
         ready = [r for r in self._feed(stream, stamps, effort) if r.complete]
         assert len(ready) == 2 and abs(ready[1].onset_ns // 25_000_000 - later) <= 3
@@ -525,16 +526,26 @@ def test_the_service_publishes_an_early_estimate_before_the_window(
     assert len(early_window.effort[0]) == MIN_PREFIX
 
 
-def test_the_committed_models_load_and_describe_themselves() -> None:
+@pytest.mark.parametrize(
+    ("model", "early", "card", "channels"),
+    [
+        ("wrench.pt", "wrench-early.pt", "WRENCH_MODEL_CARD.md", 6),
+        ("fcn.pt", "fcn-early.pt", "MODEL_CARD.md", 7),
+    ],
+)
+def test_the_committed_models_load_and_describe_themselves(
+    model: str, early: str, card: str, channels: int
+) -> None:
     from services.torque_classifier.model import Classifier
-    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+    from services.torque_classifier.service import MODELS
 
-    full, early = Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL)
-    assert full.config.labels == early.config.labels == list(ACTION_LABELS)
+    full, quick = Classifier.load(MODELS / model), Classifier.load(MODELS / early)
+    assert full.config.labels == quick.config.labels == list(ACTION_LABELS)
     assert full.config.layout == "channels" and full.config.early_threshold is None
-    assert early.config.early_threshold is not None and 0.5 <= early.config.early_threshold < 1
-    assert (DEFAULT_MODEL.parent / "MODEL_CARD.md").read_text().count("Held-out subjects") == 1
-    window = np.zeros((1, 7, WINDOW))
+    assert quick.config.early_threshold is not None and 0.5 <= quick.config.early_threshold < 1
+    assert full.config.inputs == quick.config.inputs == ("wrench" if channels == 6 else "torque")
+    assert (MODELS / card).read_text().count("Held-out subjects") == 1
+    window = np.zeros((1, channels, WINDOW))
     assert full.probabilities(window).sum() == pytest.approx(1.0)
 
 
@@ -563,9 +574,9 @@ def test_stamps_going_back_are_rejected_unless_the_stream_restarted() -> None:
     service._on_joint_state("gen3", key, state(base, 13))  # back, seq running on
     service._on_joint_state("gen3", key, state(base + 50_000_000, 14))  # a repeat
     assert service.counters.snapshot()["rejected_by_reason"] == {"stamp": 2}
-    restarts = service.streams["gen3"].restarts
+    restarts = service.pipelines["gen3"].stream.restarts
     service._on_joint_state("gen3", key, state(base - 5_000_000_000, 0))  # a new publisher
-    assert service.streams["gen3"].restarts == restarts + 1
+    assert service.pipelines["gen3"].stream.restarts == restarts + 1
     service._on_joint_state("gen3", key, state(base - 4_975_000_000, 1))
     assert service.counters.snapshot()["rejected"] == 2
 
@@ -578,10 +589,10 @@ def test_the_studys_held_push_that_drifted_is_one_act_and_a_push() -> None:
     drift belongs to the push, whose one window the model calls a push.
     """
     from services.torque_classifier.model import Classifier
-    from services.torque_classifier.service import DEFAULT_MODEL
+    from services.torque_classifier.service import THESIS_MODEL
 
     recorded = np.load(DATA / "s23_push_torques.npz")
-    model = Classifier.load(DEFAULT_MODEL)
+    model = Classifier.load(THESIS_MODEL)
     rule = OnsetRule.from_dict(model.config.onset) if model.config.onset else DEFAULT_RULE
     stream = RobotStream(rule)
     ready = []

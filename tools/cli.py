@@ -27,6 +27,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "train": ("tools.train", "train a model on a dataset"),
     "collect": ("tools.collect", "record labelled trials (live, or the batch torque dataset)"),
     "experiment": ("tools.experiment", "the thesis's study on the simulated lab"),
+    "actions": ("tools.actions", "varied-lab trials: training windows, scored evaluations"),
 }
 
 # The pipeline's processes, in start order: command → (package with __main__, one-line help).

@@ -7,6 +7,7 @@ command line from these fields (:mod:`common.flags`), so a new setting is one fi
 from dataclasses import dataclass, field
 
 from common.flags import setting
+from common.motion import INSTANT_RAD_S, SETTLE_S, SPAN_S, THRESHOLD_RAD_S, MotionRule
 from common.vocabulary import POLICIES, Policy
 from services.fusion.force import ForceConfig
 
@@ -39,6 +40,18 @@ class FusionConfig:
         100.0, "an arrival gap longer than this is a stall: the delivery floor stops rising (ms)"
     )
     skew_frames: int = setting(9, "frames in the camera skew's median")
+    motion_threshold_rad_s: float = setting(
+        THRESHOLD_RAD_S,
+        "the arm moves while a joint's mean velocity over motion_span_ms exceeds this; no "
+        "release then (rad/s; common/motion.py)",
+    )
+    motion_instant_rad_s: float = setting(
+        INSTANT_RAD_S, "…or while one joint state's velocity exceeds this (rad/s)"
+    )
+    motion_span_ms: float = setting(SPAN_S * 1e3, "the span of the mean velocity (ms)")
+    motion_settle_ms: float = setting(
+        SETTLE_S * 1e3, "no release this long after the arm stops moving (ms)"
+    )
     force: ForceConfig = field(default_factory=ForceConfig)
 
     def __post_init__(self) -> None:
@@ -47,5 +60,14 @@ class FusionConfig:
         object.__setattr__(self, "policy", Policy(self.policy))
         if self.vision_frames < 1 or self.queue_size < 1 or self.skew_frames < 1:
             raise ValueError("vision_frames, queue_size and skew_frames must be at least 1")
+        self.motion_rule()  # checks the motion settings
         if not 0 <= self.clock_drift <= 1 or self.stall_gap_ms < 0:
             raise ValueError("clock_drift must lie in [0, 1] and stall_gap_ms be at least 0")
+
+    def motion_rule(self) -> MotionRule:
+        return MotionRule(
+            self.motion_threshold_rad_s,
+            self.motion_span_ms / 1e3,
+            self.motion_settle_ms / 1e3,
+            self.motion_instant_rad_s,
+        )

@@ -14,8 +14,9 @@ elsewhere (the gripper's host) and the clock itself are judged by when they arri
 release. Fingertip frames come from the camera host's clock: while their stamps lie more
 than ``max_skew_ms`` off the robot's clock at their arrival (median of recent frames), none
 is paired. A release also needs every service the policy depends on to be alive
-(liveliness). Anything stale, missing, malformed or contradictory means keep holding, and
-the decision says why.
+(liveliness), and the arm to be still: not moving, by its joint velocities, nor settling
+after a move (common/motion.py; the reason says which joint moves how fast). Anything
+stale, missing, malformed or contradictory means keep holding, and the decision says why.
 
 What a policy triggers on and pairs with is its row in :mod:`services.fusion.policies`;
 each modality's evidence is weighed by its function in :mod:`services.fusion.evidence`.
@@ -26,6 +27,7 @@ from enum import IntEnum, StrEnum
 from typing import Any
 
 from common import schemas
+from common.motion import ArmMotion
 from common.sync import ApproximateTimeSynchronizer, Synced
 from common.vocabulary import HOLDING_GRASPS
 from services.fusion.clocks import CameraSkew, DeliveryFloor
@@ -97,6 +99,7 @@ class ReleaseMachine:
             "skewed_frames": 0,
         }
         self.camera_skew = CameraSkew(config.skew_frames, config.max_skew_ms)
+        self.motion = ArmMotion(config.motion_rule())
         self.delivery = DeliveryFloor(config.clock_drift, round(config.stall_gap_ms * 1e6))
 
     # ---- inputs ------------------------------------------------------------------------
@@ -121,6 +124,7 @@ class ReleaseMachine:
             self.now_ns = state.stamp_ns
         self.clock_arrival_ns = arrival_ns
         self.delivery.note(state.stamp_ns, arrival_ns)
+        self.motion.push(state.stamp_ns, state.velocity)
         decisions: list[Decision] = []
         if self.force is not None and self.state in ENGAGED:
             fired = self.force.push(state.stamp_ns, state.position, state.effort)
@@ -374,6 +378,9 @@ class ReleaseMachine:
                 problems.append(
                     f"clock: {stream} is stamped {ms(-age):g} ms ahead of the robot's clock"
                 )
+        moving = self.motion.problem(now) if self.now_ns is not None else None
+        if moving is not None:
+            problems.append(moving)
         dead = sorted(self.needs - self.alive)
         if dead:
             problems.append(f"not alive: {', '.join(dead)}")

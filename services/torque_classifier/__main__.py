@@ -6,6 +6,7 @@ from pathlib import Path
 import torch
 
 import services.torque_classifier as package
+from common.motion import SETTLE_S, SPAN_S, THRESHOLD_RAD_S, MotionRule
 from common.service import parse_service_arguments, service_argument_parser
 from services.torque_classifier.service import (
     DEFAULT_EARLY_MODEL,
@@ -31,6 +32,23 @@ def main(argv: list[str] | None = None) -> int:
         help="multiply the model's onset thresholds (above 1: fewer, later onsets)",
     )
     parser.add_argument(
+        "--motion-threshold",
+        type=float,
+        default=THRESHOLD_RAD_S,
+        help="rad/s: the arm moves while a joint's mean velocity over --motion-span exceeds "
+        "it, and no receive estimate is published then (common/motion.py)",
+    )
+    parser.add_argument("--motion-span", type=float, default=SPAN_S, help="seconds")
+    parser.add_argument(
+        "--motion-settle", type=float, default=SETTLE_S, help="seconds still after a move"
+    )
+    parser.add_argument(
+        "--wrench-topic",
+        action="store_true",
+        help="cut windows from handover/{robot}/wrench (a wrist F/T sensor's Wrench/1) "
+        "rather than from joint torques; needs a wrench model",
+    )
+    parser.add_argument(
         "--threads",
         type=int,
         default=1,
@@ -48,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         model_path=args.model,
         early_model_path=early,
         onset_scale=args.onset_scale,
+        motion_rule=MotionRule(args.motion_threshold, args.motion_span, args.motion_settle),
+        wrench_topic=args.wrench_topic,
     )
     return service.run()
 

@@ -17,10 +17,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from services.torque_classifier.model import MIN_PREFIX, Classifier, arrange, build
+from common.vocabulary import RECEIVE_ACTIONS
+from services.torque_classifier.model import MIN_PREFIX, Classifier, arrange, build, confidence
 from services.torque_classifier.training import evaluate, fit, prepare
 
 TARGET_ACCURACY = 0.985  # on validation, so that held-out subjects keep ≥ 97 %
+TARGET_RECEIVE = 0.997  # receive-vs-not on validation, for the "receive" confidence
 THRESHOLDS = np.round(np.arange(0.50, 0.9995, 0.005), 4)
 
 
@@ -38,20 +40,33 @@ def prefix_probabilities(classifier: Classifier, windows: np.ndarray) -> np.ndar
     return out
 
 
-def decide(probabilities: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+def decide(
+    probabilities: np.ndarray,
+    threshold: float,
+    labels: list[str] | None = None,
+    kind: str = "top",
+) -> tuple[np.ndarray, np.ndarray]:
     """First confident prefix per window: (length used, label); the full window if none."""
     length = probabilities.shape[0] - 1
-    confident = probabilities[MIN_PREFIX:].max(axis=2) >= threshold  # (L - MIN + 1, N)
+    sure = confidence(probabilities[MIN_PREFIX:], labels or [], kind)
+    confident = sure >= threshold  # (L - MIN + 1, N)
     first = np.where(confident.any(axis=0), confident.argmax(axis=0) + MIN_PREFIX, length)
     labels = probabilities[first, np.arange(probabilities.shape[1])].argmax(axis=1)
     return first, labels
 
 
-def calibrate(probabilities: np.ndarray, labels: np.ndarray) -> float:
-    """The lowest threshold whose decisions reach ``TARGET_ACCURACY`` (else the highest)."""
+def calibrate(
+    probabilities: np.ndarray, labels: np.ndarray, names: list[str] | None = None, kind: str = "top"
+) -> float:
+    """The lowest threshold whose decisions reach the target (else the highest): the top
+    class right ``TARGET_ACCURACY`` of the time, or (``receive``) receive-vs-not right
+    ``TARGET_RECEIVE`` of the time."""
+    receive = np.array([n in RECEIVE_ACTIONS for n in names or []])
     for threshold in THRESHOLDS:
-        _, decided = decide(probabilities, threshold)
-        if (decided == labels).mean() >= TARGET_ACCURACY:
+        _, decided = decide(probabilities, threshold, names, kind)
+        if kind == "top" and (decided == labels).mean() >= TARGET_ACCURACY:
+            return float(threshold)
+        if kind == "receive" and (receive[decided] == receive[labels]).mean() >= TARGET_RECEIVE:
             return float(threshold)
     return float(THRESHOLDS[-1])
 
@@ -61,7 +76,8 @@ def report(
 ) -> dict[str, Any]:
     probabilities = prefix_probabilities(classifier, windows)
     threshold = classifier.config.early_threshold or 1.0
-    used, decided = decide(probabilities, threshold)
+    config = classifier.config
+    used, decided = decide(probabilities, threshold, config.labels, config.early_confidence)
     by_time = [
         {
             "after_ms": round(k * period_ms),
@@ -129,9 +145,20 @@ def train_early(
     validation_share: float = 0.2,
     threads: int = 1,
     quiet: bool = False,
+    inputs: str = "torque",
+    confidence_kind: str = "top",
 ) -> dict[str, Any]:
+    name = "fcn-early" if inputs == "torque" else f"fcn-{inputs}-early"
     split = prepare(
-        data, test_subjects, validation_share, seed, threads, layout="channels", name="fcn-early"
+        data,
+        test_subjects,
+        validation_share,
+        seed,
+        threads,
+        layout="channels",
+        name=name,
+        inputs=inputs,
+        early_confidence=confidence_kind,
     )
     windows, labels, pick, config = split.windows, split.labels, split.pick, split.config
     training, validation, test = split.training, split.validation, split.test
@@ -159,7 +186,9 @@ def train_early(
     )
     classifier = Classifier.load(out / "model.pt")
     check_probabilities = prefix_probabilities(classifier, windows[pick[check]])
-    classifier.config.early_threshold = calibrate(check_probabilities, labels[pick[check]])
+    classifier.config.early_threshold = calibrate(
+        check_probabilities, labels[pick[check]], config.labels, confidence_kind
+    )
     classifier.save(out / "model.pt")
     period_ms = 1000.0 / config.rate_hz
     result = report(classifier, windows[pick["test"]], labels[pick["test"]], period_ms)

@@ -16,7 +16,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from common.vocabulary import RECEIVE_ACTIONS
+
 LAYOUTS = ("thesis", "channels")
+CONFIDENCES = ("top", "receive")
 # The shortest prefix an early-decision model classifies: 100 ms at 40 Hz.
 MIN_PREFIX = 4
 
@@ -32,11 +35,27 @@ class ModelConfig:
     kernels: tuple[int, ...] = (3, 3, 3)
     name: str = "fcn"
     early_threshold: float | None = None  # an early-decision model's calibrated confidence
+    # What that confidence is: "top", the top class's probability; "receive", the larger of
+    # P(hold, pull or pull-up) and its complement, what a release rests on (early.py).
+    early_confidence: str = "top"
     onset: dict | None = None  # the OnsetRule its windows were cut with (onset.py)
+    inputs: str = "torque"  # what its channels are: joint torques, or the wrench (wrench.py)
+    grasp: str = "power"  # where the wrench's moments are taken (gen3.GRASP_CENTRES_TOOL)
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout {self.layout!r} must be one of {LAYOUTS}")
+        if self.early_confidence not in CONFIDENCES:
+            raise ValueError(f"early_confidence must be one of {CONFIDENCES}")
+
+
+def confidence(probabilities: np.ndarray, labels: list[str], kind: str) -> np.ndarray:
+    """(…, classes) probabilities → (…) the confidence an early decision is judged by."""
+    if kind == "top":
+        return probabilities.max(axis=-1)
+    receive = np.array([label in RECEIVE_ACTIONS for label in labels])
+    share = probabilities[..., receive].sum(axis=-1)
+    return np.maximum(share, 1.0 - share)
 
 
 class FCN(nn.Module):
@@ -65,7 +84,7 @@ class FCN(nn.Module):
 
 
 def arrange(windows: np.ndarray, config: ModelConfig) -> torch.Tensor:
-    """(N, 7, L) baseline-free windows → the network's input for the configured layout."""
+    """(N, channels, L) baseline-free windows → the network's input for the configured layout."""
     values = (
         np.asarray(windows, dtype=np.float32)
         / np.asarray(config.joint_scale, dtype=np.float32)[:, None]

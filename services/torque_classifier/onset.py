@@ -200,3 +200,151 @@ class StreamingOnset:
             return False
         del self.recent[: found[0]]
         return True
+
+
+@dataclass(frozen=True)
+class AdaptiveRule:
+    """Thresholds that follow a running estimate of each channel's noise.
+
+    Each slope's threshold is ``z`` times its root mean square over the quiet samples seen
+    (an exponential average with a memory of ``memory`` samples), and never below the
+    ``floor`` for that channel. Samples that fire, and those of an act being windowed, do
+    not update the estimate, and each update is clipped at the present threshold, so an act
+    cannot raise the bar it is judged by. No onset fires before ``warmup`` quiet samples
+    have been seen since the stream (re)started.
+    """
+
+    short_floor: tuple[float, ...]
+    long_floor: tuple[float, ...]
+    z: float = 5.0
+    memory: int = 160
+    warmup: int = 40
+    short: int = SHORT
+    long: int = LONG
+    kind: str = "adaptive"
+
+    def __post_init__(self) -> None:
+        if len(self.short_floor) != len(self.long_floor):
+            raise ValueError("short_floor and long_floor need one value per channel each")
+        if not 0 < self.short < self.long:
+            raise ValueError(f"spans must satisfy 0 < short < long, got {self.short}, {self.long}")
+        if not (self.z > 0 and self.memory >= 1 and self.warmup >= self.long):
+            raise ValueError("adaptive rule: z > 0, memory ≥ 1 and warmup ≥ the long span")
+        if min(self.short_floor + self.long_floor) <= 0:
+            raise ValueError("onset floors must be positive")
+
+    def scaled(self, factor: float) -> "AdaptiveRule":
+        return AdaptiveRule(
+            tuple(factor * e for e in self.short_floor),
+            tuple(factor * e for e in self.long_floor),
+            self.z * factor,
+            self.memory,
+            self.warmup,
+            self.short,
+            self.long,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "AdaptiveRule":
+        return cls(
+            tuple(float(e) for e in data["short_floor"]),
+            tuple(float(e) for e in data["long_floor"]),
+            float(data.get("z", 5.0)),
+            int(data.get("memory", 160)),
+            int(data.get("warmup", 40)),
+            int(data.get("short", SHORT)),
+            int(data.get("long", LONG)),
+        )
+
+
+def rule_from_dict(data: dict[str, Any]) -> "OnsetRule | AdaptiveRule":
+    """Either rule, as a checkpoint stores it."""
+    if data.get("kind") == "adaptive":
+        return AdaptiveRule.from_dict(data)
+    return OnsetRule.from_dict(data)
+
+
+class AdaptiveOnset:
+    """:class:`AdaptiveRule` on a live stream; the interface of :class:`StreamingOnset`."""
+
+    def __init__(self, rule: AdaptiveRule, rate_hz: float = RATE_HZ) -> None:
+        self.rule = rule
+        self.rate_hz = rate_hz
+        self.recent: list[np.ndarray] = []
+        self.forget()
+
+    def forget(self) -> None:
+        """Drop the noise estimate as well (a restarted stream may be another sensor)."""
+        self.mean_square_short: np.ndarray | None = None
+        self.mean_square_long: np.ndarray | None = None
+        self.quiet_seen = 0
+        self.recent = []
+
+    def reset(self) -> None:
+        """Start the samples afresh; the noise estimate is kept."""
+        self.recent = []
+
+    def thresholds(self) -> tuple[np.ndarray, np.ndarray]:
+        rule = self.rule
+        short_floor, long_floor = np.asarray(rule.short_floor), np.asarray(rule.long_floor)
+        if self.mean_square_short is None or self.mean_square_long is None:
+            return short_floor, long_floor
+        return (
+            np.maximum(short_floor, rule.z * np.sqrt(self.mean_square_short)),
+            np.maximum(long_floor, rule.z * np.sqrt(self.mean_square_long)),
+        )
+
+    @property
+    def short_eps(self) -> np.ndarray:
+        return self.thresholds()[0]
+
+    def _learn(self, short: np.ndarray | None, long: np.ndarray | None) -> None:
+        short_eps, long_eps = self.thresholds()
+        self.quiet_seen += 1
+        weight = max(1.0 / self.quiet_seen, 1.0 / self.rule.memory)
+        warm = self.quiet_seen > self.rule.warmup
+        if short is not None:
+            value = np.minimum(short, short_eps) if warm else short
+            if self.mean_square_short is None:
+                self.mean_square_short = value**2
+            self.mean_square_short += weight * (value**2 - self.mean_square_short)
+        if long is not None:
+            value = np.minimum(long, long_eps) if warm else long
+            if self.mean_square_long is None:
+                self.mean_square_long = value**2
+            self.mean_square_long += weight * (value**2 - self.mean_square_long)
+
+    def push(self, sample: np.ndarray, learn: bool = True) -> bool:
+        """Add one resampled sample; True when it completes an onset (as StreamingOnset)."""
+        rule = self.rule
+        self.recent.append(np.asarray(sample, dtype=float))
+        del self.recent[: -(rule.long + 1)]
+        values = np.asarray(self.recent)
+        last = len(values) - 1
+        short = (
+            np.abs(values[last] - values[last - rule.short]) * self.rate_hz / rule.short
+            if last >= rule.short
+            else None
+        )
+        long = (
+            np.abs(values[last] - values[last - rule.long]) * self.rate_hz / rule.long
+            if last >= rule.long
+            else None
+        )
+        if self.quiet_seen >= rule.warmup:
+            short_eps, long_eps = self.thresholds()
+            if short is not None and np.any(short > short_eps):
+                del self.recent[: last - rule.short]
+                return True
+            if long is not None:
+                fired = long > long_eps
+                if np.any(fired):
+                    start = last - rule.long
+                    del self.recent[: start + _long_onset(values[start:], fired)]
+                    return True
+        if learn:
+            self._learn(short, long)
+        return False

@@ -13,6 +13,12 @@ def onset_rule(data: dict[str, Any]) -> str:
     if "onset_rule" not in data:
         return "ε = 5 N·m/s over 75 ms on every joint (a data set built before per-joint rules)"
     rule = json.loads(str(data["onset_rule"]))
+    if rule.get("kind") == "adaptive":
+        return (
+            f"adaptive (onset.py's AdaptiveRule on the joint torques): z = {rule['z']} times "
+            f"each slope's running RMS over {rule['memory']} quiet samples, floors "
+            f"{rule['short_floor'][0]} and {rule['long_floor'][0]} N·m/s"
+        )
     source = str(data.get("onset_rule_source", "calibrated"))
     short = ", ".join(f"{e:.2f}" for e in rule["short_eps"])
     long = ", ".join(f"{e:.2f}" for e in rule["long_eps"])
@@ -76,19 +82,41 @@ def write_model_card(metrics: dict[str, Any], path: Path, data: dict[str, np.nda
         for name, scores in test["per_class"].items()
     )
     hyper = metrics["hyper_parameters"]
+    wrench = config.get("inputs", "torque") == "wrench"
+    what = (
+        "the wrench the receiver applies at the object (6 channels: force and moment in the "
+        "handover frame, estimated through pinocchio at the live pose: `wrench.py`)"
+        if wrench
+        else "joint torques (7 channels)"
+    )
+    source = (
+        "varied-lab trials (`handover actions generate`: the dataset subjects d01–d10, every "
+        "family of sim/variation.py on in 60 % of the trials, each drawn per trial)"
+        if wrench or "families" in data
+        else "the simulated lab's batch collection (`handover collect --batch`: LAB.md §6's 10 "
+        "dataset subjects × 6 actions × 100 trials)"
+    )
+    limits = (
+        "Trained on the simulated lab only, varied as sim/variation.py says (poses, contact, "
+        "acts, structure, sensing, model mismatch, objects); a real arm's data may differ in "
+        "ways those families do not cover. Windows come only from detected onsets."
+        if wrench
+        else "Trained and tested in the handover configuration only, in the simulated lab, with "
+        "the power grasp of the training data; a real arm's torques, another pose or another "
+        "object need data of their own. Windows come only from detected onsets: an act too "
+        "gentle to cross the onset rule's thresholds yields no window at all."
+    )
     path.write_text(f"""# Model card: {config["name"]} ({config["layout"]} layout)
 
-The thesis's FCN (LAB.md §6) classifying the receiver's action from 1 s of joint torques.
+The thesis's FCN (LAB.md §6) classifying the receiver's action from 1 s of {what}.
 
-- **Input**: 1 s after the onset at {config["rate_hz"]:.0f} Hz ({config["window"]} samples × 7
-  joints), the torque at the onset removed, each joint divided by its training spread
-  ({", ".join(f"{v:.3f}" for v in config["joint_scale"])} N·m); layout `{config["layout"]}`.
-- **Data**: {len(data["labels"])} windows from the simulated lab's batch collection
-  (`handover collect --batch`: LAB.md §6's 10 dataset subjects × 6 actions × 100 trials),
-  onset rule {onset_rule(data)}. Data seed: nothing but names; a
-  subject's traits come from SHA-256 of its id, a trial's act from (subject, action, trial),
-  its sensors' noise from `sensors/<subject>/<action>/<trial>` (`sim/receiver.py`,
-  `tools/collect.py`), so the same command gives the same bytes.
+- **Input**: 1 s after the onset at {config["rate_hz"]:.0f} Hz ({config["window"]} samples ×
+  {len(config["joint_scale"])} channels), the value at the onset removed, each channel divided
+  by its training spread ({", ".join(f"{v:.3f}" for v in config["joint_scale"])}); layout
+  `{config["layout"]}`.
+- **Data**: {len(data["labels"])} windows from {source}, onset rule {onset_rule(data)}. Data
+  seed: nothing but names (a subject's traits, a trial's act, its lab and its sensors' noise
+  all come from SHA-256 of names), so the same command gives the same bytes.
 - **Subjects**: trained on {", ".join(metrics["subjects"]["train"])}; validated on
   {", ".join(metrics["subjects"]["validation"])} (epoch {metrics["best_epoch"]} kept); tested on
   {", ".join(metrics["subjects"]["test"])}, whom it never saw.
@@ -107,8 +135,5 @@ pull-up) versus don't-receive **{test["receive_accuracy"]:.4f}**.
 
 ## Limits
 
-Trained and tested in the handover configuration only, in the simulated lab, with the
-power grasp of the training data; a real arm's torques, another pose or another object
-need data of their own. Windows come only from detected onsets: an act too gentle to cross
-the onset rule's thresholds yields no window at all.
+{limits}
 """)

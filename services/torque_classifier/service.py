@@ -9,13 +9,20 @@ from typing import Any
 import numpy as np
 
 from common import keys, schemas
+from common.motion import MotionRule
 from common.service import RollingStats, Service
 from common.session import ZenohSettings
-from services.torque_classifier.model import MIN_PREFIX, Classifier
-from services.torque_classifier.stream import RobotStream, WindowReady
+from services.torque_classifier.model import Classifier
+from services.torque_classifier.pipeline import Estimate, RobotPipeline, model_rule
 
-DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "fcn.pt"
-DEFAULT_EARLY_MODEL = DEFAULT_MODEL.with_name("fcn-early.pt")
+MODELS = Path(__file__).resolve().parent / "models"
+# The default: the wrench at the object, any pose (wrench.py, issue 16).
+DEFAULT_MODEL = MODELS / "wrench.pt"
+DEFAULT_EARLY_MODEL = MODELS / "wrench-early.pt"
+DEFAULT_WRENCH_MODEL, DEFAULT_WRENCH_EARLY = DEFAULT_MODEL, DEFAULT_EARLY_MODEL
+# The thesis's network on raw joint torques, one pose: --model models/fcn.pt.
+THESIS_MODEL = MODELS / "fcn.pt"
+THESIS_EARLY_MODEL = MODELS / "fcn-early.pt"
 
 
 class TorqueClassifier(Service):
@@ -27,10 +34,10 @@ class TorqueClassifier(Service):
         model_path: Path = DEFAULT_MODEL,
         early_model_path: Path | None = None,
         onset_scale: float = 1.0,
+        motion_rule: MotionRule | None = None,
+        wrench_topic: bool = False,
     ) -> None:
         super().__init__("torque_classifier", robots, settings)
-        from services.torque_classifier.onset import DEFAULT_RULE, OnsetRule
-
         if not onset_scale > 0:
             raise ValueError(f"onset_scale must be positive, got {onset_scale}")
         self.classifier = Classifier.load(model_path)
@@ -39,16 +46,19 @@ class TorqueClassifier(Service):
             raise ValueError(f"{early_model_path} is not an early-decision model")
         config = self.classifier.config
         self.model_name = f"{config.name}-{config.layout}"
-        # The rule the model's training windows were cut with; older checkpoints: the default.
-        rule = OnsetRule.from_dict(config.onset) if config.onset else DEFAULT_RULE
-        self.onset_rule = rule.scaled(onset_scale)
-        prefixes = MIN_PREFIX if self.early is not None else None
-        self.streams = {
-            robot: RobotStream(self.onset_rule, config.rate_hz, config.window, prefixes)
+        self.onset_rule = model_rule(config, onset_scale)
+        self.pipelines = {
+            robot: RobotPipeline(
+                _Timed(self.classifier, self),
+                _Timed(self.early, self) if self.early is not None else None,
+                onset_scale,
+                motion_rule or MotionRule(),
+                wrench_topic,
+            )
             for robot in robots
         }
+        self.wrench_topic = wrench_topic
         self.locks = {robot: threading.Lock() for robot in robots}
-        self.decided_early: dict[str, int] = {}  # robot → the onset decided early
         self.windows = 0
         self.early_decisions = 0
         self.inference_ms = RollingStats()
@@ -62,94 +72,103 @@ class TorqueClassifier(Service):
                 functools.partial(self._on_joint_state, robot),
                 check_stamps=False,
             )
+            if self.wrench_topic:
+                self.subscribe(
+                    keys.topic_key(robot, "wrench"), functools.partial(self._on_wrench, robot)
+                )
+
+    def _on_wrench(self, robot: str, key: str, wrench: schemas.Wrench) -> None:
+        with self.locks[robot]:
+            estimates = self.pipelines[robot].push_wrench(
+                wrench.stamp_ns, np.asarray(wrench.force), np.asarray(wrench.torque)
+            )
+        for estimate in estimates:
+            self._publish(robot, estimate)
 
     def _on_joint_state(self, robot: str, key: str, state: schemas.JointState) -> None:
         with self.locks[robot]:
-            stream = self.streams[robot]
+            pipeline = self.pipelines[robot]
             problem, restarted = self.stamps.check_or_restart(key, state.stamp_ns, state.seq)
             if problem is not None:
                 self.reject(key, "stamp", problem)
                 return
             if restarted:
                 self.log.info("%s: joint states restarted (seq 0, clock back)", robot)
-                stream.restart()
-            ready = stream.push(state.stamp_ns, np.asarray(state.effort))
-        for window in ready:
-            self._classify(robot, window)
+                pipeline.restart()
+            estimates = pipeline.push(
+                state.stamp_ns,
+                np.asarray(state.position),
+                np.asarray(state.velocity),
+                np.asarray(state.effort),
+            )
+        for estimate in estimates:
+            self._publish(robot, estimate)
 
-    def _classify(self, robot: str, ready: WindowReady) -> None:
-        if not ready.complete:
-            self._classify_early(robot, ready)
-            return
-        probabilities = self._probabilities(self.classifier, ready.window)
-        self._publish(robot, ready, probabilities, self.classifier, self.model_name)
-        self.windows += 1
-
-    def _classify_early(self, robot: str, ready: WindowReady) -> None:
-        assert self.early is not None and self.early.config.early_threshold is not None
-        if self.decided_early.get(robot) == ready.onset_ns:
-            return
-        probabilities = self._probabilities(self.early, ready.window)
-        if probabilities.max() < self.early.config.early_threshold:
-            return
-        self.decided_early[robot] = ready.onset_ns
-        self._publish(robot, ready, probabilities, self.early, "fcn-early")
-        self.early_decisions += 1
-
-    def _probabilities(self, classifier: Classifier, window: np.ndarray) -> np.ndarray:
-        started = time.perf_counter()
-        probabilities = classifier.probabilities(window[None])[0]
-        self.inference_ms.add((time.perf_counter() - started) * 1e3)
-        return probabilities / probabilities.sum()  # sums to one exactly on the wire
-
-    def _publish(
-        self,
-        robot: str,
-        ready: WindowReady,
-        probabilities: np.ndarray,
-        classifier: Classifier,
-        model: str,
-    ) -> None:
-        labels = classifier.config.labels
-        best = int(np.argmax(probabilities))
-        self.window_pubs[robot].publish(
-            stamp_ns=ready.end_ns,
-            onset_ns=ready.onset_ns,
-            rate_hz=classifier.config.rate_hz,
-            joints=list(schemas.JOINT_NAMES),
-            effort=ready.window.tolist(),
-            complete=ready.complete,
-        )
+    def _publish(self, robot: str, estimate: Estimate) -> None:
+        ready, probabilities, labels = estimate.ready, estimate.probabilities, estimate.labels
+        if not self.wrench_topic:  # torque/window carries joint torques, which it has not
+            self.window_pubs[robot].publish(
+                stamp_ns=ready.end_ns,
+                onset_ns=ready.onset_ns,
+                rate_hz=self.classifier.config.rate_hz,
+                joints=list(schemas.JOINT_NAMES),
+                effort=ready.effort.tolist(),
+                complete=ready.complete,
+            )
         self.action_pubs[robot].publish(
             stamp_ns=ready.end_ns,
             onset_ns=ready.onset_ns,
             window_end_ns=ready.end_ns,
-            label=labels[best],
+            label=estimate.label,
             probs=dict(zip(labels, map(float, probabilities), strict=True)),
             complete=ready.complete,
-            model=model,
+            model=estimate.model if not ready.complete else self.model_name,
             latency_ms=max(0.0, (time.time_ns() - ready.end_ns) / 1e6),
         )
-        kind = "window" if ready.complete else "early"
+        if ready.complete:
+            self.windows += 1
+        else:
+            self.early_decisions += 1
         self.log.info(
             "%s: %s (p=%.2f, %s) for the onset at %d",
             robot,
-            labels[best],
-            probabilities[best],
-            kind,
+            estimate.label,
+            float(probabilities.max()),
+            "window" if ready.complete else "early",
             ready.onset_ns,
         )
 
     def status_extra(self) -> dict[str, Any]:
+        pipelines = self.pipelines
         return {
             "model": self.model_name,
+            "inputs": self.classifier.config.inputs,
+            "wrench_topic": self.wrench_topic,
             "onset_rule": self.onset_rule.to_dict(),
             "windows": self.windows,
             "early_decisions": self.early_decisions,
             "early_model": self.early is not None,
-            "restarts": {r: s.restarts for r, s in self.streams.items()},
+            "restarts": {r: p.stream.restarts for r, p in pipelines.items()},
             # changes back towards the last act's baseline, not taken as onsets (stream.py)
-            "onset_returns": {r: s.returns for r, s in self.streams.items()},
-            "onset_continuations": {r: s.continuations for r, s in self.streams.items()},
+            "onset_returns": {r: p.stream.returns for r, p in pipelines.items()},
+            "onset_continuations": {r: p.stream.continuations for r, p in pipelines.items()},
+            # receive estimates withheld because the arm moved (pipeline.py)
+            "withheld_moving": {r: p.withheld_moving for r, p in pipelines.items()},
+            "arm_moving": {r: p.motion.moving for r, p in pipelines.items()},
             "inference_ms_p99": self.inference_ms.percentile(0.99),
         }
+
+
+class _Timed(Classifier):
+    """A classifier whose every call is timed into the service's inference figures."""
+
+    def __init__(self, inner: Classifier, service: TorqueClassifier) -> None:
+        super().__init__(inner.model, inner.config)
+        self._service = service
+
+    def probabilities(self, windows: np.ndarray) -> np.ndarray:
+        started = time.perf_counter()
+        try:
+            return super().probabilities(windows)
+        finally:
+            self._service.inference_ms.add((time.perf_counter() - started) * 1e3)

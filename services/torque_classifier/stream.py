@@ -1,7 +1,9 @@
 """One robot's live torque stream: resampling, onset, window. Pure logic, no I/O.
 
-Samples arrive at any rate from 40 Hz to 1 kHz, with jitter; they are interpolated onto
-the model's 40 Hz grid. A gap longer than ``MAX_GAP_S`` restarts the stream (no window
+Samples arrive at any rate from 40 Hz to 1 kHz, with jitter. Each sample of the model's
+40 Hz grid is the mean of the raw samples of the 25 ms up to it, when there are two or
+more (above 40 Hz: a 1 kHz sensor's noise comes down fivefold), and otherwise the linear
+interpolation between its neighbours. A gap longer than ``MAX_GAP_S`` restarts the stream (no window
 spans a gap, and the onset rule starts afresh), so a pause or a restarted publisher never
 yields a window stitched from two pieces.
 
@@ -21,11 +23,22 @@ that start at rest. For ``ACT_S`` after a window ends:
 
 Distances are per joint in units of the change one short span flags (the onset rule's
 short threshold times the span), so each joint counts by its own noise. After ``ACT_S``
-anything goes again: a load that changed for good (the object taken, the arm moved) must
-not hide the next act for long. Why each rule is there (the false releases that led to it)
-is told in docs/incidents.md.
+(8 s: a push may be held 6 s before it lets go) anything goes again: a load that changed for
+good (the object taken) must not hide the next act for long. A move of the arm ends the act
+at once: the load is another one at the new pose. Why each rule is there (the false
+releases that led to it) is told in docs/incidents.md.
+
+What is windowed is the model's input: the joint torques themselves (the thesis's
+network), or what ``features`` makes of each resampled (position, effort) pair, the wrench
+at the object (wrench.py). While the arm is not still (``still=False``: it moves between
+poses, or settles after a move; common/motion.py) no onset is taken and the onset rule
+learns nothing, so the arm's own motion never opens a window once it shows in the
+velocities. A window open when the arm starts to travel goes on, marked ``moved``: a move's
+acceleration shows in the torques a tenth of a second or more before its velocity does, and
+a push may overpower a wrist actuator. The models learn the first as no-action.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,12 +47,14 @@ from services.torque_classifier.onset import (
     DEFAULT_RULE,
     RATE_HZ,
     WINDOW,
+    AdaptiveOnset,
+    AdaptiveRule,
     OnsetRule,
     StreamingOnset,
 )
 
 MAX_GAP_S = 0.25
-ACT_S = 2.0
+ACT_S = 8.0  # a push may be held 6 s before it lets go (LAB.md §7's acts)
 AT_REST = 2.0
 
 
@@ -47,23 +62,39 @@ AT_REST = 2.0
 class WindowReady:
     onset_ns: int
     end_ns: int
-    window: np.ndarray  # 7 × n, baseline (the torque at the onset) removed
+    window: np.ndarray  # the model's channels × n, baseline (the value at the onset) removed
     complete: bool = True  # False: a prefix, for an early decision
+    moved: bool = False  # the arm was not still during it
+    torques: np.ndarray | None = None  # 7 × n joint torques, likewise (the wrench model's)
+
+    @property
+    def effort(self) -> np.ndarray:
+        """The joint torques of the window, as ``torque/window`` carries them."""
+        return self.window if self.torques is None else self.torques
+
+
+Features = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass
 class RobotStream:
-    rule: OnsetRule = DEFAULT_RULE
+    rule: OnsetRule | AdaptiveRule = DEFAULT_RULE
     rate_hz: float = RATE_HZ
     window: int = WINDOW
     prefixes_from: int | None = None  # also yield prefixes this long and longer
-    onset: StreamingOnset = field(init=False)
+    features: Features | None = None  # (position, effort) → the model's channels
+    onset: StreamingOnset | AdaptiveOnset = field(init=False)
     restarts: int = 0
     returns: int = 0  # changes back towards the last act's baseline, not counted as onsets
     continuations: int = 0  # changes while the last act's torque is still on, likewise
+    unstill_samples: int = 0  # grid samples at which no onset was taken: the arm not still
 
     def __post_init__(self) -> None:
-        self.onset = StreamingOnset(self.rule, self.rate_hz)
+        self.onset = (
+            AdaptiveOnset(self.rule, self.rate_hz)
+            if isinstance(self.rule, AdaptiveRule)
+            else StreamingOnset(self.rule, self.rate_hz)
+        )
         self.period_ns = round(1e9 / self.rate_hz)
         self.restart()
         self.restarts = 0
@@ -72,16 +103,40 @@ class RobotStream:
         self.last_stamp: int | None = None
         self.last_effort: np.ndarray | None = None
         self.next_grid: int | None = None
+        # The raw samples since the last grid sample: two or more are averaged (a fast
+        # sensor's noise comes down by the root of their count); fewer, interpolated.
+        self.bin_sum: np.ndarray | None = None
+        self.bin_count = 0
         self.collecting: list[np.ndarray] = []
+        self.history: list[np.ndarray] = []  # the model's channels, as onset.recent's samples
+        self.collecting_torques: list[np.ndarray] = []
         self.collect_start: int | None = None
         self.act_baseline: np.ndarray | None = None  # the torque before the last act
         self.act_end_ns = 0
-        self.onset.reset()
+        self.collect_moved = False
+        if isinstance(self.onset, AdaptiveOnset):
+            self.onset.forget()
+        else:
+            self.onset.reset()
         self.restarts += 1
 
-    def push(self, stamp_ns: int, effort: np.ndarray) -> list[WindowReady]:
-        """Add one sample (stamps strictly increasing); return windows completed by it."""
+    def push(
+        self,
+        stamp_ns: int,
+        effort: np.ndarray,
+        position: np.ndarray | None = None,
+        still: bool = True,
+    ) -> list[WindowReady]:
+        """Add one sample (stamps strictly increasing); return windows completed by it.
+
+        ``position`` is needed when the stream has ``features``; ``still`` is False while
+        the arm moves or settles.
+        """
         effort = np.asarray(effort, dtype=float)
+        if self.features is not None:
+            if position is None:
+                raise ValueError("this stream's features need the joint positions")
+            effort = np.concatenate([np.asarray(position, dtype=float), effort])
         if self.last_stamp is not None and stamp_ns - self.last_stamp > MAX_GAP_S * 1e9:
             self.restart()
         ready: list[WindowReady] = []
@@ -89,46 +144,94 @@ class RobotStream:
             self.next_grid = stamp_ns
             self.last_stamp, self.last_effort = stamp_ns, effort
         assert self.next_grid is not None and self.last_effort is not None
+        binned = False
         while self.next_grid <= stamp_ns:
-            span = stamp_ns - self.last_stamp
-            share = 1.0 if span == 0 else (self.next_grid - self.last_stamp) / span
-            sample = self.last_effort + share * (effort - self.last_effort)
-            done = self._grid_sample(self.next_grid, sample)
+            if stamp_ns == self.next_grid:
+                self._bin(effort)
+                binned = True
+            if self.bin_count >= 2:
+                sample = self.bin_sum / self.bin_count
+            else:
+                span = stamp_ns - self.last_stamp
+                share = 1.0 if span == 0 else (self.next_grid - self.last_stamp) / span
+                sample = self.last_effort + share * (effort - self.last_effort)
+            self.bin_sum, self.bin_count = None, 0
+            if self.features is None:
+                detected = channels = sample
+            else:
+                half = len(sample) // 2
+                detected, channels = sample[half:], self.features(sample[:half], sample[half:])
+            done = self._grid_sample(self.next_grid, detected, channels, still)
             if done is not None:
                 ready.append(done)
             self.next_grid += self.period_ns
+        if not binned:
+            self._bin(effort)
         self.last_stamp, self.last_effort = stamp_ns, effort
         return ready
 
-    def _grid_sample(self, stamp_ns: int, sample: np.ndarray) -> WindowReady | None:
+    def _bin(self, values: np.ndarray) -> None:
+        self.bin_sum = values.copy() if self.bin_sum is None else self.bin_sum + values
+        self.bin_count += 1
+
+    def _grid_sample(
+        self, stamp_ns: int, detected: np.ndarray, channels: np.ndarray, still: bool
+    ) -> WindowReady | None:
+        """``detected``: the joint torques the onset is found on; ``channels``: the model's."""
         if self.collect_start is None:
-            if not self.onset.push(sample):
+            self.history.append(channels)
+            del self.history[: -(self.rule.long + 1)]
+            if not still:
+                # No slope may span the arm's motion, and the motion is not noise to learn.
+                self.unstill_samples += 1
+                self.onset.reset()
+                self.act_baseline = None
+                return None
+            if not self.onset.push(detected):
                 return None
             if self._same_act(stamp_ns):
                 self.onset.reset()
-                self.onset.push(sample)
+                self.onset.push(detected)
                 return None
             # The onset was a few samples ago: the window starts there.
-            self.collecting = list(self.onset.recent)
+            self.collecting = self.history[-len(self.onset.recent) :]
+            self.collecting_torques = list(self.onset.recent)
             self.collect_start = stamp_ns - (len(self.collecting) - 1) * self.period_ns
+            self.collect_moved = False
+            self.act_baseline = self.onset.recent[0]
         else:
-            self.collecting.append(sample)
+            self.collecting.append(channels)
+            self.collecting_torques.append(detected)
+            self.collect_moved = self.collect_moved or not still
         values = np.asarray(self.collecting)
+        torques = None
+        if self.features is not None:
+            raw = np.asarray(self.collecting_torques)
+            torques = (raw - raw[0]).T.copy()
         if len(values) < self.window:
             if self.prefixes_from is not None and len(values) >= self.prefixes_from:
                 prefix = (values - values[0]).T.copy()
-                return WindowReady(self.collect_start, stamp_ns, prefix, complete=False)
+                return WindowReady(
+                    self.collect_start,
+                    stamp_ns,
+                    prefix,
+                    complete=False,
+                    moved=self.collect_moved,
+                    torques=torques,
+                )
             return None
         start, self.collect_start, self.collecting = self.collect_start, None, []
-        self.act_baseline, self.act_end_ns = values[0], stamp_ns
+        self.act_end_ns = stamp_ns
+        self.history = []
         self.onset.reset()  # the act in progress must not fire again at once
-        return WindowReady(start, stamp_ns, (values - values[0]).T.copy())
+        window = (values - values[0]).T.copy()
+        return WindowReady(start, stamp_ns, window, moved=self.collect_moved, torques=torques)
 
     def _same_act(self, stamp_ns: int) -> bool:
         """Whether the change just detected is the last act's (a return or a continuation)."""
         if self.act_baseline is None or stamp_ns - self.act_end_ns > ACT_S * 1e9:
             return False
-        scale = np.asarray(self.rule.short_eps) * self.rule.short / self.rate_hz
+        scale = np.asarray(self.onset_short_eps()) * self.rule.short / self.rate_hz
         before = np.linalg.norm((self.onset.recent[0] - self.act_baseline) / scale)
         after = np.linalg.norm((self.onset.recent[-1] - self.act_baseline) / scale)
         if after < before:
@@ -138,3 +241,9 @@ class RobotStream:
         else:
             return False
         return True
+
+    def onset_short_eps(self) -> np.ndarray:
+        """The short slope's thresholds now (fixed, or the adaptive rule's present ones)."""
+        if isinstance(self.onset, AdaptiveOnset):
+            return self.onset.short_eps
+        return np.asarray(self.rule.short_eps)

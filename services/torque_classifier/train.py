@@ -21,7 +21,7 @@ import torch
 from services.torque_classifier.early import train_early
 from services.torque_classifier.model import LAYOUTS, Classifier, arrange, build
 from services.torque_classifier.report import plot_training, write_model_card
-from services.torque_classifier.training import evaluate, fit, prepare
+from services.torque_classifier.training import evaluate, fit, prepare, select_inputs
 
 
 def train(
@@ -40,6 +40,7 @@ def train(
     filters: tuple[int, ...] = (64, 64, 64),
     kernels: tuple[int, ...] = (3, 3, 3),
     quiet: bool = False,
+    inputs: str = "torque",
 ) -> dict[str, Any]:
     """Train, keep the best validation epoch, report on the held-out subjects."""
     split = prepare(
@@ -51,6 +52,8 @@ def train(
         layout=layout,
         filters=filters,
         kernels=kernels,
+        inputs=inputs,
+        name="fcn" if inputs == "torque" else f"fcn-{inputs}",
     )
     windows, labels, pick, config = split.windows, split.labels, split.pick, split.config
     training, validation, test = split.training, split.validation, split.test
@@ -126,8 +129,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--validation", type=float, default=0.2)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--early", action="store_true", help="the early-decision model")
+    parser.add_argument(
+        "--inputs",
+        choices=("torque", "wrench"),
+        default="torque",
+        help="which input space of a varied-lab set (handover actions generate) to train on",
+    )
+    parser.add_argument(
+        "--early-confidence",
+        choices=("top", "receive"),
+        default="top",
+        help="what an early decision's confidence is: the top class, or receive-vs-not",
+    )
+    parser.add_argument(
+        "--without-family",
+        help="leave out the trials that had this family on (leave-one-family-out)",
+    )
     args = parser.parse_args(argv)
-    data = dict(np.load(args.data, allow_pickle=False))
+    data = select_inputs(
+        dict(np.load(args.data, allow_pickle=False)), args.inputs, args.without_family
+    )
     test_subjects = args.test_subjects.split(",") if args.test_subjects else None
     if args.early:
         early = train_early(
@@ -140,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
             threads=args.threads,
             test_subjects=test_subjects,
             validation_share=args.validation,
+            inputs=args.inputs,
+            confidence_kind=args.early_confidence,
         )
         report = early["test_early"]
         print(
@@ -160,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         threads=args.threads,
         test_subjects=args.test_subjects.split(",") if args.test_subjects else None,
         validation_share=args.validation,
+        inputs=args.inputs,
     )
     test = metrics["test"]
     print(

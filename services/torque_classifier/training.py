@@ -19,6 +19,36 @@ from common.vocabulary import RECEIVE_ACTIONS
 from services.torque_classifier.model import Classifier, ModelConfig
 
 
+def select_inputs(
+    data: dict[str, np.ndarray], inputs: str = "torque", without_family: str | None = None
+) -> dict[str, np.ndarray]:
+    """A data set as training takes it (``windows``, ``labels``, ``subjects``, …).
+
+    A varied-lab set (``handover actions generate``) holds both input spaces under prefixed
+    names (``wrench_windows``, ``torque_windows``, …) and the families each trial had on;
+    ``without_family`` keeps only the trials that had that family off. A set from
+    ``handover dataset torque`` is taken as it is (joint torques, no families).
+    """
+    if f"{inputs}_windows" not in data:
+        if inputs != "torque" or without_family is not None:
+            raise ValueError(f"this data set has no {inputs} windows nor families")
+        return data
+    pick = np.ones(len(data[f"{inputs}_labels"]), dtype=bool)
+    if without_family is not None:
+        names = [str(f) for f in data["families"]]
+        if without_family not in names:
+            raise ValueError(f"family {without_family!r} is not one of {names}")
+        pick = ~data[f"{inputs}_families"][:, names.index(without_family)]
+    return {
+        "windows": data[f"{inputs}_windows"][pick],
+        "labels": data[f"{inputs}_labels"][pick],
+        "subjects": data[f"{inputs}_subjects"][pick],
+        "label_names": data["label_names"],
+        "rate_hz": np.asarray(data.get("rate_hz", 40.0)),
+        "onset_rule": data[f"{inputs}_onset_rule"],
+    }
+
+
 def split_subjects(
     subjects: np.ndarray, test: list[str] | None, validation_share: float, seed: int
 ) -> tuple[list[str], list[str], list[str]]:

@@ -1,0 +1,175 @@
+"""One robot's classification, joint state in, estimates out: the service without its I/O.
+
+A :class:`RobotPipeline` holds what the service keeps per robot: the stream that cuts
+windows (stream.py) from the model's inputs (raw torques, or the wrench at the object:
+wrench.py), the arm's motion (common/motion.py), and the early decision already made for
+the act under way. The service publishes what :meth:`RobotPipeline.push` returns; the
+evaluation (tools/actions.py) scores the same objects, so a figure measured offline is the
+service's behaviour.
+
+**No receive estimate while the arm moves.** Onsets are taken only while the arm is
+settled (no sustained motion, nor its settling time: common/motion.py). A window during
+which it travelled, or one that ends while it moves by either criterion, is classified,
+but an estimate of hold, pull or pull-up from it is withheld and counted: the arm's own
+motion reads as a pull in the torques. Estimates of no-action, bump or push are published
+as usual.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common import gen3
+from common.motion import ArmMotion, MotionRule
+from common.vocabulary import RECEIVE_ACTIONS
+from services.torque_classifier.model import MIN_PREFIX, Classifier, ModelConfig, confidence
+from services.torque_classifier.onset import DEFAULT_RULE, AdaptiveRule, OnsetRule, rule_from_dict
+from services.torque_classifier.stream import RobotStream, WindowReady
+from services.torque_classifier.wrench import WrenchEstimator
+
+INPUTS = ("torque", "wrench")
+# Onsets on a wrench topic (a wrist F/T sensor) are found on its own six channels; floors
+# in N/s and N·m/s keep a quiet, quantised sensor from firing on one count.
+WRENCH_TOPIC_RULE = AdaptiveRule(
+    short_floor=(1.0,) * 3 + (0.1,) * 3, long_floor=(0.3,) * 3 + (0.03,) * 3
+)
+
+
+def model_rule(config: ModelConfig, scale: float = 1.0) -> OnsetRule | AdaptiveRule:
+    """The onset rule a model's windows were cut with (older checkpoints: the default)."""
+    rule = rule_from_dict(config.onset) if config.onset else DEFAULT_RULE
+    return rule.scaled(scale)
+
+
+def make_stream(
+    config: ModelConfig,
+    prefixes_from: int | None = None,
+    onset_scale: float = 1.0,
+    wrench_topic: bool = False,
+) -> RobotStream:
+    """The stream that cuts the windows ``config``'s model was trained on (from joint
+    states, or with ``wrench_topic`` from a wrench already measured at the object)."""
+    if config.inputs not in INPUTS:
+        raise ValueError(f"model inputs {config.inputs!r} must be one of {INPUTS}")
+    if wrench_topic:
+        if config.inputs != "wrench":
+            raise ValueError("a wrench topic needs a wrench model (inputs: wrench)")
+        rule = WRENCH_TOPIC_RULE.scaled(onset_scale)
+        return RobotStream(rule, config.rate_hz, config.window, prefixes_from)
+    features = WrenchEstimator(config.grasp) if config.inputs == "wrench" else None
+    return RobotStream(
+        model_rule(config, onset_scale), config.rate_hz, config.window, prefixes_from, features
+    )
+
+
+@dataclass
+class Estimate:
+    """A classified window or prefix, ready to publish."""
+
+    ready: WindowReady
+    probabilities: np.ndarray
+    labels: list[str]
+    model: str
+
+    @property
+    def label(self) -> str:
+        return self.labels[int(np.argmax(self.probabilities))]
+
+
+@dataclass
+class RobotPipeline:
+    classifier: Classifier
+    early: Classifier | None = None
+    onset_scale: float = 1.0
+    motion_rule: MotionRule = field(default_factory=MotionRule)
+    wrench_topic: bool = False  # windows from push_wrench (an F/T sensor), not joint torques
+    stream: RobotStream = field(init=False)
+    motion: ArmMotion = field(init=False)
+    decided_early: int | None = None  # the onset decided early
+    withheld_moving: int = 0  # receive estimates withheld: the arm was not still
+
+    def __post_init__(self) -> None:
+        if self.early is not None:
+            if self.early.config.early_threshold is None:
+                raise ValueError("the early model has no calibrated threshold")
+            if self.early.config.inputs != self.classifier.config.inputs:
+                raise ValueError("the early model must take the same inputs as the main one")
+        prefixes = MIN_PREFIX if self.early is not None else None
+        config = self.classifier.config
+        self.stream = make_stream(config, prefixes, self.onset_scale, self.wrench_topic)
+        self.motion = ArmMotion(self.motion_rule)
+        self.kinematics = gen3.Gen3Kinematics(grasp=config.grasp) if self.wrench_topic else None
+        self.position: np.ndarray | None = None
+
+    @property
+    def model_name(self) -> str:
+        config = self.classifier.config
+        return f"{config.name}-{config.layout}"
+
+    def restart(self) -> None:
+        self.stream.restart()
+        self.motion.reset()
+
+    def push(
+        self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, effort: np.ndarray
+    ) -> list[Estimate]:
+        """One joint state (stamps increasing) → the estimates to publish now."""
+        self.motion.push(stamp_ns, velocity)
+        if self.wrench_topic:
+            self.position = np.asarray(position, dtype=float)
+            return []
+        return self._windows(
+            stamp_ns, self.stream.push(stamp_ns, effort, position, self._settled(stamp_ns))
+        )
+
+    def push_wrench(self, stamp_ns: int, force: np.ndarray, torque: np.ndarray) -> list[Estimate]:
+        """One wrench at the object (base frame; a wrist F/T sensor) → estimates to publish.
+        It is turned into the handover frame at the newest joint state's pose."""
+        if not self.wrench_topic or self.kinematics is None:
+            raise ValueError("this pipeline takes its windows from joint states")
+        if self.position is None:
+            return []  # no pose yet: no handover frame, no window
+        try:
+            rotation = self.kinematics.handover_rotation(self.position)
+        except ValueError:
+            rotation = np.eye(3)
+        sample = np.concatenate([rotation.T @ np.asarray(force), rotation.T @ np.asarray(torque)])
+        return self._windows(
+            stamp_ns, self.stream.push(stamp_ns, sample, None, self._settled(stamp_ns))
+        )
+
+    def _settled(self, stamp_ns: int) -> bool:
+        return self.motion.settled_at(stamp_ns)
+
+    def _windows(self, stamp_ns: int, windows: list[WindowReady]) -> list[Estimate]:
+        still = self.motion.still_at(stamp_ns)
+        estimates = []
+        for ready in windows:
+            estimate = self._classify(ready)
+            if estimate is None:
+                continue
+            if estimate.label in RECEIVE_ACTIONS and (ready.moved or not still):
+                self.withheld_moving += 1
+                continue
+            estimates.append(estimate)
+        return estimates
+
+    def _classify(self, ready: WindowReady) -> Estimate | None:
+        if ready.complete:
+            return self._estimate(self.classifier, ready, self.model_name)
+        assert self.early is not None and self.early.config.early_threshold is not None
+        if self.decided_early == ready.onset_ns:
+            return None
+        estimate = self._estimate(self.early, ready, self.early.config.name)
+        config = self.early.config
+        sure = confidence(estimate.probabilities, config.labels, config.early_confidence)
+        if sure < config.early_threshold:
+            return None
+        self.decided_early = ready.onset_ns
+        return estimate
+
+    @staticmethod
+    def _estimate(classifier: Classifier, ready: WindowReady, model: str) -> Estimate:
+        probabilities = classifier.probabilities(ready.window[None])[0]
+        probabilities = probabilities / probabilities.sum()  # sums to one exactly on the wire
+        return Estimate(ready, probabilities, classifier.config.labels, model)

@@ -1,0 +1,146 @@
+"""The varied lab (sim/variation.py, sim/varied.py) and the pipeline on it: real physics."""
+
+import math
+
+import numpy as np
+import pytest
+
+from common import gen3
+from common.vocabulary import RECEIVE_ACTIONS
+from services.torque_classifier.model import Classifier
+from services.torque_classifier.pipeline import RobotPipeline
+from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL, THESIS_MODEL
+from sim.receiver import plan_trial, subject
+from sim.variation import (
+    FAMILIES,
+    POSE_OFFSET_DEG,
+    TOOL_TILT_MAX_DEG,
+    Variation,
+    draw,
+    holdable,
+    parse_families,
+    tool_axis_elevation,
+)
+from sim.varied import VariedLab, run_varied_trial
+from tools import action_trials
+from tools.actions import wilson
+
+
+@pytest.fixture(scope="module")
+def varied() -> VariedLab:
+    return VariedLab()
+
+
+def test_no_family_is_the_nominal_lab_and_a_draw_repeats(varied: VariedLab) -> None:
+    assert draw(frozenset(), "x", varied.kinematics) == Variation()
+    everything = frozenset(FAMILIES)
+    assert draw(everything, "k1", varied.kinematics) == draw(everything, "k1", varied.kinematics)
+    assert draw(everything, "k1", varied.kinematics) != draw(everything, "k2", varied.kinematics)
+    assert parse_families("all") == everything and parse_families("none") == frozenset()
+    with pytest.raises(ValueError):
+        parse_families("pose,weather")
+
+
+def test_drawn_poses_are_handover_poses_the_arm_can_hold(varied: VariedLab) -> None:
+    nominal = np.asarray(gen3.Q_HANDOVER)
+    for index in range(20):
+        v = draw(frozenset(FAMILIES), f"pose{index}", varied.kinematics)
+        for q in (np.asarray(v.q), np.asarray(v.q_from)):
+            assert np.all(np.abs(np.degrees(q - nominal)) <= np.asarray(POSE_OFFSET_DEG) + 1e-9)
+            assert abs(tool_axis_elevation(varied.kinematics, q)) <= math.radians(TOOL_TILT_MAX_DEG)
+            assert holdable(q, gen3.HAND_MASS * v.hand_mass_scale, v.object_mass)
+        assert 0.1 <= v.object_mass <= 1.5 and 1.6 <= v.move_s <= 2.4
+        assert 40 <= v.sensing.rate_hz <= 1000 and all(abs(g - 1) <= 0.05 for g in v.sensing.gains)
+        assert all(6 <= f <= 14 for f in v.mode_hz or ()) and v.full_acts
+
+
+def test_a_moving_trial_records_the_move_and_the_arm_holds_the_object(varied: VariedLab) -> None:
+    v = draw(frozenset({"pose", "objects"}), "move", varied.kinematics)
+    trial = plan_trial(subject("s01"), "no-action", 0)
+    recording = run_varied_trial(varied, trial, v, seed=1)
+    during = recording.stamps_s < recording.motion_end_s
+    assert recording.motion_end_s == pytest.approx(1.0 + v.move_s, abs=0.01)
+    assert np.abs(recording.velocity[during]).max() > 0.1
+    assert np.abs(recording.velocity[recording.stamps_s > recording.motion_end_s + 1]).max() < 0.01
+    assert np.allclose(recording.position[-1], v.q, atol=0.02)
+    assert recording.object_holder == "robot"
+
+
+def test_a_pull_in_the_handover_frame_pulls_toward_the_receiver(varied: VariedLab) -> None:
+    v = draw(frozenset({"pose"}), "frame", varied.kinematics)
+    trial = plan_trial(subject("s02"), "pull", 0)
+    recording = run_varied_trial(varied, trial, v, seed=2)
+    from services.torque_classifier.wrench import WrenchEstimator
+
+    estimate = WrenchEstimator()
+    late = recording.stamps_s > recording.onset_s + trial.rise_s + 0.2
+    before = (recording.stamps_s > recording.motion_end_s + 0.5) & (
+        recording.stamps_s < recording.onset_s
+    )
+    rest = np.mean(
+        [
+            estimate(q, t)
+            for q, t in zip(recording.position[before], recording.effort[before], strict=True)
+        ],
+        axis=0,
+    )
+    pulled = np.mean(
+        [
+            estimate(q, t)
+            for q, t in zip(recording.position[late], recording.effort[late], strict=True)
+        ],
+        axis=0,
+    )
+    change = (pulled - rest)[:3]
+    expected = trial.peak_n * np.asarray(trial.direction)
+    assert np.linalg.norm(change - expected) < 0.15 * trial.peak_n
+
+
+def test_the_arm_moving_between_poses_never_gives_a_receive_estimate() -> None:
+    classifier = Classifier.load(DEFAULT_MODEL)
+    early = Classifier.load(DEFAULT_EARLY_MODEL)
+    for index in range(3):
+        key = action_trials.TrialKey("dev", f"s0{index + 1}", "no-action", 0, ("pose",))
+        recording = action_trials.record(key)
+        pipeline = RobotPipeline(classifier, early)
+        labels = []
+        for stamp, q, v, tau in zip(
+            action_trials.stamps_ns(recording),
+            recording.position,
+            recording.velocity,
+            recording.effort,
+            strict=True,
+        ):
+            labels += [e.label for e in pipeline.push(int(stamp), q, v, tau)]
+        assert not set(labels) & set(RECEIVE_ACTIONS), labels
+
+
+def test_wilson_intervals_match_the_textbook() -> None:
+    low, high = wilson(180, 180)
+    assert low == pytest.approx(0.9791, abs=1e-4) and high == 1.0
+    low, high = wilson(50, 100)
+    assert low == pytest.approx(0.4038, abs=1e-4) and high == pytest.approx(0.5962, abs=1e-4)
+
+
+def test_a_wrist_ft_sensors_wrench_topic_gives_the_same_estimates_path() -> None:
+    """--wrench-topic: windows from Wrench/1 samples, turned into the handover frame at the
+    joint states' pose; a pull toward the receiver at a varied pose is a receiving act."""
+    from services.torque_classifier.service import DEFAULT_WRENCH_EARLY, DEFAULT_WRENCH_MODEL
+
+    classifier = Classifier.load(DEFAULT_WRENCH_MODEL)
+    pipeline = RobotPipeline(classifier, Classifier.load(DEFAULT_WRENCH_EARLY), wrench_topic=True)
+    kinematics = gen3.Gen3Kinematics()
+    q = np.asarray(gen3.Q_HANDOVER) + np.radians([25, -10, -20, 10, 15, -10, 30])
+    frame = kinematics.handover_rotation(q)
+    rng = np.random.default_rng(4)
+    labels = []
+    for index in range(200):  # 5 s at 40 Hz: a pull of 12 N from 2.5 s, risen in 0.4 s
+        stamp = 1_000_000_000 + index * 25_000_000
+        pipeline.push(stamp, q, np.zeros(7), np.zeros(7))
+        ramp = float(np.clip((index - 100) / 16, 0.0, 1.0))
+        ramp = 0.5 - 0.5 * np.cos(np.pi * ramp)
+        force = frame @ np.array([12.0 * ramp, 0.0, 1.5 * ramp]) + rng.normal(0, 0.1, 3)
+        labels += [e.label for e in pipeline.push_wrench(stamp, force, rng.normal(0, 0.01, 3))]
+    assert labels and labels[0] in RECEIVE_ACTIONS, labels
+    with pytest.raises(ValueError):
+        RobotPipeline(Classifier.load(THESIS_MODEL), wrench_topic=True)
