@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from bench._harness import result
+from common.vocabulary import ACTION_LABELS
 from services.torque_classifier.service import (
     DEFAULT_EARLY_MODEL,
     DEFAULT_MODEL,
@@ -50,15 +51,18 @@ COLUMNS = (
 
 def _train(data: Path, out: Path, inputs: str, early: bool, epochs: int, without: str | None):
     command = [
-        sys.executable, "-m", "services.torque_classifier.train", "--data", str(data),
+        sys.executable, "-m", "tools.cli", "train", "torque", "--data", str(data),
         "-o", str(out), "--inputs", inputs, "--epochs", str(epochs), "--threads", "2",
     ]  # fmt: skip
     if early:
         command += ["--early", "--early-confidence", "receive"]
     if without:
         command += ["--without-family", without]
-    subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
-    return out / "model.pt"
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    model = out / "model.pt"
+    if not model.is_file():
+        raise RuntimeError(f"training wrote no model: {' '.join(command)}")
+    return model
 
 
 def _evaluate(families: str, model: Path, early: Path | None, subjects: int, indices: list[int]):
@@ -174,14 +178,13 @@ def sealed(args: argparse.Namespace) -> None:
     out = ROOT / "docs/study" / f"actions-sealed-{commit[:7]}"
     if out.exists():
         raise SystemExit(f"{out} exists: the sealed population has been run at this commit")
-    keys = []
-    for subject in action_trials.POPULATIONS["sealed"][: args.subjects]:
-        index = action_trials.sealed_indices(subject)
-        keys += [
-            key
-            for key in action_trials.population("sealed", index, "all")
-            if key.subject == subject
-        ]
+    everything = tuple(sorted(FAMILIES))
+    keys = [
+        action_trials.TrialKey("sealed", subject, action, index, everything)
+        for subject in action_trials.POPULATIONS["sealed"][: args.subjects]
+        for index in action_trials.sealed_indices(subject)
+        for action in ACTION_LABELS
+    ]
     started = time.monotonic()
     scores, summary = actions.evaluate(keys, DEFAULT_MODEL, DEFAULT_EARLY_MODEL, workers=2)
     summary["commit"] = commit

@@ -28,7 +28,10 @@ def main() -> None:
     args = parser.parse_args()
     classifier = Classifier.load(args.model)
     rng = np.random.default_rng(0)
-    windows = rng.normal(0, 2, (args.windows, 7, classifier.config.window)).astype(np.float32)
+    channels = len(classifier.config.joint_scale)
+    windows = rng.normal(0, 2, (args.windows, channels, classifier.config.window)).astype(
+        np.float32
+    )
     torch.set_num_threads(1)
     for window in windows[:50]:
         classifier.probabilities(window[None])

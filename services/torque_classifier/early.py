@@ -213,12 +213,21 @@ def card_section(metrics: dict[str, Any]) -> str:
         for row in result["accuracy_by_prefix"]
         if row["after_ms"] in (100, 150, 200, 250, 300, 400, 500, 750, 1000)
     )
+    config = metrics["config"]
+    receive = config.get("early_confidence", "top") == "receive"
+    name = "fcn-early.pt" if config.get("inputs", "torque") == "torque" else "wrench-early.pt"
+    judged = (
+        "receive confidence (the larger of P(hold, pull or pull-up) and its complement)"
+        if receive
+        else "top probability"
+    )
+    target = f"receive-vs-not ≥ {TARGET_RECEIVE:.1%}" if receive else f"≥ {TARGET_ACCURACY:.1%}"
     return f"""
-## Early decision (`fcn-early.pt`)
+## Early decision (`{name}`)
 
 The same network trained on random prefixes of the window (from {MIN_PREFIX} samples,
-100 ms). Live, the first prefix whose top probability reaches **{result["threshold"]:.3f}**
-(calibrated on the validation subjects for ≥ {TARGET_ACCURACY:.1%} there) decides; if none
+100 ms). Live, the first prefix whose {judged} reaches **{result["threshold"]:.3f}**
+(calibrated on the validation subjects for {target} there) decides; if none
 does, the full window decides. On the held-out subjects
 ({", ".join(metrics["subjects"]["test"])}): decisions **{result["decision_accuracy"]:.4f}**
 right, a median **{result["decision_ms_median"]:.0f} ms** after the onset (p90

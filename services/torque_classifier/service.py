@@ -142,7 +142,7 @@ class TorqueClassifier(Service):
         pipelines = self.pipelines
         return {
             "model": self.model_name,
-            "inputs": self.classifier.config.inputs,
+            "model_inputs": self.classifier.config.inputs,
             "wrench_topic": self.wrench_topic,
             "onset_rule": self.onset_rule.to_dict(),
             "windows": self.windows,
