@@ -102,7 +102,7 @@ def lofo(args: argparse.Namespace) -> None:
             print("\n".join(rows[-2:]), flush=True)
     print("\n".join(rows))
     result(
-        "bench_actions_lofo",
+        bench="bench_actions_lofo",
         minutes=round((time.monotonic() - started) / 60, 1),
         **{f"six_class_gain_{f}": v for f, v in costs.items()},
     )
@@ -134,7 +134,7 @@ def compare(args: argparse.Namespace) -> None:
         rows += ["", minirocket(args.data)]
     print("\n".join(rows))
     result(
-        "bench_actions_compare",
+        bench="bench_actions_compare",
         minutes=round((time.monotonic() - started) / 60, 1),
         **{k.split(" (")[0].replace(" ", "_"): v for k, v in headline.items()},
     )
@@ -193,7 +193,7 @@ def sealed(args: argparse.Namespace) -> None:
     actions.write(out, scores, summary, text)
     print(text)
     result(
-        "bench_actions_sealed",
+        bench="bench_actions_sealed",
         trials=summary["trials"],
         six_class=summary["six_class"]["rate"],
         receive=summary["receive_vs_not"]["rate"],

@@ -402,7 +402,7 @@ class Service:
 
     # ---- status -----------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
-        return {
+        base = {
             "service": self.name,
             "version": VERSION,
             "robots": self.robots,
@@ -410,8 +410,12 @@ class Service:
             "inputs": list(self.inputs),
             "uptime_s": round(time.monotonic() - self.started_monotonic, 3),
             **self.counters.snapshot(),
-            **self.status_extra(),
         }
+        extra = self.status_extra()
+        clash = sorted(set(base) & set(extra))
+        if clash:  # tools read the base fields (the fuzz campaign reads `inputs`)
+            raise ValueError(f"{self.name}: status_extra may not redefine {clash}")
+        return base | extra
 
     def status_extra(self) -> dict[str, Any]:
         return {}

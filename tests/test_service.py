@@ -6,6 +6,7 @@ import threading
 import time
 
 import msgpack
+import pytest
 import zenoh
 
 from common import keys, schemas
@@ -114,3 +115,16 @@ def test_sigterm_stops_a_service_within_two_seconds(router, client, spawn) -> No
     assert proc.terminate(timeout=5) == 0
     assert time.monotonic() - started < 2.0
     assert not alive_tokens(client, "handover/arm-1/alive/loadgen", timeout=0.5)
+
+
+def test_a_service_may_not_redefine_a_base_status_field() -> None:
+    from common.service import Service
+    from common.session import ZenohSettings
+
+    class Clashing(Service):
+        def status_extra(self) -> dict:
+            return {"inputs": "wrench"}  # the base status's subscription list
+
+    service = Clashing("clashing", ["gen3"], ZenohSettings())
+    with pytest.raises(ValueError, match="may not redefine"):
+        service.status()

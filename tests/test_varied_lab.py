@@ -144,3 +144,44 @@ def test_a_wrist_ft_sensors_wrench_topic_gives_the_same_estimates_path() -> None
     assert labels and labels[0] in RECEIVE_ACTIONS, labels
     with pytest.raises(ValueError):
         RobotPipeline(Classifier.load(THESIS_MODEL), wrench_topic=True)
+
+
+def test_the_short_evaluation_scores_the_committed_models_and_writes_its_report(
+    tmp_path,
+) -> None:
+    """The CI-sized version of bench_actions: 2 development subjects × 6 actions, every
+    family on, through the service's pipeline; the sealed population is refused here."""
+    import json
+
+    from tools import actions
+
+    out = tmp_path / "dev"
+    argv = ["evaluate", "--population", "dev", "--subjects", "2", "--families", "all"]
+    model = ["--model", str(DEFAULT_MODEL), "--early-model", str(DEFAULT_EARLY_MODEL)]
+    assert actions.main([*argv, *model, "-o", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["trials"] == 12 and len((out / "trials.jsonl").read_text().splitlines()) == 12
+    low, high = summary["six_class"]["wilson95"]
+    assert 0.0 <= low <= summary["six_class"]["rate"] <= high <= 1.0
+    assert summary["receive_estimates_while_moving"] == 0
+    assert "Wilson 95 %" in (out / "REPORT.md").read_text()
+    with pytest.raises(SystemExit):
+        actions.main(["evaluate", "--population", "sealed", *model])
+
+
+def test_generated_windows_train_a_wrench_model_that_the_pipeline_takes(tmp_path) -> None:
+    from services.torque_classifier.train import main as train_main
+    from tools import actions
+
+    data = tmp_path / "varied.npz"
+    assert actions.main(["generate", "--subjects", "2", "--indices", "0", "-o", str(data)]) == 0
+    stored = np.load(data)
+    assert stored["wrench_windows"].shape[1:] == (6, 40)
+    assert stored["torque_windows"].shape[1:] == (7, 40)
+    assert stored["wrench_families"].shape[1] == len(FAMILIES)
+    out = tmp_path / "model"
+    argv = ["--data", str(data), "--inputs", "wrench", "-o", str(out), "--epochs", "2"]
+    assert train_main([*argv, "--test-subjects", "d02", "--validation", "0"]) == 0
+    classifier = Classifier.load(out / "model.pt")
+    assert classifier.config.inputs == "wrench" and classifier.config.onset["kind"] == "adaptive"
+    RobotPipeline(classifier)  # the stream it needs is built from the checkpoint alone

@@ -51,8 +51,8 @@ def decide(
     sure = confidence(probabilities[MIN_PREFIX:], labels or [], kind)
     confident = sure >= threshold  # (L - MIN + 1, N)
     first = np.where(confident.any(axis=0), confident.argmax(axis=0) + MIN_PREFIX, length)
-    labels = probabilities[first, np.arange(probabilities.shape[1])].argmax(axis=1)
-    return first, labels
+    decided = probabilities[first, np.arange(probabilities.shape[1])].argmax(axis=1)
+    return first, decided
 
 
 def calibrate(

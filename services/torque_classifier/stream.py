@@ -149,12 +149,13 @@ class RobotStream:
             if stamp_ns == self.next_grid:
                 self._bin(effort)
                 binned = True
-            if self.bin_count >= 2:
+            sample: np.ndarray
+            if self.bin_sum is not None and self.bin_count >= 2:
                 sample = self.bin_sum / self.bin_count
             else:
                 span = stamp_ns - self.last_stamp
                 share = 1.0 if span == 0 else (self.next_grid - self.last_stamp) / span
-                sample = self.last_effort + share * (effort - self.last_effort)
+                sample = np.asarray(self.last_effort + share * (effort - self.last_effort))
             self.bin_sum, self.bin_count = None, 0
             if self.features is None:
                 detected = channels = sample
@@ -246,4 +247,4 @@ class RobotStream:
         """The short slope's thresholds now (fixed, or the adaptive rule's present ones)."""
         if isinstance(self.onset, AdaptiveOnset):
             return self.onset.short_eps
-        return np.asarray(self.rule.short_eps)
+        return np.asarray(self.onset.rule.short_eps)
