@@ -24,7 +24,7 @@ import numpy as np
 import zenoh
 
 from bench._harness import handover, percentile, result, router
-from common import keys, schemas
+from common import gen3, keys, schemas
 from common.session import ZenohSettings, open_session
 
 ROBOT = "bench"
@@ -159,7 +159,8 @@ def main() -> None:
                     schemas.JointState,
                     time.time_ns(),
                     name=list(schemas.JOINT_NAMES),
-                    position=[0.0] * 7,
+                    # The pose the torques were simulated at: the wrench model reads it.
+                    position=list(gen3.Q_HANDOVER),
                     velocity=[0.0] * 7,
                     effort=effort.tolist(),
                 )

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from common import keys, schemas, vocabulary
+from common import gen3, keys, schemas, vocabulary
 
 RECEIVE = frozenset({"hold", "pull", "pull-up"})
 JOINT_PERIOD_S = 0.025
@@ -200,7 +200,8 @@ class Fleet:
                     "joint_states",
                     schemas.JointState,
                     name=list(schemas.JOINT_NAMES),
-                    position=[0.0] * 7,
+                    # The pose the torques were simulated at: the wrench model reads it.
+                    position=list(gen3.Q_HANDOVER),
                     velocity=[0.0] * 7,
                     effort=act.torques[play.sample].tolist(),
                 )

@@ -82,4 +82,5 @@ def examples() -> list[schemas.Message]:
             object="robot",
             fingertips=[[0.0, 0.0, 0.25]],
         ),
+        schemas.Wrench(**HEAD, force=[4.0, 0.5, 1.0], torque=[0.0, 0.1, 0.0], source="ft_sensor"),
     ]
