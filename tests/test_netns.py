@@ -128,11 +128,15 @@ def test_a_handover_across_namespaces_and_through_a_network_cut(
     for side, (cut, row, after) in cuts.items():
         where = f"link to the {side} side cut: {row}; releases {cut.releases}"
         assert cut.down_s is not None and cut.up_s is not None, where
-        # Nothing released while the link was down, nor for that act after it came back
-        # (the stalled samples arrive late, in a burst); the object never fell; and the
-        # next trial's release is the one release seen.
-        [(seen_s, release)] = cut.releases
-        assert seen_s > cut.up_s and release.onset_ns - cut.onset_ns > 2e9, where
+        # Nothing released while the link was down, nor on the stalled samples that arrive
+        # late, in a burst, when it comes back. The act of the cut may still be released
+        # once the link is back, on evidence fresh on the robot's clock (the receiver is
+        # still pulling: a slower early decision than the thesis network's lands there);
+        # the next trial's release is the one other release seen.
+        assert cut.releases and all(seen > cut.up_s for seen, _ in cut.releases), where
+        assert all("inputs fresh" in release.reason for _, release in cut.releases), where
+        others = [r for _, r in cut.releases if r.onset_ns - cut.onset_ns > 2e9]
+        assert len(others) == 1 and len(cut.releases) <= 2, where
         assert row["outcome"] in ("taken", "kept"), where
         assert after["success"] and after["outcome"] == "taken", f"after the cut: {after}"
 
