@@ -8,8 +8,9 @@ over 400 ms exceeds that joint's threshold: the rule inside the model's checkpoi
 ``onset.py``), and for each onset publishes the 1 s window on ``torque/window``
 and the classification on ``action``. Duplicated, reordered and non-finite samples are
 rejected and counted; a gap over 250 ms or a restarted stream starts afresh. One instance
-serves several robots. The committed model (``models/fcn.pt``, see ``models/MODEL_CARD.md``)
-is the default.
+serves several robots. The default models classify the wrench at the object
+(``models/wrench.pt`` and ``wrench-early.pt``, see ``models/WRENCH_MODEL_CARD.md`` and
+docs/actions.md); the thesis's raw-torque network (``models/fcn.pt``) stays selectable.
 
 Offline: ``handover dataset torque`` builds the windows, ``handover train torque`` trains.
 """
