@@ -11,8 +11,9 @@ Parts (each prints its table and a ``RESULT`` line):
   wrench FCN, the thesis's raw-torque FCN as committed (fcn.pt: one pose, a fixed onset
   rule), a raw-torque FCN trained on the varied trials (adaptive onset), and MiniRocket
   (aeon) on the wrench windows (window level: the held-out training subjects' windows).
-- ``sealed``: the sealed population (t001–t300 × six actions, one trial index per subject
-  from its id, every family on) through the shipped models, once. It refuses to run on a
+- ``sealed``: the sealed population of the present round (tools/action_trials.py; round
+  2: t301–t600) × six actions, one trial index per subject from its id, every family on,
+  through the shipped models, once. It refuses to run on a
   working tree with changes (the report must name the commit that produced it) and writes
   ``docs/study/actions-sealed-<commit>/``. Run it once per model set; a figure from it
   is a result only if nothing was changed after it.
@@ -32,7 +33,6 @@ from typing import Any
 import numpy as np
 
 from bench._harness import result
-from common.vocabulary import ACTION_LABELS
 from services.torque_classifier.service import (
     DEFAULT_EARLY_MODEL,
     DEFAULT_MODEL,
@@ -178,17 +178,15 @@ def sealed(args: argparse.Namespace) -> None:
     out = ROOT / "docs/study" / f"actions-sealed-{commit[:7]}"
     if out.exists():
         raise SystemExit(f"{out} exists: the sealed population has been run at this commit")
-    everything = tuple(sorted(FAMILIES))
-    keys = [
-        action_trials.TrialKey("sealed", subject, action, index, everything)
-        for subject in action_trials.POPULATIONS["sealed"][: args.subjects]
-        for index in action_trials.sealed_indices(subject)
-        for action in ACTION_LABELS
-    ]
+    keys = action_trials.population("sealed", None, "all", args.subjects)
+    subjects = action_trials.POPULATIONS["sealed"][: args.subjects]
     started = time.monotonic()
     scores, summary = actions.evaluate(keys, DEFAULT_MODEL, DEFAULT_EARLY_MODEL, workers=2)
     summary["commit"] = commit
-    title = f"Sealed evaluation at {commit[:7]}: t001–t{args.subjects:03d}, every family on"
+    title = (
+        f"Sealed evaluation at {commit[:7]}, round {action_trials.SEALED_ROUND}: "
+        f"{subjects[0]}–{subjects[-1]}, every family on"
+    )
     text = actions.report(summary, title, "python -m bench.bench_actions --part sealed")
     actions.write(out, scores, summary, text)
     print(text)

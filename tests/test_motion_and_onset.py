@@ -86,6 +86,18 @@ class TestAdaptiveOnset:
         onset.push(samples[-1] + 50.0)  # fires, and is not learnt
         assert np.allclose(onset.thresholds()[0], before)
 
+    def test_a_knock_in_the_warmup_does_not_raise_the_bar(self) -> None:
+        # An object settling in the hand in the stream's first second (t056's push in the
+        # first sealed evaluation): a 2 N·m ring over six samples.
+        onset = AdaptiveOnset(RULE)
+        samples = self._quiet(0.03, 200)
+        samples[14:20, 1] += [1.5, -1.0, -2.0, 0.5, 1.0, 0.3]
+        assert not any(onset.push(sample) for sample in samples)
+        short, _ = onset.thresholds()
+        assert short[1] < 2 * short[0]  # the knocked joint's bar is its noise's, not the knock's
+        push = samples[-1] + np.array([0, 0.6, 0, 0, 0, 0, 0])  # a push of 0.6 N·m in 25 ms
+        assert onset.push(push)
+
     def test_the_rule_round_trips_through_a_checkpoint_dict(self) -> None:
         assert rule_from_dict(RULE.to_dict()) == RULE
         with pytest.raises(ValueError):

@@ -126,8 +126,9 @@ def test_a_handover_across_namespaces_and_through_a_network_cut(
     assert pull["success"] and pull["outcome"] == "taken", pull
     assert push["success"] and push["outcome"] == "kept", push
     for side, (cut, row, after) in cuts.items():
-        where = f"link to the {side} side cut: {row}; releases {cut.releases}"
+        where = f"link to the {side} side cut: {row}; after it: {after}; releases {cut.releases}"
         assert cut.down_s is not None and cut.up_s is not None, where
+        assert after["success"] and after["outcome"] == "taken", where
         # Nothing released while the link was down, nor on the stalled samples that arrive
         # late, in a burst, when it comes back. The act of the cut may still be released
         # once the link is back, on evidence fresh on the robot's clock (the receiver is
@@ -138,7 +139,6 @@ def test_a_handover_across_namespaces_and_through_a_network_cut(
         others = [r for _, r in cut.releases if r.onset_ns - cut.onset_ns > 2e9]
         assert len(others) == 1 and len(cut.releases) <= 2, where
         assert row["outcome"] in ("taken", "kept"), where
-        assert after["success"] and after["outcome"] == "taken", f"after the cut: {after}"
 
 
 class LinkCut:

@@ -150,6 +150,18 @@ class TestRobotStream:
         assert len(onsets) == 1 and 37 <= onsets[0] <= 39
         assert stream.returns >= 1
 
+    def test_a_let_go_in_steps_that_rings_just_past_the_baseline_is_no_new_onset(self) -> None:
+        # Four pushes of the first sealed evaluation: the let-go came in three or four
+        # steps, the last one ringing a little past where the push began, and the window
+        # cut there was a hold (a receive estimate on a push).
+        after = np.zeros(96)
+        after[:12] = np.repeat([3.0, 2.0, 1.0, 0.25], 3)
+        after[12:18] = [-0.5, -0.45, -0.3, -0.15, -0.05, 0.0]
+        stream = RobotStream()
+        ready = [r for r in self._feed(stream, *self._act_and_after(after)) if r.complete]
+        assert len(ready) == 1
+        assert stream.returns >= 1 and stream.tails >= 1
+
     def test_a_pull_after_a_push_is_an_onset_once_past_the_baseline(self) -> None:
         # From +3 N·m down through the baseline to −3 N·m at 10 N·m/s.
         ramp = np.maximum(3.0 - np.arange(1, 97) * 0.25, -3.0)
@@ -158,7 +170,9 @@ class TestRobotStream:
         assert len(ready) == 2 and stream.returns >= 1
         crossing_ns = (84 + 12) * 25_000_000  # 3.0 − 12 × 0.25 = 0
         assert abs(ready[1].onset_ns - crossing_ns) <= 3 * 25_000_000
-        assert ready[1].window[3, -1] < -2.5  # the pull, from where it turned away
+        # The pull, from where it turned away: the first span just past the baseline may
+        # be its tail (a let-go ringing), so the window can start a span (0.75 N·m) later.
+        assert ready[1].window[3, -1] < -2.0
 
     def test_a_held_act_that_drifts_is_no_new_onset(self) -> None:
         # The push held on; 0.3 s after its window the wrist swings 1.7 N·m over 0.3 s, as

@@ -169,6 +169,21 @@ def test_the_short_evaluation_scores_the_committed_models_and_writes_its_report(
         actions.main(["evaluate", "--population", "sealed", *model])
 
 
+def test_each_sealed_round_draws_fresh_subjects_and_a_spent_one_replays_its_trials() -> None:
+    from tools import action_trials
+    from tools.actions import parse_indices
+
+    named = [set(action_trials.POPULATIONS[name]) for name in ("train", "dev", "spent")]
+    sealed = set(action_trials.POPULATIONS["sealed"])
+    assert all(sealed.isdisjoint(other) for other in named) and len(sealed) == 300
+    assert action_trials.POPULATIONS["spent"][:1] == ("t001",)
+    # A spent trial is the sealed run's own: same name, so the same lab, act and noise.
+    spent = action_trials.population("spent", parse_indices("sealed"), "all", subjects=2)
+    index = action_trials.sealed_indices("t001")[0]
+    assert spent[0].name == f"sealed/t001/no-action/{index}" and len(spent) == 12
+    assert spent[0].families == tuple(sorted(FAMILIES))
+
+
 def test_generated_windows_train_a_wrench_model_that_the_pipeline_takes(tmp_path) -> None:
     from services.torque_classifier.train import main as train_main
     from tools import actions

@@ -7,8 +7,12 @@ worker. Three populations, disjoint by their subjects' ids:
 - ``train``: d01–d10, the torque dataset's subjects (LAB.md §6), to train on;
 - ``dev``: s01–s30, the study's subjects, to develop against (their figures are
   development figures: the code has been changed while looking at them);
-- ``sealed``: t001–t300, never looked at while developing. A sealed figure is one run of
-  every one of its trials at a named commit (``bench/bench_actions.py --sealed``).
+- ``sealed``: the present round's subjects (round 2: t301–t600), never looked at while
+  developing. A sealed figure is one run of every one of its trials at a named commit
+  (``bench/bench_actions.py --part sealed``), each subject at its own trial index;
+- ``spent``: the subjects of the sealed rounds already run (round 1: t001–t300, at
+  4faf5ea), the very trials that run scored. They became development data once reported:
+  the stream's fixes of round 2 were traced on them.
 
 ``mix`` families (training): each family is on with probability 0.6, drawn per trial, so
 that a model can be trained with any one family left out (leave-one-family-out) from the
@@ -29,10 +33,18 @@ from services.torque_classifier.stream import RobotStream
 from services.torque_classifier.wrench import WrenchEstimator
 from sim.variation import FAMILIES, draw, family_key
 
+# Each sealed run draws its own subjects; a run spends them. The spent ones may be looked
+# at afterwards (as development data, population ``spent``), never reported again.
+SEALED_ROUNDS = {
+    1: tuple(f"t{i:03d}" for i in range(1, 301)),  # run once at 4faf5ea
+    2: tuple(f"t{i:03d}" for i in range(301, 601)),
+}
+SEALED_ROUND = 2  # the round the next sealed run draws
 POPULATIONS = {
     "train": tuple(f"d{i:02d}" for i in range(1, 11)),
     "dev": tuple(f"s{i:02d}" for i in range(1, 31)),
-    "sealed": tuple(f"t{i:03d}" for i in range(1, 301)),
+    "spent": tuple(s for r in range(1, SEALED_ROUND) for s in SEALED_ROUNDS[r]),
+    "sealed": SEALED_ROUNDS[SEALED_ROUND],
 }
 MIX_SHARE = 0.6
 BASE_NS = 1_700_000_000_000_000_000
@@ -70,21 +82,24 @@ def mixed_families(population: str, subject: str, action: str, index: int) -> tu
 
 
 def population(
-    name: str, indices: range | list[int], families: str, subjects: int | None = None
+    name: str, indices: range | list[int] | None, families: str, subjects: int | None = None
 ) -> list[TrialKey]:
     """Every (subject, action, index) of a population with ``families`` on: ``mix``, or a
-    fixed set (``all``, ``none``, ``pose``, ``pose,sensing`` …)."""
+    fixed set (``all``, ``none``, ``pose``, ``pose,sensing`` …). ``indices`` None: each
+    subject at its sealed trial index (:func:`sealed_indices`)."""
     from sim.variation import parse_families
 
     if name not in POPULATIONS:
         raise ValueError(f"population {name!r} must be one of {sorted(POPULATIONS)}")
     fixed = None if families == "mix" else tuple(sorted(parse_families(families)))
+    # A spent sealed trial is the very trial its sealed run scored: its name draws its lab.
+    drawn = "sealed" if name == "spent" else name
     keys = []
     for subject in POPULATIONS[name][:subjects]:
         for action in ACTION_LABELS:
-            for index in indices:
-                on = fixed if fixed is not None else mixed_families(name, subject, action, index)
-                keys.append(TrialKey(name, subject, action, index, on))
+            for index in sealed_indices(subject) if indices is None else indices:
+                on = fixed if fixed is not None else mixed_families(drawn, subject, action, index)
+                keys.append(TrialKey(drawn, subject, action, index, on))
     return keys
 
 

@@ -56,7 +56,10 @@ def rate(successes: int, trials: int) -> dict[str, Any]:
     }
 
 
-def parse_indices(text: str) -> list[int]:
+def parse_indices(text: str) -> list[int] | None:
+    """``0-49``, ``0,3`` …; ``sealed``: each subject at its sealed trial index (None)."""
+    if text.strip() == "sealed":
+        return None
     out: list[int] = []
     for part in text.split(","):
         if "-" in part:
@@ -214,7 +217,11 @@ def main(argv: list[str] | None = None) -> int:
     for verb in ("generate", "evaluate"):
         p = sub.add_parser(verb)
         p.add_argument("--population", choices=sorted(action_trials.POPULATIONS))
-        p.add_argument("--indices", default="0", help="trial indices, e.g. 0-49 or 0,3")
+        p.add_argument(
+            "--indices",
+            default="0",
+            help="trial indices, e.g. 0-49 or 0,3; sealed: each subject's sealed index",
+        )
         p.add_argument("--families", default="mix" if verb == "generate" else "all")
         p.add_argument("--subjects", type=int, default=None, help="only the first N subjects")
         p.add_argument("--workers", type=int, default=2)

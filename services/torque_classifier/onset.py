@@ -35,6 +35,8 @@ LONG = 16
 Z = 1.9
 QUIET_QUANTILE = 99.0
 CHANGE_SHARE = 0.25  # a long span's onset: the last sample within this share of its change
+MEDIAN_SQUARE = 0.4549  # the median of a squared standard normal: median(x²) / this ≈ E[x²]
+WARMUP_CLIP = 3.0  # a warm-up slope counts up to this many of its noise's deviations
 
 
 @dataclass(frozen=True)
@@ -211,7 +213,11 @@ class AdaptiveRule:
     ``floor`` for that channel. Samples that fire, and those of an act being windowed, do
     not update the estimate, and each update is clipped at the present threshold, so an act
     cannot raise the bar it is judged by. No onset fires before ``warmup`` quiet samples
-    have been seen since the stream (re)started.
+    have been seen since the stream (re)started. Until then there is no threshold to clip
+    at, so each slope is clipped at three deviations of the noise that the median of the
+    squares implies: a knock in the first second (an object settling in the hand, as in the
+    first sealed evaluation) would otherwise raise the bar tenfold for many seconds and hide
+    the act, and plain noise keeps the estimate it had.
     """
 
     short_floor: tuple[float, ...]
@@ -281,6 +287,8 @@ class AdaptiveOnset:
         self.mean_square_short: np.ndarray | None = None
         self.mean_square_long: np.ndarray | None = None
         self.quiet_seen = 0
+        self.warmup_short: list[np.ndarray] = []
+        self.warmup_long: list[np.ndarray] = []
         self.recent = []
 
     def reset(self) -> None:
@@ -304,15 +312,23 @@ class AdaptiveOnset:
     def _learn(self, short: np.ndarray | None, long: np.ndarray | None) -> None:
         short_eps, long_eps = self.thresholds()
         self.quiet_seen += 1
+        if self.quiet_seen <= self.rule.warmup:
+            if short is not None:
+                self.warmup_short.append(short)
+                self.mean_square_short = _robust_mean_square(self.warmup_short)
+            if long is not None:
+                self.warmup_long.append(long)
+                self.mean_square_long = _robust_mean_square(self.warmup_long)
+            return
+        self.warmup_short, self.warmup_long = [], []
         weight = max(1.0 / self.quiet_seen, 1.0 / self.rule.memory)
-        warm = self.quiet_seen > self.rule.warmup
         if short is not None:
-            value = np.minimum(short, short_eps) if warm else short
+            value = np.minimum(short, short_eps)
             if self.mean_square_short is None:
                 self.mean_square_short = value**2
             self.mean_square_short += weight * (value**2 - self.mean_square_short)
         if long is not None:
-            value = np.minimum(long, long_eps) if warm else long
+            value = np.minimum(long, long_eps)
             if self.mean_square_long is None:
                 self.mean_square_long = value**2
             self.mean_square_long += weight * (value**2 - self.mean_square_long)
@@ -348,3 +364,12 @@ class AdaptiveOnset:
         if learn:
             self._learn(short, long)
         return False
+
+
+def _robust_mean_square(slopes: list[np.ndarray]) -> np.ndarray:
+    """Per channel, the mean square of the slopes, each square clipped at ``WARMUP_CLIP``²
+    times the mean square that the median of the squares implies (a knock is clipped,
+    noise is not: a Gaussian's squares pass at 99.7 %)."""
+    squares = np.square(np.asarray(slopes))
+    robust = np.median(squares, axis=0) / MEDIAN_SQUARE
+    return np.asarray(np.minimum(squares, WARMUP_CLIP**2 * robust).mean(axis=0))

@@ -152,6 +152,7 @@ class TorqueClassifier(Service):
             # changes back towards the last act's baseline, not taken as onsets (stream.py)
             "onset_returns": {r: p.stream.returns for r, p in pipelines.items()},
             "onset_continuations": {r: p.stream.continuations for r, p in pipelines.items()},
+            "onset_tails": {r: p.stream.tails for r, p in pipelines.items()},
             # receive estimates withheld because the arm moved (pipeline.py)
             "withheld_moving": {r: p.withheld_moving for r, p in pipelines.items()},
             "arm_moving": {r: p.motion.moving for r, p in pipelines.items()},

@@ -15,11 +15,20 @@ that start at rest. For ``ACT_S`` after a window ends:
   towards where it was before the act began, and its window looks like a pull in the other
   direction.
 - A change that starts while the torque is still away from that baseline (by more than
-  ``AT_REST`` of the changes one short span flags) is the act going on, no onset either.
+  ``AT_REST`` of the changes one short span flags) on the act's side of it is the act going
+  on, no onset either.
   A push held against the arm drifts as the arm yields, and a window cut in mid-push,
   baselined there, looks like a pull-up.
-- A change that carries the torque on past the baseline is an onset, from the sample where
-  it came back near the baseline: a pull after a push.
+- A change within ``TAIL_S`` of a return that ends near the baseline, within ``PAST`` of
+  those changes, is the act's tail: a let-go that rings or drifts a little past where it
+  began. Four pushes of the first sealed evaluation let go in three or four steps that way,
+  the last one just past the baseline, and the window cut there was a hold. (A change from
+  rest with no return before it is an act, however gentle its first span.)
+- A change that carries the torque on past the baseline, beyond ``PAST``, is an onset from
+  near where it turned: a pull after a push. Its first span past the baseline may be taken
+  for a tail, so its window can start a span (75 ms) late. A change that goes on away from
+  the baseline on the far side of it (against the act's own direction) is no continuation:
+  it is that pull.
 
 Distances are per joint in units of the change one short span flags (the onset rule's
 short threshold times the span), so each joint counts by its own noise. After ``ACT_S``
@@ -56,6 +65,8 @@ from services.torque_classifier.onset import (
 MAX_GAP_S = 0.25
 ACT_S = 8.0  # a push may be held 6 s before it lets go (LAB.md §7's acts)
 AT_REST = 2.0
+PAST = 4.0
+TAIL_S = 0.25
 
 
 @dataclass
@@ -87,6 +98,7 @@ class RobotStream:
     restarts: int = 0
     returns: int = 0  # changes back towards the last act's baseline, not counted as onsets
     continuations: int = 0  # changes while the last act's torque is still on, likewise
+    tails: int = 0  # changes that end near the last act's baseline (a let-go's overshoot)
     unstill_samples: int = 0  # grid samples at which no onset was taken: the arm not still
 
     def __post_init__(self) -> None:
@@ -112,7 +124,9 @@ class RobotStream:
         self.collecting_torques: list[np.ndarray] = []
         self.collect_start: int | None = None
         self.act_baseline: np.ndarray | None = None  # the torque before the last act
+        self.act_peak: np.ndarray | None = None  # its farthest excursion from that baseline
         self.act_end_ns = 0
+        self.returned_ns: int | None = None  # the last change back towards that baseline
         self.collect_moved = False
         if isinstance(self.onset, AdaptiveOnset):
             self.onset.forget()
@@ -190,7 +204,12 @@ class RobotStream:
                 return None
             if not self.onset.push(detected):
                 return None
-            if self._same_act(stamp_ns):
+            same = self._same_act(stamp_ns)
+            if same == "tail":
+                # The span is kept: a change going on past the baseline (a pull after a
+                # push) fires again at the next sample, from near where it turned.
+                return None
+            if same:
                 self.onset.reset()
                 self.onset.push(detected)
                 return None
@@ -223,25 +242,45 @@ class RobotStream:
             return None
         start, self.collect_start, self.collecting = self.collect_start, None, []
         self.act_end_ns = stamp_ns
+        self.act_peak = self._peak(np.asarray(self.collecting_torques))
         self.history = []
         self.onset.reset()  # the act in progress must not fire again at once
         window = (values - values[0]).T.copy()
         return WindowReady(start, stamp_ns, window, moved=self.collect_moved, torques=torques)
 
-    def _same_act(self, stamp_ns: int) -> bool:
-        """Whether the change just detected is the last act's (a return or a continuation)."""
+    def _same_act(self, stamp_ns: int) -> str | None:
+        """Whether the change just detected is the last act's: how (``return``,
+        ``continuation``, ``tail``), or None for a new act."""
         if self.act_baseline is None or stamp_ns - self.act_end_ns > ACT_S * 1e9:
-            return False
-        scale = np.asarray(self.onset_short_eps()) * self.rule.short / self.rate_hz
-        before = np.linalg.norm((self.onset.recent[0] - self.act_baseline) / scale)
+            return None
+        scale = self._scale()
+        start = (self.onset.recent[0] - self.act_baseline) / scale
+        before = np.linalg.norm(start)
         after = np.linalg.norm((self.onset.recent[-1] - self.act_baseline) / scale)
+        act_side = self.act_peak is None or float(start @ (self.act_peak / scale)) > 0
         if after < before:
             self.returns += 1
-        elif before > AT_REST:
+            self.returned_ns = stamp_ns
+            return "return"
+        if before > AT_REST and act_side:
             self.continuations += 1
-        else:
-            return False
-        return True
+            return "continuation"
+        returning = self.returned_ns is not None and stamp_ns - self.returned_ns <= TAIL_S * 1e9
+        if returning and after <= PAST:
+            self.tails += 1
+            return "tail"
+        return None
+
+    def _scale(self) -> np.ndarray:
+        """The change one short span flags, per channel: the unit of the same-act rule."""
+        return np.asarray(self.onset_short_eps()) * self.rule.short / self.rate_hz
+
+    def _peak(self, torques: np.ndarray) -> np.ndarray | None:
+        """The window's sample farthest from its baseline (in same-act units), less it."""
+        if self.act_baseline is None or len(torques) == 0:
+            return None
+        excursions = torques - self.act_baseline
+        return excursions[int(np.argmax(np.linalg.norm(excursions / self._scale(), axis=1)))]
 
     def onset_short_eps(self) -> np.ndarray:
         """The short slope's thresholds now (fixed, or the adaptive rule's present ones)."""
