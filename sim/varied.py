@@ -11,7 +11,10 @@ its own rate, latency, jitter, drops, gains, bias, noise and quantum. With no fa
 is the nominal lab, sampled at 40 Hz with the nominal sensor.
 
 Times in a :class:`Recording` are seconds from its first sample; the truth (the arm's move,
-the act's onset and end) is on the same clock.
+the act's onset and end) is on the same clock. The recording starts once the hand's fingers
+have come to rest on the object (:func:`settle_grasp`): a lab hands over an object its hand
+has long held, while the reset's 0.6 s left a finger on a box or a book still creeping, and
+sometimes snapping round it a second later, which the torques read as a knock.
 """
 
 import math
@@ -30,6 +33,9 @@ SCORED_AFTER_ACT_S = 2.0  # a trial runs until its act has ended plus this
 PRE_ROLL_S = 1.0  # a moving trial's arm is still this long before its move
 ARM_BODIES = tuple(gen3.INERTIALS)  # base … bracelet, as the world names its bodies
 BIAS_PERIOD_S = (70.0, 90.0)
+FINGERS_AT_REST_RAD_S = 0.05  # every finger joint slower than this …
+FINGERS_REST_S = 0.2  # … this long: the grasp has settled
+GRASP_SETTLE_MAX_S = 5.0
 
 
 @dataclass
@@ -133,6 +139,7 @@ def run_varied_trial(
     lab = varied.lab
     start_q = variation.q_from if variation.moves else variation.q
     lab.reset(keep_clock=False, grasp=grasp, q=np.asarray(start_q))
+    settle_grasp(lab)
     frame = varied.kinematics.handover_rotation(np.asarray(variation.q))
     height = min(variation.contact_bottle[2], variation.object_height / 2)
     point = np.array([variation.contact_bottle[0], variation.contact_bottle[1], height])
@@ -189,6 +196,22 @@ def run_varied_trial(
         duration_s=float(times[-1]),
         object_holder=lab.object_holder,
     )
+
+
+def settle_grasp(lab: Lab) -> float:
+    """Step until the fingers have rested ``FINGERS_REST_S`` (at most
+    ``GRASP_SETTLE_MAX_S``); return the seconds it took."""
+    start = lab.time
+    rest_since: float | None = None
+    while lab.time - start < GRASP_SETTLE_MAX_S:
+        if np.abs(lab.finger_velocities()).max() < FINGERS_AT_REST_RAD_S:
+            rest_since = lab.time if rest_since is None else rest_since
+            if lab.time - rest_since >= FINGERS_REST_S - 1e-9:
+                break
+        else:
+            rest_since = None
+        lab.step(TICK_S)
+    return lab.time - start
 
 
 def read_sensor(
