@@ -119,14 +119,19 @@ def test_a_handover_across_namespaces_and_through_a_network_cut(
                 lab, "fusion", "s02", "pull", 10 + index, "pinch", tmp_path / f"after-{side}.mcap"
             )
             cut.close()
-            cuts[side] = (cut, row, after)
+            fusion = lab.status("fusion") or {}
+            seen = {k: fusion.get(k) for k in ("state", "last_reason", "alive", "decisions")}
+            cuts[side] = (cut, row, after, seen)
     finally:
         lab.close()
         session.close()
     assert pull["success"] and pull["outcome"] == "taken", pull
     assert push["success"] and push["outcome"] == "kept", push
-    for side, (cut, row, after) in cuts.items():
-        where = f"link to the {side} side cut: {row}; after it: {after}; releases {cut.releases}"
+    for side, (cut, row, after, fusion) in cuts.items():
+        where = (
+            f"link to the {side} side cut: {row}; after it: {after}; releases {cut.releases}; "
+            f"fusion after both: {fusion}"
+        )
         assert cut.down_s is not None and cut.up_s is not None, where
         assert after["success"] and after["outcome"] == "taken", where
         # Nothing released while the link was down, nor on the stalled samples that arrive

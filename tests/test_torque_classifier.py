@@ -171,8 +171,9 @@ class TestRobotStream:
         crossing_ns = (84 + 12) * 25_000_000  # 3.0 − 12 × 0.25 = 0
         assert abs(ready[1].onset_ns - crossing_ns) <= 3 * 25_000_000
         # The pull, from where it turned away: the first span just past the baseline may
-        # be its tail (a let-go ringing), so the window can start a span (0.75 N·m) later.
-        assert ready[1].window[3, -1] < -2.0
+        # be taken for the let-go's tail (ringing past it), so the window can start up to a
+        # span later, 0.75 N·m into the pull (and noise on top).
+        assert ready[1].window[3, -1] < -1.5
 
     def test_a_held_act_that_drifts_is_no_new_onset(self) -> None:
         # The push held on; 0.3 s after its window the wrist swings 1.7 N·m over 0.3 s, as

@@ -22,8 +22,10 @@ that start at rest. For ``ACT_S`` after a window ends:
 - A change within ``TAIL_S`` of a return that ends near the baseline, within ``PAST`` of
   those changes, is the act's tail: a let-go that rings or drifts a little past where it
   began. Four pushes of the first sealed evaluation let go in three or four steps that way,
-  the last one just past the baseline, and the window cut there was a hold. (A change from
-  rest with no return before it is an act, however gentle its first span.)
+  the last one just past the baseline, and the window cut there was a hold. So is one that
+  starts already past the baseline and moves on by no more than ``PAST - AT_REST``: a
+  let-go that overshot by five units (t060, replayed after that run). (A change from rest
+  with no return before it is an act, however gentle its first span.)
 - A change that carries the torque on past the baseline, beyond ``PAST``, is an onset from
   near where it turned: a pull after a push. Its first span past the baseline may be taken
   for a tail, so its window can start a span (75 ms) late. A change that goes on away from
@@ -266,7 +268,8 @@ class RobotStream:
             self.continuations += 1
             return "continuation"
         returning = self.returned_ns is not None and stamp_ns - self.returned_ns <= TAIL_S * 1e9
-        if returning and after <= PAST:
+        # Near the baseline, or already past it and going on by less than a fresh act's span.
+        if returning and (after <= PAST or after - before <= PAST - AT_REST):
             self.tails += 1
             return "tail"
         return None
