@@ -29,13 +29,19 @@ JOINT_PERIOD_S = 0.025
 GRIPPER_PERIOD_S = 0.1  # PROTOCOL.md: ≥ 10 Hz
 FRAME_PERIOD_S = 1 / 30
 GAP_S = 0.5  # between trials: the hand closes on the next object
+# Each act opens with the arm held still this long. The joint states pause in the gap, so
+# the classifier's stream restarts at every trial and needs a second of quiet to learn the
+# noise (onset.py's warm-up) before it can see an act: a real arm's stream never pauses.
+PRE_ROLL_S = 1.5
 
 
 @dataclass(frozen=True)
 class Act:
     action: str
     onset_s: float
-    torques: np.ndarray  # N × 7 at 40 Hz, from the reset to 1.2 s after the onset
+    torques: (
+        np.ndarray
+    )  # N × 7 at 40 Hz, from the reset (PRE_ROLL_S still) to 1.2 s after the onset
 
 
 def simulate_acts(count: int, actions: tuple[str, ...] = vocabulary.ACTION_LABELS) -> list[Act]:
@@ -49,13 +55,17 @@ def simulate_acts(count: int, actions: tuple[str, ...] = vocabulary.ACTION_LABEL
         action = actions[i % len(actions)]
         trial = plan_trial(subject(STUDY_SUBJECTS[i % 30]), action, 0)
         lab.reset(keep_clock=False, grasp="pinch")
-        run, samples, next_sample = TrialRun(lab, trial), [], 0.0
+        samples = []
+        for _ in range(round(PRE_ROLL_S / JOINT_PERIOD_S)):
+            samples.append(lab.joint_torques())
+            lab.step(JOINT_PERIOD_S)
+        run, next_sample = TrialRun(lab, trial), 0.0
         while run.t < trial.onset_s + 1.2:
             if run.t >= next_sample - 1e-9:
                 samples.append(lab.joint_torques())
                 next_sample += JOINT_PERIOD_S
             run.tick(TICK_S)
-        out.append(Act(action, trial.onset_s, np.asarray(samples)))
+        out.append(Act(action, PRE_ROLL_S + trial.onset_s, np.asarray(samples)))
     return out
 
 

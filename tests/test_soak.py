@@ -15,7 +15,7 @@ def test_ten_robots_for_a_minute_miss_nothing_drop_nothing_and_record_a_valid_fi
     report = run_soak(
         robots=10, duration_s=60, warmup_s=20, out=tmp_path, acts=12, split_minutes=0.4
     )
-    assert report["trials"] >= 150, report  # ~3.3 s a trial, per robot
+    assert report["trials"] >= 100, report  # ~4.8 s a trial, per robot (1.5 s still first)
     assert report["fleet_late_ticks"] == 0, report  # the fleet kept its own schedule
     assert report["missed"] == 0 and report["false_releases"] == 0, report
     assert report["recorder_dropped"] == 0, report
