@@ -7,12 +7,12 @@ worker. Three populations, disjoint by their subjects' ids:
 - ``train``: d01–d10, the torque dataset's subjects (LAB.md §6), to train on;
 - ``dev``: s01–s30, the study's subjects, to develop against (their figures are
   development figures: the code has been changed while looking at them);
-- ``sealed``: the present round's subjects (round 2: t301–t600), never looked at while
+- ``sealed``: the present round's subjects (round 3: t601–t900), never looked at while
   developing. A sealed figure is one run of every one of its trials at a named commit
   (``bench/bench_actions.py --part sealed``), each subject at its own trial index;
 - ``spent``: the subjects of the sealed rounds already run (round 1: t001–t300, at
-  4faf5ea), the very trials that run scored. They became development data once reported:
-  the stream's fixes of round 2 were traced on them.
+  4faf5ea; round 2: t301–t600, at f6bc90e), the very trials those runs scored. They became
+  development data once reported: the stream's fixes before round 2 were traced on round 1.
 
 ``mix`` families (training): each family is on with probability 0.6, drawn per trial, so
 that a model can be trained with any one family left out (leave-one-family-out) from the
@@ -37,9 +37,10 @@ from sim.variation import FAMILIES, draw, family_key
 # at afterwards (as development data, population ``spent``), never reported again.
 SEALED_ROUNDS = {
     1: tuple(f"t{i:03d}" for i in range(1, 301)),  # run once at 4faf5ea
-    2: tuple(f"t{i:03d}" for i in range(301, 601)),
+    2: tuple(f"t{i:03d}" for i in range(301, 601)),  # run once at f6bc90e
+    3: tuple(f"t{i:03d}" for i in range(601, 901)),
 }
-SEALED_ROUND = 2  # the round the next sealed run draws
+SEALED_ROUND = 3  # the round the next sealed run draws
 POPULATIONS = {
     "train": tuple(f"d{i:02d}" for i in range(1, 11)),
     "dev": tuple(f"s{i:02d}" for i in range(1, 31)),
