@@ -12,8 +12,8 @@ Parts (each prints its table and a ``RESULT`` line):
   rule), a raw-torque FCN trained on the varied trials (adaptive onset), and MiniRocket
   (aeon) on the wrench windows (window level: the held-out training subjects' windows).
 - ``sealed``: the sealed population of the present round (tools/action_trials.py; round
-  3: t601–t900; rounds 1 and 2 have been run) × six actions, one trial index per subject from its id, every family on,
-  through the shipped models, once. It refuses to run on a
+  3: t601–t900; rounds 1 and 2 have been run) × six actions, one trial index per subject
+  from its id, every family on, through the shipped models, once. It refuses to run on a
   working tree with changes (the report must name the commit that produced it) and writes
   ``docs/study/actions-sealed-<commit>/``. Run it once per model set; a figure from it
   is a result only if nothing was changed after it.
