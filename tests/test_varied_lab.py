@@ -169,6 +169,23 @@ def test_the_short_evaluation_scores_the_committed_models_and_writes_its_report(
         actions.main(["evaluate", "--population", "sealed", *model])
 
 
+def test_a_trial_starts_once_the_fingers_rest_on_the_object() -> None:
+    """t283's hold of the first sealed round: after the reset's 0.6 s a finger on the book
+    was still closing, and snapped round it 0.9 s later (an early "hold" at the move)."""
+    from sim.varied import FINGERS_AT_REST_RAD_S, settle_grasp
+
+    key = action_trials.population("spent", None, "all", subjects=283)[-3]
+    assert (key.subject, key.action) == ("t283", "hold")
+    varied = VariedLab()
+    variation = draw(frozenset(key.families), key.name, varied.kinematics)
+    varied.apply(variation)
+    varied.lab.reset(keep_clock=False, q=np.asarray(variation.q_from))
+    assert np.abs(varied.lab.finger_velocities()).max() > FINGERS_AT_REST_RAD_S
+    took = settle_grasp(varied.lab)
+    assert 0.8 < took < 5.0  # through the snap, and to rest well before the cap
+    assert np.abs(varied.lab.finger_velocities()).max() < FINGERS_AT_REST_RAD_S
+
+
 def test_each_sealed_round_draws_fresh_subjects_and_a_spent_one_replays_its_trials() -> None:
     from tools import action_trials
     from tools.actions import parse_indices

@@ -216,7 +216,7 @@ class AdaptiveRule:
     have been seen since the stream (re)started. Until then there is no threshold to clip
     at, so each slope is clipped at three deviations of the noise that the median of the
     squares implies: a knock in the first second (an object settling in the hand, as in the
-    first sealed evaluation) would otherwise raise the bar tenfold for many seconds and hide
+    first sealed evaluation) would otherwise raise the bar tenfold or more for seconds and hide
     the act, and plain noise keeps the estimate it had.
     """
 
