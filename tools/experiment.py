@@ -49,6 +49,7 @@ log = logging.getLogger("handover.experiment")
 PIPELINE = ("world", "robot_bridge", "gripper", "torque_classifier", "fingertip_detector")
 SETTLE_S = 2.0  # after the planned onset: the latest decision seen came 1.81 s after it
 TRANSFER_S = 2.5  # after a release decision: the hand has opened (30 °/s) and let go
+SETUP_RETRY_S = 30.0  # a trial's set-up is asked again this long (a restarting router)
 # A trial runs on the world's clock, but gives up when that clock has run slower than a
 # tenth of ours (or the world stopped answering) for this many times the trial's length.
 WALL_LIMIT_FACTOR = 10
@@ -166,7 +167,11 @@ def run_trial(
     clock. A simulated world on a loaded CPU runs below real time, and timing its acts on
     the wall clock would end a trial before its receiver had acted.
     """
-    for attempt in range(3):  # a grasp that does not settle is set up again
+    # A grasp that does not settle is set up again, three times; a set-up that fails at once
+    # (no answer: the router restarting) is asked again after a pause, for up to
+    # SETUP_RETRY_S, so that three quick refusals do not end the study.
+    attempt, deadline = 0, time.monotonic() + SETUP_RETRY_S
+    while True:
         try:
             reset = lab.query(f"{lab.prefix}/sim/reset?grasp={grasp}")
             if not reset.get("ok"):
@@ -175,9 +180,11 @@ def run_trial(
             lab.wait_for_holding()
             break
         except RuntimeError as error:
-            if attempt == 2:
+            attempt += 1
+            if attempt >= 3 and time.monotonic() >= deadline:
                 raise
             log.warning("setting up %s %s again: %s", subject, action, error)
+            time.sleep(1.0)
     with lab.lock:
         lab.decisions = []
         lab.writer = RecordingWriter(path, metadata={"source": "experiment"})
