@@ -39,9 +39,8 @@ PRE_ROLL_S = 1.5
 class Act:
     action: str
     onset_s: float
-    torques: (
-        np.ndarray
-    )  # N × 7 at 40 Hz, from the reset (PRE_ROLL_S still) to 1.2 s after the onset
+    # N × 7 at 40 Hz, from the reset (PRE_ROLL_S held still) to 1.2 s after the onset
+    torques: np.ndarray
 
 
 def simulate_acts(count: int, actions: tuple[str, ...] = vocabulary.ACTION_LABELS) -> list[Act]:

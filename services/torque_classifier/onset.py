@@ -320,7 +320,8 @@ class AdaptiveOnset:
                 self.warmup_long.append(long)
                 self.mean_square_long = _robust_mean_square(self.warmup_long)
             return
-        self.warmup_short, self.warmup_long = [], []
+        if self.warmup_short or self.warmup_long:
+            self.warmup_short, self.warmup_long = [], []  # done with: free them once
         weight = max(1.0 / self.quiet_seen, 1.0 / self.rule.memory)
         if short is not None:
             value = np.minimum(short, short_eps)
