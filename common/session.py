@@ -119,6 +119,25 @@ def open_session(settings: ZenohSettings, stop: threading.Event | None = None) -
             time.sleep(0.2)
 
 
+def flush_session(session: zenoh.Session, timeout_s: float = 5.0) -> bool:
+    """Until what ``session`` has put so far has reached its router; False on timeout.
+
+    Zenoh has no flush, and a session closed right after a put can drop the message still
+    in its queue (a replay lost its last depth frame that way). A query travels behind the
+    puts on the same link and priority, so its final answer means the router holds them.
+    Nothing answers the key: the router ends the query as soon as it reads it.
+    """
+    started = time.monotonic()
+    key = f"handover/_flush/{session.info.zid()}"
+    try:
+        for _reply in session.get(key, timeout=timeout_s):
+            pass
+    except zenoh.ZError as error:
+        log.warning("flushing the session failed: %s", error)
+        return False
+    return time.monotonic() - started < timeout_s
+
+
 def close_session(session: zenoh.Session, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
     """Close ``session``; False, with a warning, when Zenoh's close has not returned in time.
 

@@ -3,11 +3,16 @@ import json
 import threading
 import time
 
+import zenoh
+
+from tests.conftest import wait_for
+
 from common.session import (
     DEFAULT_ENDPOINT,
     ZenohSettings,
     add_zenoh_arguments,
     close_session,
+    flush_session,
     open_session,
     settings_from_args,
 )
@@ -80,3 +85,30 @@ def test_a_close_that_hangs_is_given_up_after_the_bound(caplog) -> None:
     assert 0.3 <= time.monotonic() - started < 1.0
     assert "did not return within 0.3 s" in caplog.text
     hung.release.set()
+
+
+def test_what_was_put_before_a_flush_survives_the_close(router) -> None:
+    """A session closed right after a large put could drop it (a replay's last frame)."""
+    receiver = open_session(ZenohSettings(connect=[router], connect_timeout_s=10))
+    got: list[int] = []
+    subscriber = receiver.declare_subscriber(
+        "handover/test/flush", lambda sample: got.append(len(sample.payload.to_bytes()))
+    )
+    sizes = [100, 20_000, 1_000_000]
+    try:
+        for round_ in range(6):
+            sender = open_session(ZenohSettings(connect=[router], connect_timeout_s=10))
+            publisher = sender.declare_publisher(
+                "handover/test/flush", congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            wait_for(lambda: publisher.matching_status.matching, 5)  # noqa: B023
+            for size in sizes:
+                publisher.put(bytes(size))
+            assert flush_session(sender)
+            publisher.undeclare()
+            sender.close()
+            wait_for(lambda: len(got) >= 3 * (round_ + 1), 5)  # noqa: B023
+        assert got == sizes * 6
+    finally:
+        subscriber.undeclare()
+        receiver.close()

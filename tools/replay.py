@@ -20,7 +20,12 @@ from common import keys
 from common.logs import add_logging_arguments, setup_logging
 from common.mcap_io import RecordedMessage, read_recording, salvage_recording
 from common.service import install_stop_signals
-from common.session import add_zenoh_arguments, open_session, settings_from_args
+from common.session import (
+    add_zenoh_arguments,
+    flush_session,
+    open_session,
+    settings_from_args,
+)
 
 log = logging.getLogger("handover.replay")
 
@@ -108,6 +113,9 @@ class Replayer:
         return self.published
 
     def close(self) -> None:
+        """Undeclare the publishers once what they put has left this process."""
+        if self._publishers and not flush_session(self.session):
+            log.warning("the router did not confirm the last messages; they may be lost")
         for publisher in self._publishers.values():
             publisher.undeclare()
 
