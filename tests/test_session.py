@@ -5,8 +5,6 @@ import time
 
 import zenoh
 
-from tests.conftest import wait_for
-
 from common.session import (
     DEFAULT_ENDPOINT,
     ZenohSettings,
@@ -16,6 +14,7 @@ from common.session import (
     open_session,
     settings_from_args,
 )
+from tests.conftest import wait_for
 
 
 def _parse(argv: list[str], env: dict[str, str]) -> dict:
