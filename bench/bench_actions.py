@@ -17,8 +17,13 @@ Parts (each prints its table and a ``RESULT`` line):
   working tree with changes (the report must name the commit that produced it) and writes
   ``docs/study/actions-sealed-<commit>/``. Run it once per model set; a figure from it
   is a result only if nothing was changed after it.
+- ``fusion-sealed``: part A's fusion trials (tools/fusion_trials.py) on their own sealed
+  population, f001–f170 × six actions (1020 trials), every family on, played in real time
+  through the real torque_classifier, fingertip_detector and fusion processes, two robots at
+  once (about 1 h 40 min here). The same rules as ``sealed``; it writes
+  ``docs/study/fusion-sealed-<commit>/``.
 
-Run: .venv/bin/python -m bench.bench_actions --part lofo|compare|sealed [--data …]
+Run: .venv/bin/python -m bench.bench_actions --part lofo|compare|sealed|fusion-sealed [--data …]
 """
 
 import argparse
@@ -32,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from bench._harness import result
+from bench._harness import free_port, result
 from services.torque_classifier.service import (
     DEFAULT_EARLY_MODEL,
     DEFAULT_MODEL,
@@ -164,7 +169,8 @@ def minirocket(data_path: Path) -> str:
     )
 
 
-def sealed(args: argparse.Namespace) -> None:
+def _sealed_commit(kind: str) -> tuple[str, Path]:
+    """The commit a sealed run reports, and its report's folder (both refused if unfit)."""
     dirty = subprocess.run(
         ["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True
     ).stdout
@@ -175,9 +181,14 @@ def sealed(args: argparse.Namespace) -> None:
     commit = subprocess.run(
         ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True
     ).stdout.strip()
-    out = ROOT / "docs/study" / f"actions-sealed-{commit[:7]}"
+    out = ROOT / "docs/study" / f"{kind}-sealed-{commit[:7]}"
     if out.exists():
         raise SystemExit(f"{out} exists: the sealed population has been run at this commit")
+    return commit, out
+
+
+def sealed(args: argparse.Namespace) -> None:
+    commit, out = _sealed_commit("actions")
     keys = action_trials.population("sealed", None, "all", args.subjects)
     subjects = action_trials.POPULATIONS["sealed"][: args.subjects]
     started = time.monotonic()
@@ -202,9 +213,40 @@ def sealed(args: argparse.Namespace) -> None:
     )
 
 
+def fusion_sealed(args: argparse.Namespace) -> None:
+    from tools import fusion_trials
+
+    commit, out = _sealed_commit("fusion")
+    keys = action_trials.population("sealed-fusion", None, "all", args.subjects)
+    subjects = action_trials.POPULATIONS["sealed-fusion"][: args.subjects]
+    started = time.monotonic()
+    results, context = fusion_trials.run(
+        keys, out, robots=args.robots, listen=f"tcp/127.0.0.1:{free_port()}"
+    )
+    summary = {**fusion_trials.summarise(results), **context, "commit": commit}
+    title = f"Part A's fusion trials, sealed, at {commit[:7]}: {subjects[0]}–{subjects[-1]}"
+    text = fusion_trials.report(
+        summary, context, title, "python -m bench.bench_actions --part fusion-sealed"
+    )
+    fusion_trials.write(out, results, summary, text)
+    print(text)
+    result(
+        bench="bench_actions_fusion_sealed",
+        trials=summary["trials"],
+        success=summary["success"]["rate"],
+        success_low=summary["success"]["wilson95"][0],
+        false_releases=summary["false_releases"],
+        release_ms=summary["release_after_onset_ms"]["median"],
+        minutes=round((time.monotonic() - started) / 60, 1),
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--part", choices=("lofo", "compare", "sealed"), required=True)
+    parser.add_argument(
+        "--part", choices=("lofo", "compare", "sealed", "fusion-sealed"), required=True
+    )
+    parser.add_argument("--robots", type=int, default=2, help="fusion-sealed: played at once")
     parser.add_argument("--data", type=Path, default=None, help="handover actions generate …")
     parser.add_argument("--subjects", type=int, default=None)
     parser.add_argument("--indices", default="0")
@@ -215,7 +257,8 @@ def main() -> None:
         parser.error("--part lofo needs --data (the varied training set)")
     if args.part == "sealed":
         args.subjects = args.subjects or 300
-    {"lofo": lofo, "compare": compare, "sealed": sealed}[args.part](args)
+    parts = {"lofo": lofo, "compare": compare, "sealed": sealed, "fusion-sealed": fusion_sealed}
+    parts[args.part](args)
 
 
 if __name__ == "__main__":

@@ -100,6 +100,8 @@ class Lab:
         self._since_check = 0
         self.renderer: mujoco.Renderer | None = None
         self.camera_size = camera_size
+        self._tool_body = m.body("tool").id
+        self._tool_at_handover: np.ndarray | None = None
         self.reset()
 
     def reseed(self, seed: int) -> None:
@@ -142,7 +144,7 @@ class Lab:
         mujoco.mj_forward(m, d)
         centre = d.site(f"grasp_centre_{grasp}").xpos.copy()
         d.qpos[self.bottle_qpos : self.bottle_qpos + 3] = centre
-        d.qpos[self.bottle_qpos + 3 : self.bottle_qpos + 7] = (1.0, 0.0, 0.0, 0.0)
+        d.qpos[self.bottle_qpos + 3 : self.bottle_qpos + 7] = self._held_orientation(q)
         d.eq_active[self.robot_weld] = 1
         for hand in self.hands.values():
             d.eq_active[hand["weld"]] = 0
@@ -157,6 +159,29 @@ class Lab:
         self.armed_at = d.time + settle_s  # the pads are still closing while the arm settles
         if step:
             self.step(settle_s)
+
+    def _held_orientation(self, q: tuple[float, ...] | np.ndarray) -> np.ndarray:
+        """The bottle's orientation (world quaternion) as the hand holds it at ``q``.
+
+        At LAB.md's pose it stands upright; at any other pose it turns with the hand, as a
+        gripped object does (the tool's rotation from LAB.md's pose applied to it). The
+        tool's kinematics must be current for ``q``.
+        """
+        upright = np.array([1.0, 0.0, 0.0, 0.0])
+        if np.array_equal(np.asarray(q, dtype=float), np.asarray(gen3.Q_HANDOVER)):
+            return upright
+        if self._tool_at_handover is None:
+            saved = self.data.qpos.copy()
+            self.data.qpos[self.arm_qpos] = gen3.Q_HANDOVER
+            mujoco.mj_kinematics(self.model, self.data)
+            self._tool_at_handover = self.data.xquat[self._tool_body].copy()
+            self.data.qpos[:] = saved
+            mujoco.mj_kinematics(self.model, self.data)
+        inverse = np.zeros(4)
+        mujoco.mju_negQuat(inverse, self._tool_at_handover)
+        held = np.zeros(4)
+        mujoco.mju_mulQuat(held, self.data.xquat[self._tool_body].copy(), inverse)
+        return held
 
     def _set_weld_to_current(self, weld: int, body: int) -> None:
         """Make ``weld`` hold the bottle where it now is relative to ``body``."""
@@ -228,14 +253,21 @@ class Lab:
         for index, hand in enumerate(self.hands.values()):
             self.data.mocap_pos[hand["mocap"]] = (1.6, 0.3 - 0.6 * index, 0.2)
 
-    def place_receiver(self, offset: np.ndarray, yaw: float, hand: str = "right") -> None:
-        """Put the palm of ``hand`` at the bottle plus ``offset`` (world), yawed about z."""
+    def place_receiver(
+        self, offset: np.ndarray, yaw: float, hand: str = "right", up: np.ndarray | None = None
+    ) -> None:
+        """Put the palm of ``hand`` at the bottle plus ``offset`` (world), yawed by ``yaw``
+        about z, or about the z of ``up`` (a rotation, world from hand-upright) when given."""
         self.park_receiver()
         self.hand = hand
         centre = self.data.xpos[self.bottle_body]
         self.data.mocap_pos[self.palm_mocap] = centre + offset
         quat = np.zeros(4)
         mujoco.mju_euler2Quat(quat, np.array([0.0, 0.0, yaw]), "xyz")
+        if up is not None:
+            turned = np.zeros(4)
+            mujoco.mju_mat2Quat(turned, np.ascontiguousarray(up, dtype=float).ravel())
+            mujoco.mju_mulQuat(quat, turned, quat.copy())
         self.data.mocap_quat[self.palm_mocap] = quat
 
     def receiver_fingertips_world(self) -> np.ndarray:

@@ -45,12 +45,21 @@ class TrialRun:
         self.trial = trial
         self.start_time = lab.time
         self.frame = np.eye(3) if frame is None else np.asarray(frame, dtype=float)
-        self.frame_yaw = math.atan2(self.frame[1, 0], self.frame[0, 0])
+        # Where the receiver's hand goes: the handover frame turned so that its z is the held
+        # object's axis. A receiver takes the object as it is held out, their hand around its
+        # axis however the pose tilts it; at LAB.md's pose it stands upright (the identity).
+        self.hand_frame = np.eye(3) if frame is None else self._object_frame()
         self.grasp_offset = _yaw_rotation(trial.approach_yaw) @ np.array(
             [RECEIVER_PALM_OFFSET, 0.0, 0.0]
         )
         self.taken_at: float | None = None
         self._taken_palm: np.ndarray | None = None
+
+    def _object_frame(self) -> np.ndarray:
+        axis = self.lab.data.xmat[self.lab.bottle_body].reshape(3, 3)[:, 2].copy()
+        toward = self.frame[:, 0] - axis * float(self.frame[:, 0] @ axis)
+        toward /= np.linalg.norm(toward)  # the object's axis is never the tool's (≥ 60° off)
+        return np.column_stack([toward, np.cross(axis, toward), axis])
 
     @property
     def t(self) -> float:
@@ -100,7 +109,7 @@ class TrialRun:
             if abs(t - trial.onset_s) > 0.4:
                 lab.park_receiver()
             else:
-                lab.place_receiver(self.frame @ offset, yaw + self.frame_yaw, trial.hand)
+                lab.place_receiver(self.hand_frame @ offset, yaw, trial.hand, self.hand_frame)
             return
         approach = np.clip((t - (trial.onset_s - APPROACH_S)) / APPROACH_S, 0.0, 1.0)
         if approach <= 0.0:
@@ -108,7 +117,9 @@ class TrialRun:
             return
         eased = 0.5 - 0.5 * math.cos(math.pi * approach)
         offset = self.grasp_offset + (1.0 - eased) * (_yaw_rotation(trial.approach_yaw) @ AWAY)
-        lab.place_receiver(self.frame @ offset, trial.approach_yaw + self.frame_yaw, trial.hand)
+        lab.place_receiver(
+            self.hand_frame @ offset, trial.approach_yaw, trial.hand, self.hand_frame
+        )
 
     def tick(self, dt: float = TICK_S) -> None:
         """Advance the trial by ``dt`` seconds."""

@@ -18,7 +18,7 @@ sometimes snapping round it a second later, which the torques read as a knock.
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -53,13 +53,17 @@ class Recording:
     motion_start_s: float  # when it began (0: it did not move)
     duration_s: float
     object_holder: str  # where the object is at the end
+    # The wrist camera's frames, when the trial was run with one (``camera_rate_hz``):
+    # their times on the same clock, each (RGB H × W × 3, registered depth H × W in mm).
+    frame_times_s: list[float] = field(default_factory=list)
+    frames: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
 class VariedLab:
     """A :class:`Lab` whose model can be varied and restored, trial after trial."""
 
-    def __init__(self, seed: int = 0) -> None:
-        self.lab = Lab(seed=seed)
+    def __init__(self, seed: int = 0, camera_size: tuple[int, int] | None = None) -> None:
+        self.lab = Lab(seed=seed, camera_size=camera_size)
         self.kinematics = gen3.Gen3Kinematics()
         m = self.lab.model
         self.arm_bodies = np.array([m.body(name).id for name in ARM_BODIES])
@@ -132,9 +136,17 @@ def trial_length_s(trial: Trial) -> float:
 
 
 def run_varied_trial(
-    varied: VariedLab, trial: Trial, variation: Variation, seed: int, grasp: str = "power"
+    varied: VariedLab,
+    trial: Trial,
+    variation: Variation,
+    seed: int,
+    grasp: str = "power",
+    camera_rate_hz: float = 0.0,
 ) -> Recording:
-    """Play ``trial`` in the lab ``variation`` makes; ``seed`` fixes the sensor's noise."""
+    """Play ``trial`` in the lab ``variation`` makes; ``seed`` fixes the sensor's noise.
+
+    ``camera_rate_hz``: also render the wrist camera this often (the lab needs a camera);
+    the frames see the arm's move and the receiver's hand as the physics has them."""
     varied.apply(variation)
     lab = varied.lab
     start_q = variation.q_from if variation.moves else variation.q
@@ -145,10 +157,19 @@ def run_varied_trial(
     point = np.array([variation.contact_bottle[0], variation.contact_bottle[1], height])
     times: list[float] = []
     rows: list[np.ndarray] = []
+    frame_times: list[float] = []
+    frames: list[tuple[np.ndarray, np.ndarray]] = []
     origin = lab.time
 
     def capture() -> None:
-        times.append(lab.time - origin)
+        now = lab.time - origin
+        if camera_rate_hz > 0 and (
+            not frame_times or now >= frame_times[-1] + 1 / camera_rate_hz - 1e-9
+        ):
+            mujoco.mj_kinematics(lab.model, lab.data)
+            frames.append(lab.render())
+            frame_times.append(now)
+        times.append(now)
         rows.append(
             np.concatenate(
                 [lab.joint_positions(), lab.joint_velocities(), lab.joint_torques(noisy=False)]
@@ -195,6 +216,8 @@ def run_varied_trial(
         motion_start_s=PRE_ROLL_S if variation.moves else 0.0,
         duration_s=float(times[-1]),
         object_holder=lab.object_holder,
+        frame_times_s=frame_times,
+        frames=frames,
     )
 
 

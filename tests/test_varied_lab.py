@@ -23,7 +23,7 @@ from sim.variation import (
 )
 from sim.varied import VariedLab, run_varied_trial
 from tools import action_trials
-from tools.actions import wilson
+from tools.action_trials import wilson
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +64,46 @@ def test_a_moving_trial_records_the_move_and_the_arm_holds_the_object(varied: Va
     assert np.abs(recording.velocity[recording.stamps_s > recording.motion_end_s + 1]).max() < 0.01
     assert np.allclose(recording.position[-1], v.q, atol=0.02)
     assert recording.object_holder == "robot"
+
+
+def _axis_in_tool(varied: VariedLab) -> np.ndarray:
+    lab = varied.lab
+    tool = lab.data.xmat[lab.model.body("tool").id].reshape(3, 3)
+    return tool.T @ lab.data.xmat[lab.bottle_body].reshape(3, 3)[:, 2]
+
+
+def test_the_object_turns_with_the_hand_at_any_pose(varied: VariedLab) -> None:
+    """The reset once stood the bottle upright in the world whatever the pose: at a varied
+    pose it sat a median 41° (up to 84°) askew in the fingers."""
+    varied.apply(Variation())
+    varied.lab.reset(keep_clock=False)
+    held = _axis_in_tool(varied)
+    for index in range(8):
+        v = draw(frozenset({"pose"}), f"turn{index}", varied.kinematics)
+        varied.apply(v)
+        varied.lab.reset(keep_clock=False, q=np.asarray(v.q))
+        assert np.degrees(np.arccos(min(1.0, float(_axis_in_tool(varied) @ held)))) < 1.0
+        assert varied.lab.object_holder == "robot"
+
+
+def test_the_receivers_hand_closes_round_the_object_at_any_pose(varied: VariedLab) -> None:
+    """The grasp rule on the true fingertips, as it holds at LAB.md's pose (the hand follows
+    the object's axis, not the world's vertical)."""
+    from services.fingertip_detector.grasp_rule import grasped, object_planes
+    from sim.trial import TrialRun
+    from sim.varied import settle_grasp
+
+    classes = np.array([1, 0, 0, 0, 0])  # thumb first
+    for index in range(6):
+        v = draw(frozenset({"pose"}), f"hand{index}", varied.kinematics)
+        trial = plan_trial(subject(f"s{index + 1:02d}"), "hold", 0)
+        varied.apply(v)
+        varied.lab.reset(keep_clock=False, q=np.asarray(v.q))
+        settle_grasp(varied.lab)
+        run = TrialRun(varied.lab, trial, varied.kinematics.handover_rotation(np.asarray(v.q)))
+        while run.t < trial.onset_s + 0.3:
+            run.tick()
+        assert grasped(run.fingertips_camera(), classes, object_planes("power")), index
 
 
 def test_a_pull_in_the_handover_frame_pulls_toward_the_receiver(varied: VariedLab) -> None:
@@ -171,7 +211,9 @@ def test_the_short_evaluation_scores_the_committed_models_and_writes_its_report(
 
 def test_a_trial_starts_once_the_fingers_rest_on_the_object() -> None:
     """t283's hold of the first sealed round: after the reset's 0.6 s a finger on the book
-    was still closing, and snapped round it 0.9 s later (an early "hold" at the move)."""
+    was still closing, and snapped round it 0.9 s later (an early "hold" at the move). The
+    book sat askew in the hand then; now that it turns with the hand, its fingers rest in
+    time, and a finger still moving is made here by setting it going."""
     from sim.varied import FINGERS_AT_REST_RAD_S, settle_grasp
 
     key = action_trials.population("spent", None, "all", subjects=283)[-3]
@@ -179,11 +221,15 @@ def test_a_trial_starts_once_the_fingers_rest_on_the_object() -> None:
     varied = VariedLab()
     variation = draw(frozenset(key.families), key.name, varied.kinematics)
     varied.apply(variation)
-    varied.lab.reset(keep_clock=False, q=np.asarray(variation.q_from))
-    assert np.abs(varied.lab.finger_velocities()).max() > FINGERS_AT_REST_RAD_S
-    took = settle_grasp(varied.lab)
-    assert 0.8 < took < 5.0  # through the snap, and to rest well before the cap
-    assert np.abs(varied.lab.finger_velocities()).max() < FINGERS_AT_REST_RAD_S
+    lab = varied.lab
+    lab.reset(keep_clock=False, q=np.asarray(variation.q_from))
+    assert settle_grasp(lab) < 0.25  # at rest already: the rest time and no more
+    lab.data.qvel[lab.sdh_dof[0]] = 2.0
+    assert np.abs(lab.finger_velocities()).max() > FINGERS_AT_REST_RAD_S
+    took = settle_grasp(lab)
+    assert 0.2 < took < 5.0
+    assert np.abs(lab.finger_velocities()).max() < FINGERS_AT_REST_RAD_S
+    assert lab.object_holder == "robot"
 
 
 def test_each_sealed_round_draws_fresh_subjects_and_a_spent_one_replays_its_trials() -> None:
@@ -193,6 +239,8 @@ def test_each_sealed_round_draws_fresh_subjects_and_a_spent_one_replays_its_tria
     named = [set(action_trials.POPULATIONS[name]) for name in ("train", "dev", "spent")]
     sealed = set(action_trials.POPULATIONS["sealed"])
     assert all(sealed.isdisjoint(other) for other in named) and len(sealed) == 300
+    fusion = set(action_trials.POPULATIONS["sealed-fusion"])
+    assert all(fusion.isdisjoint(other) for other in [*named, sealed]) and len(fusion) == 170
     assert action_trials.POPULATIONS["spent"][:1] == ("t001",)
     # A spent trial is the sealed run's own: same name, so the same lab, act and noise.
     spent = action_trials.population("spent", parse_indices("sealed"), "all", subjects=2)

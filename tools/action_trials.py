@@ -2,7 +2,7 @@
 
 One trial is (population, subject, action, index): its variation (sim/variation.py) and its
 sensor's seed are drawn from that key, so a trial is the same on every machine and in any
-worker. Three populations, disjoint by their subjects' ids:
+worker. Populations, disjoint by their subjects' ids:
 
 - ``train``: d01–d10, the torque dataset's subjects (LAB.md §6), to train on;
 - ``dev``: s01–s30, the study's subjects, to develop against (their figures are
@@ -12,7 +12,9 @@ worker. Three populations, disjoint by their subjects' ids:
   (``bench/bench_actions.py --part sealed``), each subject at its own trial index;
 - ``spent``: the subjects of the sealed rounds already run (round 1: t001–t300, at
   4faf5ea; round 2: t301–t600, at f6bc90e), the very trials those runs scored. They became
-  development data once reported: the stream's fixes before round 2 were traced on round 1.
+  development data once reported: the stream's fixes before round 2 were traced on round 1;
+- ``sealed-fusion``: f001–f170, part A's own sealed subjects for the fusion trials played
+  through the services (tools/fusion_trials.py), each at its sealed index: 1020 trials.
 
 ``mix`` families (training): each family is on with probability 0.6, drawn per trial, so
 that a model can be trained with any one family left out (leave-one-family-out) from the
@@ -46,7 +48,10 @@ POPULATIONS = {
     "dev": tuple(f"s{i:02d}" for i in range(1, 31)),
     "spent": tuple(s for r in range(1, SEALED_ROUND) for s in SEALED_ROUNDS[r]),
     "sealed": SEALED_ROUNDS[SEALED_ROUND],
+    # Part A's fusion trials (tools/fusion_trials.py) draw their own sealed subjects.
+    "sealed-fusion": tuple(f"f{i:03d}" for i in range(1, 171)),
 }
+SEALED_POPULATIONS = ("sealed", "sealed-fusion")
 MIX_SHARE = 0.6
 BASE_NS = 1_700_000_000_000_000_000
 # An estimate belongs to the act when its onset lies from this long before the true onset…
@@ -107,6 +112,31 @@ def population(
 def sealed_indices(subject: str) -> list[int]:
     """Each sealed subject's trial index: one of 0–4, from its id (several indices overall)."""
     return [family_key("sealed-index", subject) % 5]
+
+
+# ---- rates ----------------------------------------------------------------------------------
+Z95 = 1.959963984540054
+
+
+def wilson(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of a binomial rate (95 % by default)."""
+    if trials <= 0:
+        return (0.0, 1.0)
+    p = successes / trials
+    denominator = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denominator
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def rate(successes: int, trials: int) -> dict[str, Any]:
+    low, high = wilson(successes, trials)
+    return {
+        "successes": successes,
+        "trials": trials,
+        "rate": round(successes / trials, 4) if trials else None,
+        "wilson95": [round(low, 4), round(high, 4)],
+    }
 
 
 # ---- one trial in a worker ------------------------------------------------------------------

@@ -9,15 +9,20 @@
   while the arm moves, and the first receive estimate's delay after the true onset. Rates
   are printed with their Wilson 95 % intervals; ``-o`` writes ``trials.jsonl``,
   ``summary.json`` and ``REPORT.md``.
+- ``fusion``: part A's fusion trials on the same population, played in real time over Zenoh
+  through real torque_classifier, fingertip_detector and fusion processes
+  (:mod:`tools.fusion_trials`); ``-o`` is required and receives the same three files and
+  the services' logs.
 
-Trials run in worker processes, faster than real time, without Zenoh.
+``generate`` and ``evaluate`` run their trials in worker processes, faster than real time,
+without Zenoh.
 """
 
 import argparse
 import json
-import math
 import multiprocessing
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import asdict
@@ -27,33 +32,11 @@ from typing import Any
 import numpy as np
 
 from common.motion import SETTLE_S
+from common.service import install_stop_signals
 from common.vocabulary import ACTION_LABELS, RECEIVE_ACTIONS
 from sim.variation import FAMILIES
 from tools import action_trials
-from tools.action_trials import ONSET_RULE, TrialKey, TrialScore
-
-Z95 = 1.959963984540054
-
-
-def wilson(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
-    """The Wilson score interval of a binomial rate (95 % by default)."""
-    if trials <= 0:
-        return (0.0, 1.0)
-    p = successes / trials
-    denominator = 1 + z * z / trials
-    centre = (p + z * z / (2 * trials)) / denominator
-    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
-def rate(successes: int, trials: int) -> dict[str, Any]:
-    low, high = wilson(successes, trials)
-    return {
-        "successes": successes,
-        "trials": trials,
-        "rate": round(successes / trials, 4) if trials else None,
-        "wilson95": [round(low, 4), round(high, 4)],
-    }
+from tools.action_trials import ONSET_RULE, TrialKey, TrialScore, rate
 
 
 def parse_indices(text: str) -> list[int] | None:
@@ -211,10 +194,27 @@ def write(out: Path, scores: list[TrialScore], summary: dict[str, Any], text: st
     (out / "REPORT.md").write_text(text)
 
 
+def run_fusion(keys: list[TrialKey], args: argparse.Namespace, title: str, command: str) -> int:
+    """Part A's fusion trials (tools/fusion_trials.py); its report printed and written."""
+    from tools import fusion_trials
+
+    stop = threading.Event()
+    install_stop_signals(stop)  # the trials under way end; the report covers those done
+    results, context = fusion_trials.run(
+        keys, args.out, robots=args.robots, camera_rate_hz=args.camera_rate,
+        listen=args.listen, workers=args.workers, stop=stop,
+    )  # fmt: skip
+    summary = fusion_trials.summarise(results)
+    text = fusion_trials.report(summary, context, title, command)
+    print(text)
+    fusion_trials.write(args.out, results, {**summary, **context}, text)
+    return 0 if len(results) == len(keys) else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="handover actions", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="verb", required=True)
-    for verb in ("generate", "evaluate"):
+    for verb in ("generate", "evaluate", "fusion"):
         p = sub.add_parser(verb)
         p.add_argument("--population", choices=sorted(action_trials.POPULATIONS))
         p.add_argument(
@@ -225,22 +225,29 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--families", default="mix" if verb == "generate" else "all")
         p.add_argument("--subjects", type=int, default=None, help="only the first N subjects")
         p.add_argument("--workers", type=int, default=2)
-        p.add_argument("-o", "--out", type=Path, required=verb == "generate")
+        p.add_argument("-o", "--out", type=Path, required=verb != "evaluate")
     sub.choices["generate"].set_defaults(population="train")
     sub.choices["evaluate"].set_defaults(population="dev")
     sub.choices["evaluate"].add_argument("--model", type=Path, required=True)
     sub.choices["evaluate"].add_argument("--early-model", type=Path, default=None)
+    fusion = sub.choices["fusion"]
+    fusion.set_defaults(population="dev", workers=1)
+    fusion.add_argument("--robots", type=int, default=2, help="played at once")
+    fusion.add_argument("--camera-rate", type=float, default=15.0, help="frames a second")
+    fusion.add_argument("--listen", default="tcp/127.0.0.1:7447", help="its own router's")
     args = parser.parse_args(argv)
-    if args.population == "sealed":
-        parser.error("the sealed population runs only through bench/bench_actions.py --sealed")
+    if args.population in action_trials.SEALED_POPULATIONS:
+        parser.error(f"the {args.population} population runs only through bench/bench_actions.py")
     keys = action_trials.population(
         args.population, parse_indices(args.indices), args.families, args.subjects
     )
     if args.verb == "generate":
         generate(keys, args.out, args.workers)
         return 0
-    scores, summary = evaluate(keys, args.model, args.early_model, args.workers)
     command = "handover actions " + " ".join(sys.argv[2:] if argv is None else argv)
+    if args.verb == "fusion":
+        return run_fusion(keys, args, f"{args.population}, families {args.families}", command)
+    scores, summary = evaluate(keys, args.model, args.early_model, args.workers)
     text = report(summary, f"{args.population}, families {args.families}", command)
     print(text)
     if args.out:

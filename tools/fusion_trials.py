@@ -1,0 +1,513 @@
+"""Part A's fusion trials on the varied lab, through the real services over Zenoh.
+
+Each trial of a population (the keys, labs and sensors of :mod:`tools.action_trials`, the
+very trials ``handover actions evaluate`` scores) is first run in the varied lab in a worker
+process, with the wrist camera rendered every ``1 / camera_rate_hz``. That is the physics up
+to the decision, in open loop: the lab's hand does not open when fusion says so, and nothing
+after a decision is scored. The trial is then played in real time as one robot's PROTOCOL.md
+topics: ``joint_states`` at the sensor's own stamps (its rate, jitter and drops), the
+camera's ``camera/color`` (JPEG), ``camera/depth`` and ``camera/info``, and ``gripper/state``
+at 10 Hz holding a power grasp, with the liveliness tokens of the robot's bridge and gripper.
+Real ``torque_classifier``, ``fingertip_detector`` and ``fusion --policy fusion`` processes
+decide. Several robots play at once, each its own trials one after another, with
+:data:`GAP_S` between them in which the hand is empty (fusion's handover ends; the joint
+states pause, so the classifier's stream starts afresh, as each offline trial does).
+
+A trial is scored as LAB.md §5 has it. A receiving act (hold, pull, pull-up) must be
+released after its true onset. Any other act must not be released before its act has ended
+plus 2 s. A release before the onset, on an act that gives nothing, or while the arm moves
+is a false release.
+"""
+
+import multiprocessing
+import queue
+import statistics
+import subprocess
+import threading
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import zenoh
+
+from common import keys, schemas
+from common.session import ZenohSettings, flush_session, open_session
+from common.vocabulary import ACTION_LABELS, RECEIVE_ACTIONS
+from sim.variation import draw
+from tools.action_trials import TrialKey, rate
+from tools.launcher import handover_command
+
+GAP_S = 0.6  # between two trials of a robot: the hand is empty
+GRIPPER_PERIOD_S = 0.1  # PROTOCOL.md: at least 10 Hz
+INFO_PERIOD_S = 1.0  # camera/info: 1 Hz, as the bridge sends it
+GRACE_S = 0.4  # after a trial's last sample: decisions still in flight are counted
+JPEG_QUALITY = 90
+LATE_S = 0.05  # a sample sent this much after its stamp counts as late (an overloaded host)
+SERVICES = ("torque_classifier", "fingertip_detector", "fusion")
+
+
+@dataclass
+class PlayableTrial:
+    """One varied trial's sensor streams, ready to send (times from its first sample)."""
+
+    name: str
+    action: str
+    onset_s: float | None
+    act_end_s: float
+    motion_start_s: float
+    motion_end_s: float
+    duration_s: float
+    stamps_s: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+    frame_times_s: list[float]
+    jpegs: list[bytes]
+    depths: list[bytes]
+    size: tuple[int, int]  # width, height
+    intrinsics: tuple[float, float, float, float]  # fx, fy, cx, cy
+
+
+_varied: Any = None
+
+
+def prepare(task: tuple[TrialKey, float]) -> PlayableTrial:
+    """The trial run in this process's varied lab, its frames encoded as a camera sends them."""
+    global _varied
+    from sim.receiver import plan_trial, subject
+    from sim.varied import VariedLab, run_varied_trial
+
+    key, camera_rate_hz = task
+    if _varied is None:
+        _varied = VariedLab(camera_size=(424, 240))
+    variation = draw(frozenset(key.families), key.name, _varied.kinematics)
+    trial = plan_trial(subject(key.subject), key.action, key.index, full_ranges=variation.full_acts)
+    recording = run_varied_trial(_varied, trial, variation, key.seed, camera_rate_hz=camera_rate_hz)
+    intrinsics = _varied.lab.intrinsics()
+    jpegs = [
+        cv2.imencode(".jpg", colour[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])[
+            1
+        ].tobytes()
+        for colour, _ in recording.frames
+    ]
+    return PlayableTrial(
+        name=key.name,
+        action=key.action,
+        onset_s=recording.onset_s,
+        act_end_s=recording.act_end_s,
+        motion_start_s=recording.motion_start_s,
+        motion_end_s=recording.motion_end_s,
+        duration_s=recording.duration_s,
+        stamps_s=recording.stamps_s,
+        position=recording.position,
+        velocity=recording.velocity,
+        effort=recording.effort,
+        frame_times_s=list(recording.frame_times_s),
+        jpegs=jpegs,
+        depths=[depth.astype("<u2").tobytes() for _, depth in recording.frames],
+        size=(intrinsics.width, intrinsics.height),
+        intrinsics=(intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy),
+    )
+
+
+@dataclass
+class FusionTrialResult:
+    name: str
+    action: str
+    released: bool
+    success: bool
+    false_release: bool
+    release_after_onset_ms: float | None  # the decision's arrival after the true onset
+    release_reason: str | None
+    during_motion: bool
+    late_samples: int  # joint states sent more than LATE_S after their stamp
+    decisions: int  # decisions of any kind fusion sent in the trial
+    keep_reasons: dict[str, int]  # why fusion kept the object, as its decisions said
+
+
+def judge(trial: PlayableTrial, release_s: float | None) -> tuple[bool, bool, bool]:
+    """(success, false release, during the arm's move) for a release at ``release_s``."""
+    receiving = trial.action in RECEIVE_ACTIONS
+    if release_s is None:
+        return (not receiving, False, False)
+    moving = trial.motion_start_s <= release_s <= trial.motion_end_s and trial.motion_end_s > 0
+    premature = trial.onset_s is None or release_s < trial.onset_s
+    if receiving and not premature and not moving:
+        return (True, False, False)
+    return (False, True, moving)
+
+
+@dataclass
+class _Robot:
+    name: str
+    trial: PlayableTrial | None = None
+    phase: str = "idle"  # idle (waiting for a trial), gap, act
+    started: float = 0.0  # monotonic, of the phase
+    wall_start_ns: int = 0  # the act's time 0 on the wall clock
+    sample: int = 0
+    frame: int = 0
+    next_gripper: float = 0.0
+    next_info: float = 0.0
+    release_ns: int | None = None
+    release_reason: str | None = None
+    decisions: int = 0
+    keep_reasons: Counter[str] = field(default_factory=Counter)
+    late: int = 0
+    seq: Counter[str] = field(default_factory=Counter)
+
+
+class Player:
+    """Plays trials from ``source`` on ``robots`` until it runs dry; scores each."""
+
+    def __init__(
+        self, session: zenoh.Session, robots: list[str], source: "queue.Queue[Any]"
+    ) -> None:
+        self.session = session
+        self.robots = {name: _Robot(name) for name in robots}
+        self.source = source
+        self.results: list[FusionTrialResult] = []
+        self.lock = threading.Lock()
+        self.exhausted = False
+        self.publishers: dict[tuple[str, str], zenoh.Publisher] = {}
+        self.tokens = [
+            session.liveliness().declare_token(keys.alive_key(r, s))
+            for r in robots
+            for s in ("robot_bridge", "gripper")
+        ]
+        self.subscriber = session.declare_subscriber(f"{keys.ROOT}/*/decision", self._on_decision)
+
+    def _on_decision(self, sample: zenoh.Sample) -> None:
+        arrived = time.time_ns()
+        decision = schemas.decode(sample.payload.to_bytes(), schemas.ReleaseDecision)
+        with self.lock:
+            robot = self.robots.get(decision.robot)
+            if robot is None or robot.phase != "act":
+                return
+            robot.decisions += 1
+            if not decision.release:
+                robot.keep_reasons[decision.reason] += 1
+            elif robot.release_ns is None:
+                robot.release_ns, robot.release_reason = arrived, decision.reason
+
+    def _put(self, robot: _Robot, topic: str, **fields: Any) -> None:
+        publisher = self.publishers.get((robot.name, topic))
+        if publisher is None:
+            publisher = self.session.declare_publisher(
+                keys.topic_key(robot.name, topic),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            self.publishers[(robot.name, topic)] = publisher
+        message = keys.TOPICS[topic](robot=robot.name, seq=robot.seq[topic], **fields)
+        robot.seq[topic] += 1
+        publisher.put(schemas.encode(message))
+
+    def _gripper(self, robot: _Robot, grasp: str, holding: bool) -> None:
+        self._put(robot, "gripper/state", stamp_ns=time.time_ns(), joints=[0.0] * 7,
+                  grasp=grasp, holding=holding)  # fmt: skip
+
+    def _start(self, robot: _Robot, now: float) -> None:
+        robot.phase, robot.started = "act", now
+        robot.wall_start_ns = time.time_ns()
+        robot.sample = robot.frame = robot.decisions = robot.late = 0
+        robot.next_gripper = robot.next_info = 0.0
+        robot.release_ns = robot.release_reason = None
+        robot.keep_reasons = Counter()
+        self._gripper(robot, "closing", True)
+
+    def _finish(self, robot: _Robot, now: float) -> None:
+        trial = robot.trial
+        assert trial is not None
+        release_s = (
+            None if robot.release_ns is None else (robot.release_ns - robot.wall_start_ns) / 1e9
+        )
+        success, false_release, moving = judge(trial, release_s)
+        after = (
+            None
+            if release_s is None or trial.onset_s is None
+            else round((release_s - trial.onset_s) * 1e3, 1)
+        )
+        self.results.append(
+            FusionTrialResult(
+                trial.name,
+                trial.action,
+                release_s is not None,
+                success,
+                false_release,
+                after,
+                robot.release_reason,
+                moving,
+                robot.late,
+                robot.decisions,
+                dict(robot.keep_reasons),
+            )
+        )
+        robot.trial, robot.phase, robot.started, robot.next_gripper = None, "gap", now, 0.0
+
+    def _step(self, robot: _Robot, now: float) -> None:
+        elapsed = now - robot.started
+        if robot.phase == "idle":
+            if self.exhausted:
+                return
+            try:
+                item = self.source.get_nowait()
+            except queue.Empty:
+                return
+            if item is None:
+                self.exhausted = True
+                return
+            robot.trial, robot.phase, robot.started, robot.next_gripper = item, "gap", now, 0.0
+            return
+        if robot.phase == "gap":
+            if elapsed >= GAP_S and robot.trial is not None:
+                self._start(robot, now)
+            elif elapsed >= GAP_S:
+                robot.phase = "idle"
+            elif elapsed >= robot.next_gripper:
+                self._gripper(robot, "released", False)
+                robot.next_gripper += GRIPPER_PERIOD_S
+            return
+        trial = robot.trial
+        assert trial is not None
+        with self.lock:
+            released = robot.release_ns is not None
+        if elapsed >= robot.next_gripper:
+            self._gripper(robot, "releasing" if released else "power", not released)
+            robot.next_gripper += GRIPPER_PERIOD_S
+        if elapsed >= robot.next_info:
+            fx, fy, cx, cy = trial.intrinsics
+            self._put(robot, "camera/info", stamp_ns=time.time_ns(), width=trial.size[0],
+                      height=trial.size[1], fx=fx, fy=fy, cx=cx, cy=cy, depth_scale=0.001,
+                      frame="camera_color_optical")  # fmt: skip
+            robot.next_info += INFO_PERIOD_S
+        while robot.frame < len(trial.jpegs) and elapsed >= trial.frame_times_s[robot.frame]:
+            stamp = robot.wall_start_ns + round(trial.frame_times_s[robot.frame] * 1e9)
+            width, height = trial.size
+            self._put(robot, "camera/color", stamp_ns=stamp, format="jpeg", width=width,
+                      height=height, data=trial.jpegs[robot.frame])  # fmt: skip
+            self._put(robot, "camera/depth", stamp_ns=stamp, width=width, height=height,
+                      encoding="16UC1", data=trial.depths[robot.frame])  # fmt: skip
+            robot.frame += 1
+        while robot.sample < len(trial.stamps_s) and elapsed >= trial.stamps_s[robot.sample]:
+            i = robot.sample
+            if elapsed - trial.stamps_s[i] > LATE_S:
+                robot.late += 1
+            self._put(
+                robot,
+                "joint_states",
+                stamp_ns=robot.wall_start_ns + round(trial.stamps_s[i] * 1e9),
+                name=list(schemas.JOINT_NAMES),
+                position=trial.position[i].tolist(),
+                velocity=trial.velocity[i].tolist(),
+                effort=trial.effort[i].tolist(),
+            )
+            robot.sample += 1
+        if released or elapsed >= trial.duration_s + GRACE_S:
+            # A release ends the handover; its grace lets a decision already sent arrive.
+            with self.lock:
+                self._finish(robot, now)
+
+    def run(self, stop: threading.Event, tick_s: float = 0.001) -> None:
+        starts = {name: i * GAP_S / len(self.robots) for i, name in enumerate(self.robots)}
+        began = time.monotonic()
+        while not stop.is_set():
+            now = time.monotonic()
+            busy = False
+            for name, robot in self.robots.items():
+                if now - began >= starts[name]:
+                    self._step(robot, now)
+                busy = busy or robot.phase != "idle"
+            if self.exhausted and not busy:
+                return
+            time.sleep(tick_s)
+
+    def close(self) -> None:
+        self.subscriber.undeclare()
+        flush_session(self.session)
+        for token in self.tokens:
+            token.undeclare()
+        for publisher in self.publishers.values():
+            publisher.undeclare()
+
+
+def _feed(keys_: list[TrialKey], camera_rate_hz: float, workers: int, out: "queue.Queue[Any]",
+          stop: threading.Event) -> None:  # fmt: skip
+    """Prepare the trials in worker processes, a few ahead of the players."""
+    context = multiprocessing.get_context("fork")
+    with context.Pool(workers) as pool:
+        for trial in pool.imap(prepare, [(k, camera_rate_hz) for k in keys_]):
+            while not stop.is_set():
+                try:
+                    out.put(trial, timeout=0.5)
+                    break
+                except queue.Full:
+                    continue
+            if stop.is_set():
+                break
+    out.put(None)
+
+
+def _status(session: zenoh.Session, robot: str, service: str) -> dict[str, Any] | None:
+    import json
+
+    for reply in session.get(keys.status_key(robot, service), timeout=2.0):
+        if reply.ok is not None:
+            return dict(json.loads(reply.ok.payload.to_bytes()))
+    return None
+
+
+def run(
+    keys_: list[TrialKey],
+    out: Path,
+    *,
+    robots: int = 2,
+    camera_rate_hz: float = 15.0,
+    listen: str = "tcp/127.0.0.1:7447",
+    workers: int = 1,
+    stop: threading.Event | None = None,
+) -> tuple[list[FusionTrialResult], dict[str, Any]]:
+    """Start the services, play every trial, stop them; the results and the services' status."""
+    stop = stop or threading.Event()
+    out.mkdir(parents=True, exist_ok=True)
+    names = [f"p{i:02d}" for i in range(1, robots + 1)]
+    robot_arg = ",".join(names)
+    commands = {
+        "router": handover_command("router", "--listen", listen),
+        "torque_classifier": handover_command("torque_classifier", "--robot", robot_arg),
+        "fingertip_detector": handover_command("fingertip_detector", "--robot", robot_arg),
+        "fusion": handover_command("fusion", "--robot", robot_arg, "--policy", "fusion"),
+    }
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    logs = []
+    try:
+        for name, argv in commands.items():
+            if name != "router":
+                argv += ["--connect", listen]
+            log = (out / f"{name}.log").open("wb")
+            logs.append(log)
+            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+            if name == "router":
+                time.sleep(1.0)
+        session = open_session(ZenohSettings(connect=[listen], connect_timeout_s=30))
+        try:
+            deadline = time.monotonic() + 90
+            while not all(_status(session, names[0], s) for s in SERVICES):
+                if time.monotonic() > deadline or any(p.poll() is not None for p in procs.values()):
+                    raise RuntimeError(f"the services did not come up; see {out}/*.log")
+                time.sleep(0.5)
+            trials: queue.Queue[Any] = queue.Queue(maxsize=robots + 2)
+            feeding = threading.Event()  # set: the feeder stops (the run ended or failed)
+            feeder = threading.Thread(
+                target=_feed, args=(keys_, camera_rate_hz, workers, trials, feeding), daemon=True
+            )
+            feeder.start()
+            player = Player(session, names, trials)
+            try:
+                player.run(stop)
+                statuses = {s: _status(session, names[0], s) for s in SERVICES}
+            finally:
+                feeding.set()
+                player.close()
+                feeder.join(30)
+        finally:
+            session.close()
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in procs.values():
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        for log in logs:
+            log.close()
+    return player.results, {
+        "services": statuses,
+        "robots": robots,
+        "camera_rate_hz": camera_rate_hz,
+    }
+
+
+def summarise(results: list[FusionTrialResult]) -> dict[str, Any]:
+    receiving = [r for r in results if r.action in RECEIVE_ACTIONS]
+    delays = [r.release_after_onset_ms for r in receiving if r.success]
+    return {
+        "trials": len(results),
+        "success": rate(sum(r.success for r in results), len(results)),
+        "receiving_released": rate(sum(r.success for r in receiving), len(receiving)),
+        "false_releases": sum(r.false_release for r in results),
+        "false_releases_during_motion": sum(r.during_motion for r in results),
+        "release_after_onset_ms": {
+            "median": statistics.median(delays) if delays else None,
+            "p90": float(np.percentile(delays, 90)) if delays else None,
+            "count": len(delays),
+        },
+        "late_samples": sum(r.late_samples for r in results),
+        "per_action": {
+            action: rate(sum(r.success for r in group), len(group))
+            for action in ACTION_LABELS
+            if (group := [r for r in results if r.action == action])
+        },
+        "failures": [asdict(r) for r in results if not r.success],
+    }
+
+
+def report(summary: dict[str, Any], context: dict[str, Any], title: str, command: str) -> str:
+    def line(name: str, value: dict[str, Any]) -> str:
+        low, high = value["wilson95"]
+        return (
+            f"| {name} | {value['successes']} / {value['trials']} | {value['rate']:.4f} | "
+            f"{low:.4f}–{high:.4f} |"
+        )
+
+    rows = [line("fusion success", summary["success"])]
+    rows.append(line("receiving acts released", summary["receiving_released"]))
+    rows += [line(action, value) for action, value in summary["per_action"].items()]
+    delay = summary["release_after_onset_ms"]
+    failures = "\n".join(
+        f"- {f['name']}: {'released' if f['released'] else 'kept'}"
+        + (f" {f['release_after_onset_ms']} ms after the onset" if f["released"] else "")
+        + (f" ({f['release_reason']})" if f["release_reason"] else "")
+        for f in summary["failures"]
+    )
+    fusion = (context.get("services") or {}).get("fusion") or {}
+    detector = (context.get("services") or {}).get("fingertip_detector") or {}
+    return f"""# {title}
+
+Command: `{command}`
+
+{context["robots"]} robots played at once; camera at {context["camera_rate_hz"]:g} Hz.
+
+| measure | right | rate | Wilson 95 % |
+|---|---|---|---|
+{chr(10).join(rows)}
+
+- false releases: {summary["false_releases"]} (while the arm moved:
+  {summary["false_releases_during_motion"]})
+- release after the true onset: median {delay["median"]} ms, p90 {delay["p90"]} ms
+  ({delay["count"]} released receiving acts)
+- joint states sent over {LATE_S * 1e3:.0f} ms late (the host overloaded):
+  {summary["late_samples"]}
+- the detector dropped {detector.get("dropped_stale")} stale frames of
+  {detector.get("received")} messages; fusion's decisions: {fusion.get("decisions")}
+
+Failures:
+
+{failures or "none"}
+"""
+
+
+def write(out: Path, results: list[FusionTrialResult], summary: dict[str, Any], text: str) -> None:
+    """``trials.jsonl``, ``summary.json`` and ``REPORT.md`` into ``out``."""
+    import json
+
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "trials.jsonl").open("w") as handle:
+        for item in results:
+            handle.write(json.dumps(asdict(item)) + "\n")
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    (out / "REPORT.md").write_text(text)
