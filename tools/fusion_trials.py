@@ -19,7 +19,9 @@ plus 2 s. A release before the onset, on an act that gives nothing, or while the
 is a false release.
 """
 
+import contextlib
 import multiprocessing
+import os
 import queue
 import statistics
 import subprocess
@@ -48,6 +50,7 @@ GRACE_S = 0.4  # after a trial's last sample: decisions still in flight are coun
 JPEG_QUALITY = 90
 LATE_S = 0.05  # a sample sent this much after its stamp counts as late (an overloaded host)
 SERVICES = ("torque_classifier", "fingertip_detector", "fusion")
+PREPARE_TIMEOUT_S = 120.0  # every robot idle this long: the workers are stuck
 
 
 @dataclass
@@ -312,7 +315,7 @@ class Player:
 
     def run(self, stop: threading.Event, tick_s: float = 0.001) -> None:
         starts = {name: i * GAP_S / len(self.robots) for i, name in enumerate(self.robots)}
-        began = time.monotonic()
+        began = last_busy = time.monotonic()
         while not stop.is_set():
             now = time.monotonic()
             busy = False
@@ -322,6 +325,10 @@ class Player:
                 busy = busy or robot.phase != "idle"
             if self.exhausted and not busy:
                 return
+            if busy:
+                last_busy = now
+            elif now - last_busy > PREPARE_TIMEOUT_S:
+                raise TimeoutError(f"no trial was prepared in {PREPARE_TIMEOUT_S:.0f} s")
             time.sleep(tick_s)
 
     def close(self) -> None:
@@ -333,21 +340,36 @@ class Player:
             publisher.undeclare()
 
 
+def _behind_the_players() -> None:
+    """Preparing a trial must not starve the one being played: its samples would go late."""
+    os.nice(10)
+
+
 def _feed(keys_: list[TrialKey], camera_rate_hz: float, workers: int, out: "queue.Queue[Any]",
-          stop: threading.Event) -> None:  # fmt: skip
-    """Prepare the trials in worker processes, a few ahead of the players."""
-    context = multiprocessing.get_context("fork")
-    with context.Pool(workers) as pool:
-        for trial in pool.imap(prepare, [(k, camera_rate_hz) for k in keys_]):
-            while not stop.is_set():
-                try:
-                    out.put(trial, timeout=0.5)
+          stop: threading.Event, errors: list[BaseException]) -> None:  # fmt: skip
+    """Prepare the trials in worker processes, a few ahead of the players.
+
+    The workers are spawned, not forked: a fork of a process that has rendered, or runs
+    Zenoh's and torch's threads, can inherit a lock held by a thread that is not there, and
+    hang (it did in the test suite's process).
+    """
+    try:
+        context = multiprocessing.get_context("spawn")
+        with context.Pool(workers, initializer=_behind_the_players) as pool:
+            for trial in pool.imap(prepare, [(k, camera_rate_hz) for k in keys_]):
+                while not stop.is_set():
+                    try:
+                        out.put(trial, timeout=0.5)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
                     break
-                except queue.Full:
-                    continue
-            if stop.is_set():
-                break
-    out.put(None)
+    except Exception as error:  # the run stops and says why, rather than waiting forever
+        errors.append(error)
+    finally:
+        with contextlib.suppress(queue.Full):  # the players have stopped taking trials
+            out.put(None, timeout=5.0)
 
 
 def _status(session: zenoh.Session, robot: str, service: str) -> dict[str, Any] | None:
@@ -400,8 +422,11 @@ def run(
                 time.sleep(0.5)
             trials: queue.Queue[Any] = queue.Queue(maxsize=robots + 2)
             feeding = threading.Event()  # set: the feeder stops (the run ended or failed)
+            errors: list[BaseException] = []
             feeder = threading.Thread(
-                target=_feed, args=(keys_, camera_rate_hz, workers, trials, feeding), daemon=True
+                target=_feed,
+                args=(keys_, camera_rate_hz, workers, trials, feeding, errors),
+                daemon=True,
             )
             feeder.start()
             player = Player(session, names, trials)
@@ -412,6 +437,8 @@ def run(
                 feeding.set()
                 player.close()
                 feeder.join(30)
+            if errors:
+                raise RuntimeError(f"preparing the trials failed: {errors[0]!r}") from errors[0]
         finally:
             session.close()
     finally:
