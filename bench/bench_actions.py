@@ -220,8 +220,10 @@ def fusion_sealed(args: argparse.Namespace) -> None:
     keys = action_trials.population("sealed-fusion", None, "all", args.subjects)
     subjects = action_trials.POPULATIONS["sealed-fusion"][: args.subjects]
     started = time.monotonic()
+    logs = Path(tempfile.mkdtemp(prefix="fusion-sealed-logs-"))
+    print(f"the services' logs: {logs}", flush=True)  # megabytes: kept out of docs/study
     results, context = fusion_trials.run(
-        keys, out, robots=args.robots, listen=f"tcp/127.0.0.1:{free_port()}"
+        keys, logs, robots=args.robots, listen=f"tcp/127.0.0.1:{free_port()}"
     )
     summary = {**fusion_trials.summarise(results), **context, "commit": commit}
     title = f"Part A's fusion trials, sealed, at {commit[:7]}: {subjects[0]}–{subjects[-1]}"

@@ -383,7 +383,7 @@ def _status(session: zenoh.Session, robot: str, service: str) -> dict[str, Any] 
 
 def run(
     keys_: list[TrialKey],
-    out: Path,
+    log_dir: Path,
     *,
     robots: int = 2,
     camera_rate_hz: float = 15.0,
@@ -391,9 +391,10 @@ def run(
     workers: int = 1,
     stop: threading.Event | None = None,
 ) -> tuple[list[FusionTrialResult], dict[str, Any]]:
-    """Start the services, play every trial, stop them; the results and the services' status."""
+    """Start the services (their logs in ``log_dir``), play every trial, stop them; the
+    results and the services' status at the end."""
     stop = stop or threading.Event()
-    out.mkdir(parents=True, exist_ok=True)
+    log_dir.mkdir(parents=True, exist_ok=True)
     names = [f"p{i:02d}" for i in range(1, robots + 1)]
     robot_arg = ",".join(names)
     commands = {
@@ -408,7 +409,7 @@ def run(
         for name, argv in commands.items():
             if name != "router":
                 argv += ["--connect", listen]
-            log = (out / f"{name}.log").open("wb")
+            log = (log_dir / f"{name}.log").open("wb")
             logs.append(log)
             procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
             if name == "router":
@@ -418,7 +419,7 @@ def run(
             deadline = time.monotonic() + 90
             while not all(_status(session, names[0], s) for s in SERVICES):
                 if time.monotonic() > deadline or any(p.poll() is not None for p in procs.values()):
-                    raise RuntimeError(f"the services did not come up; see {out}/*.log")
+                    raise RuntimeError(f"the services did not come up; see {log_dir}/*.log")
                 time.sleep(0.5)
             trials: queue.Queue[Any] = queue.Queue(maxsize=robots + 2)
             feeding = threading.Event()  # set: the feeder stops (the run ended or failed)
