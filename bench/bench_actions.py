@@ -214,7 +214,7 @@ def sealed(args: argparse.Namespace) -> None:
 
 
 def fusion_sealed(args: argparse.Namespace) -> None:
-    from tools import fusion_trials
+    from tools import fusion_scoring, fusion_trials
 
     commit, out = _sealed_commit("fusion")
     keys = action_trials.population("sealed-fusion", None, "all", args.subjects)
@@ -225,12 +225,12 @@ def fusion_sealed(args: argparse.Namespace) -> None:
     results, context = fusion_trials.run(
         keys, logs, robots=args.robots, listen=f"tcp/127.0.0.1:{free_port()}"
     )
-    summary = {**fusion_trials.summarise(results), **context, "commit": commit}
+    summary = {**fusion_scoring.summarise(results), **context, "commit": commit}
     title = f"Part A's fusion trials, sealed, at {commit[:7]}: {subjects[0]}–{subjects[-1]}"
-    text = fusion_trials.report(
+    text = fusion_scoring.report(
         summary, context, title, "python -m bench.bench_actions --part fusion-sealed"
     )
-    fusion_trials.write(out, results, summary, text)
+    fusion_scoring.write(out, results, summary, text)
     print(text)
     result(
         bench="bench_actions_fusion_sealed",

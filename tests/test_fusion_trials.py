@@ -5,7 +5,7 @@ import numpy as np
 from tests.conftest import free_port
 from tools import fusion_trials
 from tools.action_trials import TrialKey
-from tools.fusion_trials import PlayableTrial, judge
+from tools.fusion_scoring import PlayableTrial, judge, summarise
 
 
 def _trial(action: str, onset_s: float | None = 3.0, moves: bool = True) -> PlayableTrial:
@@ -59,7 +59,7 @@ def test_played_trials_are_decided_by_the_real_services(tmp_path) -> None:
     )
     by_action = {r.action: r for r in results}
     assert sorted(by_action) == ["hold", "pull", "push"]
-    summary = fusion_trials.summarise(results)
+    summary = summarise(results)
     logs = {p.name: p.read_text()[-2000:] for p in tmp_path.glob("*.log")}
     assert summary["false_releases"] == 0, (results, logs)
     assert not by_action["push"].released, by_action["push"]

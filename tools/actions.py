@@ -196,7 +196,7 @@ def write(out: Path, scores: list[TrialScore], summary: dict[str, Any], text: st
 
 def run_fusion(keys: list[TrialKey], args: argparse.Namespace, title: str, command: str) -> int:
     """Part A's fusion trials (tools/fusion_trials.py); its report printed and written."""
-    from tools import fusion_trials
+    from tools import fusion_scoring, fusion_trials
 
     stop = threading.Event()
     install_stop_signals(stop)  # the trials under way end; the report covers those done
@@ -204,10 +204,10 @@ def run_fusion(keys: list[TrialKey], args: argparse.Namespace, title: str, comma
         keys, args.out, robots=args.robots, camera_rate_hz=args.camera_rate,
         listen=args.listen, workers=args.workers, stop=stop,
     )  # fmt: skip
-    summary = fusion_trials.summarise(results)
-    text = fusion_trials.report(summary, context, title, command)
+    summary = fusion_scoring.summarise(results)
+    text = fusion_scoring.report(summary, context, title, command)
     print(text)
-    fusion_trials.write(args.out, results, {**summary, **context}, text)
+    fusion_scoring.write(args.out, results, {**summary, **context}, text)
     return 0 if len(results) == len(keys) else 1
 
 
