@@ -139,6 +139,15 @@ def rate(successes: int, trials: int) -> dict[str, Any]:
     }
 
 
+def rate_row(name: str, value: dict[str, Any]) -> str:
+    """A Markdown table row of a :func:`rate`: name, right / trials, rate, Wilson 95 %."""
+    low, high = value["wilson95"]
+    return (
+        f"| {name} | {value['successes']} / {value['trials']} | {value['rate']:.4f} | "
+        f"{low:.4f}–{high:.4f} |"
+    )
+
+
 # ---- one trial in a worker ------------------------------------------------------------------
 _varied: Any = None
 

@@ -36,7 +36,7 @@ from common.service import install_stop_signals
 from common.vocabulary import ACTION_LABELS, RECEIVE_ACTIONS
 from sim.variation import FAMILIES
 from tools import action_trials
-from tools.action_trials import ONSET_RULE, TrialKey, TrialScore, rate
+from tools.action_trials import ONSET_RULE, TrialKey, TrialScore, rate, rate_row
 
 
 def parse_indices(text: str) -> list[int] | None:
@@ -149,19 +149,12 @@ def summarise(scores: list[TrialScore]) -> dict[str, Any]:
 
 
 def report(summary: dict[str, Any], title: str, command: str) -> str:
-    def line(name: str, value: dict[str, Any]) -> str:
-        low, high = value["wilson95"]
-        return (
-            f"| {name} | {value['successes']} / {value['trials']} | {value['rate']:.4f} | "
-            f"{low:.4f}–{high:.4f} |"
-        )
-
     rows = [
-        line("six-class", summary["six_class"]),
-        line("receive-vs-not", summary["receive_vs_not"]),
+        rate_row("six-class", summary["six_class"]),
+        rate_row("receive-vs-not", summary["receive_vs_not"]),
     ]
     rows += [
-        line(f"{action}: six-class", value["six_class"])
+        rate_row(f"{action}: six-class", value["six_class"])
         for action, value in summary["per_action"].items()
     ]
     delay = summary["first_receive_ms"]

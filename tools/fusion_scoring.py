@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from common.vocabulary import ACTION_LABELS, RECEIVE_ACTIONS
-from tools.action_trials import rate
+from tools.action_trials import rate, rate_row
 
 LATE_S = 0.05  # a sample sent this much after its stamp counts as late (an overloaded host)
 
@@ -94,16 +94,9 @@ def summarise(results: list[FusionTrialResult]) -> dict[str, Any]:
 
 
 def report(summary: dict[str, Any], context: dict[str, Any], title: str, command: str) -> str:
-    def line(name: str, value: dict[str, Any]) -> str:
-        low, high = value["wilson95"]
-        return (
-            f"| {name} | {value['successes']} / {value['trials']} | {value['rate']:.4f} | "
-            f"{low:.4f}–{high:.4f} |"
-        )
-
-    rows = [line("fusion success", summary["success"])]
-    rows.append(line("receiving acts released", summary["receiving_released"]))
-    rows += [line(action, value) for action, value in summary["per_action"].items()]
+    rows = [rate_row("fusion success", summary["success"])]
+    rows.append(rate_row("receiving acts released", summary["receiving_released"]))
+    rows += [rate_row(action, value) for action, value in summary["per_action"].items()]
     delay = summary["release_after_onset_ms"]
     failures = "\n".join(
         f"- {f['name']}: {'released' if f['released'] else 'kept'}"

@@ -20,6 +20,7 @@ is a false release.
 """
 
 import contextlib
+import json
 import multiprocessing
 import os
 import queue
@@ -321,8 +322,6 @@ def _feed(keys_: list[TrialKey], camera_rate_hz: float, workers: int, out: "queu
 
 
 def _status(session: zenoh.Session, robot: str, service: str) -> dict[str, Any] | None:
-    import json
-
     for reply in session.get(keys.status_key(robot, service), timeout=2.0):
         if reply.ok is not None:
             return dict(json.loads(reply.ok.payload.to_bytes()))
