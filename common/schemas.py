@@ -129,6 +129,9 @@ class GripperState(Message, tag="handover.GripperState/1"):
     joints: Vector7
     grasp: Grasp
     holding: bool
+    # Beyond PROTOCOL.md's minimum (a publisher may add fields): what the hand holds, a name
+    # from common/objects.py's catalogue. Absent, the object is LAB.md's bottle.
+    object: Annotated[str, msgspec.Meta(min_length=1, max_length=64)] = "bottle"
 
     def __post_init__(self) -> None:
         _check_finite("joints", self.joints)

@@ -59,8 +59,14 @@ def frame_times(trial: Trial, count: int, rng: np.random.Generator) -> list[floa
 class FrameSource:
     """Renders annotated frames from a :class:`Lab` with a camera."""
 
-    def __init__(self, camera_size: tuple[int, int] = (424, 240), seed: int = 0) -> None:
-        self.lab = Lab(seed=seed, camera_size=camera_size)
+    def __init__(
+        self,
+        camera_size: tuple[int, int] = (424, 240),
+        seed: int = 0,
+        hand_model: str = "capsules",
+        held: str = "bottle",
+    ) -> None:
+        self.lab = Lab(seed=seed, camera_size=camera_size, hand_model=hand_model, held=held)
         width, height = camera_size
         self._segmenter = mujoco.Renderer(self.lab.model, height, width)
         self._segmenter.enable_segmentation_rendering()
@@ -77,12 +83,14 @@ class FrameSource:
         self,
         trial: Trial,
         times: list[float],
-        grasp: str = "power",
+        grasp: str | None = None,
         rng: np.random.Generator | None = None,
         look: Appearance | None = None,
     ) -> Iterator[Frame]:
-        """Frames at the trial ``times`` (ascending); with ``rng``, each gets a random look."""
+        """Frames at the trial ``times`` (ascending); with ``rng``, each gets a random look.
+        Without ``grasp``, the held object's first (the power grasp, but for a book)."""
         lab = self.lab
+        grasp = grasp or lab.held.grasps[0]
         lab.reset(grasp=grasp, keep_clock=False)
         lab.hand = trial.hand  # not the hand of whichever trial this lab ran before
         if look is not None:

@@ -8,14 +8,24 @@ press on it; when the pads let go, the bottle goes to the receiver if they are h
 and otherwise falls.
 """
 
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from common import gen3
-from sim.scene import PAD_LENGTH, PAD_NAMES, PAD_WIDTH, SDH_JOINTS, Appearance, lab_xml
+from common.objects import DEFAULT_OBJECT, centre_tool, held_object
+from sim.scene import (
+    PAD_LENGTH,
+    PAD_NAMES,
+    PAD_WIDTH,
+    SDH_JOINTS,
+    Appearance,
+    lab_xml,
+)
 
 RECEIVER_TIP_NAMES = ("thumb", "finger1", "finger2", "finger3", "finger4")
 
@@ -39,7 +49,18 @@ GRASP_SQUEEZE_RAD = {
     "power": {"f1": (0.025, 0.025), "f2": (0.025, 0.025), "f3": (0.025, 0.025)},
     "pinch": {"f1": (0.306, -0.306), "f2": (0.0925, -0.0925), "f3": (0.0925, -0.0925)},
 }
-FLOOR_REST_Z = gen3.BOTTLE_HEIGHT / 2 + 0.01
+# Where a receiver's hand waits between acts: behind the wall, out of the camera's sight.
+# (In front of it, the wrist camera saw both hands far off in every frame with nobody there:
+# unlabelled hands, which MediaPipe rightly found.)
+RECEIVER_PARKED = (3.0, 0.3, 0.2)
+# Where the thesis's grasp controllers halt on each object other than the bottle, in this
+# lab, from the hand open: set points and finger positions (degrees, axes 0…6), as
+# `python -m tools.calibrate_grasps` writes them. A reset leaves the hand there, as it does
+# at GRASP_POSES (+ GRASP_SQUEEZE_RAD) on the bottle.
+GRASPS_FILE = Path(__file__).with_name("grasps.json")
+OBJECT_GRASPS: dict[str, dict[str, dict[str, list[float]]]] = json.loads(GRASPS_FILE.read_text())
+
+
 # Whether the pads still hold the bottle is checked this often (physics steps): the SDH
 # takes about a second to open, so 5 ms is fine-grained and spares most of the checks.
 HOLDER_CHECK_STEPS = 5
@@ -56,7 +77,8 @@ class Intrinsics:
 
 
 class Lab:
-    """One simulated lab: arm, hand, bottle, receiver's hand and wrist camera."""
+    """One simulated lab: arm, hand, the held object (the bottle unless ``held`` names
+    another of common/objects.py's catalogue), receiver's hand and wrist camera."""
 
     def __init__(
         self,
@@ -64,8 +86,12 @@ class Lab:
         seed: int = 0,
         timestep: float = 0.001,
         camera_size: tuple[int, int] | None = None,
+        hand_model: str = "capsules",
+        held: str = DEFAULT_OBJECT,
     ) -> None:
-        self.model = mujoco.MjModel.from_xml_string(lab_xml(appearance, timestep))
+        self.held = held_object(held)
+        self.model = mujoco.MjModel.from_xml_string(lab_xml(appearance, timestep, hand_model, held))
+        self.floor_rest_z = self.held.height / 2 + 0.01
         self.data = mujoco.MjData(self.model)
         self.reseed(seed)
         m = self.model
@@ -117,7 +143,7 @@ class Lab:
         self,
         settle_s: float = 0.6,
         step: bool = True,
-        grasp: str = "power",
+        grasp: str | None = None,
         keep_clock: bool = True,
         q: tuple[float, ...] | np.ndarray = gen3.Q_HANDOVER,
     ) -> None:
@@ -129,10 +155,16 @@ class Lab:
         ``keep_clock``: batch trials start at 0, so nothing depends on what ran before). ``grasp``
         is how the hand holds it: ``power`` (both phalanges wrap it) or ``pinch`` (it sits
         further out, between the distal pads). ``q`` is the pose to hold (LAB.md §1's
-        handover pose unless a varied lab says otherwise).
+        handover pose unless a varied lab says otherwise). Without ``grasp``, the first the
+        held object takes (the power grasp, but for a book).
         """
+        grasp = grasp or self.held.grasps[0]
         if grasp not in GRASP_POSES:
             raise ValueError(f"grasp {grasp!r} must be one of {sorted(GRASP_POSES)}")
+        if grasp not in self.held.grasps:
+            raise ValueError(f"the {self.held.name} is held in a {' or '.join(self.held.grasps)}")
+        if self.held.name != DEFAULT_OBJECT and grasp not in OBJECT_GRASPS.get(self.held.name, {}):
+            raise ValueError(f"no {grasp} grasp calibrated for the {self.held.name}")
         self.grasp = grasp
         m, d = self.model, self.data
         now = d.time if keep_clock else 0.0
@@ -143,6 +175,9 @@ class Lab:
         d.qpos[self.sdh_qpos] = self.grasp_targets(squeeze=False)
         mujoco.mj_forward(m, d)
         centre = d.site(f"grasp_centre_{grasp}").xpos.copy()
+        shift = np.subtract(centre_tool(self.held, grasp), gen3.GRASP_CENTRES_TOOL[grasp])
+        if shift.any():  # a deep object sits further out, a short one higher (objects.py)
+            centre += d.xmat[self._tool_body].reshape(3, 3) @ shift
         d.qpos[self.bottle_qpos : self.bottle_qpos + 3] = centre
         d.qpos[self.bottle_qpos + 3 : self.bottle_qpos + 7] = self._held_orientation(q)
         d.eq_active[self.robot_weld] = 1
@@ -217,7 +252,11 @@ class Lab:
         self.data.ctrl[: len(q)] = q + self.data.qfrc_bias[self.arm_dof] / kp
 
     def grasp_targets(self, squeeze: bool = True) -> np.ndarray:
-        """The finger set points that hold the bottle in the current grasp."""
+        """The finger set points that hold the object in the current grasp (``squeeze``:
+        as the grasp controller leaves them; else where the pads touch)."""
+        if self.held.name != DEFAULT_OBJECT:
+            halted = OBJECT_GRASPS[self.held.name][self.grasp]
+            return np.radians(halted["setpoint" if squeeze else "position"])
         pose, lead = GRASP_POSES[self.grasp], GRASP_SQUEEZE_RAD[self.grasp]
         targets = np.zeros(len(SDH_JOINTS))
         for index, name in enumerate(SDH_JOINTS):
@@ -251,7 +290,11 @@ class Lab:
 
     def park_receiver(self) -> None:
         for index, hand in enumerate(self.hands.values()):
-            self.data.mocap_pos[hand["mocap"]] = (1.6, 0.3 - 0.6 * index, 0.2)
+            self.data.mocap_pos[hand["mocap"]] = (
+                *RECEIVER_PARKED[:1],
+                RECEIVER_PARKED[1] * (1 - 2 * index),
+                RECEIVER_PARKED[2],
+            )
 
     def place_receiver(
         self, offset: np.ndarray, yaw: float, hand: str = "right", up: np.ndarray | None = None
@@ -310,7 +353,7 @@ class Lab:
                 self.object_holder = "falling"
         if self.object_holder == "falling":
             z = d.xpos[self.bottle_body][2]
-            if z < FLOOR_REST_Z + 0.02 and np.linalg.norm(d.cvel[self.bottle_body][3:]) < 0.05:
+            if z < self.floor_rest_z + 0.02 and np.linalg.norm(d.cvel[self.bottle_body][3:]) < 0.05:
                 self.object_holder = "dropped"
 
     # ---- sensors ----------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from sim.lab import Lab
-from sim.scene import LOOKS, TEXTURES, Appearance
+from sim.scene import LOOKS, TEXTURES, Appearance, nail_rgb
 
 # Skin tones from light to dark (linear RGB of the rendered material).
 SKIN_TONES = (
@@ -83,6 +83,7 @@ def apply_appearance(lab: Lab, look: Appearance) -> None:
         m.mat_rgba[material, :3] = getattr(look, f"{name}_rgb")
         texture = getattr(look, f"{name}_texture", "plain")
         m.mat_texid[material, mujoco.mjtTextureRole.mjTEXROLE_RGB] = texture_ids[texture]
+    m.mat_rgba[m.material("nail").id, :3] = nail_rgb(look.skin_rgb)
     lamp = m.light("lamp").id
     m.light_diffuse[lamp] = look.light_diffuse
     m.light_pos[lamp] = LAMP_HOME + np.asarray(look.light_offset)

@@ -12,7 +12,10 @@ arm as the force profile applied at the bottle (LAB.md §5).
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from common import gen3
+from common.objects import DEFAULT_OBJECT, HeldObject, held_object
 
 # SDH geometry (m): phalanx lengths, pad size, where the fingers leave the palm.
 PROXIMAL_LENGTH = 0.0865
@@ -98,6 +101,12 @@ class Appearance:
                 raise ValueError(f"{name}_texture {texture!r} must be one of {TEXTURES}")
 
 
+def nail_rgb(skin_rgb: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Nails: the skin's tone, paler and pinker."""
+    pale = (0.96, 0.82, 0.80)
+    return tuple(0.45 * s + 0.55 * p for s, p in zip(skin_rgb, pale, strict=True))  # type: ignore[return-value]
+
+
 def _vec(values: tuple[float, ...] | list[float]) -> str:
     return " ".join(f"{v:.6g}" for v in values)
 
@@ -170,24 +179,67 @@ def _finger(number: int, side: float, y: float, rotating: bool) -> str:
     )
 
 
-RECEIVER_PALM_OFFSET = gen3.BOTTLE_RADIUS + 0.016  # palm centre behind the bottle's axis (m)
+RECEIVER_PALM_GAP = 0.016  # the palm's centre behind the object's back face (m)
+RECEIVER_PALM_OFFSET = gen3.BOTTLE_RADIUS + RECEIVER_PALM_GAP  # behind the bottle's axis (m)
 # Heights on the bottle (from its centre): receivers take the free upper half above the SDH.
 RECEIVER_FINGER_Z = (0.075, 0.07, 0.05, 0.03, 0.01)  # thumb, then index … little finger
 RECEIVER_FINGER_RADIUS = 0.0085
+RECEIVER_TOP_CLEARANCE = 0.005  # the highest finger stays this far under the object's top
+# The fingertips end 28 mm before the axis of an object up to this half-depth (m); on a
+# deeper one (a book held out edge first) they reach no further along its sides.
+RECEIVER_MAX_REACH = 0.05
 
 
-def _receiver_hand(hand: str) -> str:
-    """A palm behind the bottle, the thumb along one side and four fingers along the other.
+def palm_offset(held: HeldObject) -> float:
+    """How far behind the object's axis the receiver's palm is (m)."""
+    return held.half_depth + RECEIVER_PALM_GAP
+
+
+def finger_heights(held: HeldObject) -> tuple[float, ...]:
+    """Thumb, then index … little: the bottle's heights; on a shorter object the fingers
+    close up (by a quarter at most, as a hand's can) and move down so that the thumb stays
+    under its top, the lowest coming below the object's centre."""
+    top = held.height / 2 - RECEIVER_TOP_CLEARANCE
+    highest = max(RECEIVER_FINGER_Z)
+    scale = max(0.75, min(1.0, top / highest))
+    drop = max(0.0, highest * scale - top)
+    return tuple(z * scale - drop for z in RECEIVER_FINGER_Z)
+
+
+HAND_MODELS = ("capsules", "mesh")
+
+
+def _receiver_mesh_hand(hand: str, held: HeldObject) -> tuple[str, str]:
+    from sim.hand import hand_mjcf
+
+    if held.shape != "cylinder":
+        raise ValueError(f"the mesh hand wraps cylinders; the {held.name} is a {held.shape}")
+    names = ("thumb", "finger1", "finger2", "finger3", "finger4")
+    assets, geoms = hand_mjcf(
+        hand,
+        dict(zip(names, finger_heights(held), strict=True)),
+        np.array([-palm_offset(held), 0.0]),
+        held.half_width,
+    )
+    mirror = 1.0 if hand == "right" else -1.0
+    return assets, (
+        f'<body name="receiver_{hand}" mocap="true" pos="3.0 {mirror * 0.3} 0.2">{geoms}</body>'
+    )
+
+
+def _receiver_hand(hand: str, held: HeldObject) -> str:
+    """A palm behind the object, the thumb along one side and four fingers along the other.
 
     In the palm frame x points away from the robot, so the fingers reach back (−x) along
-    the bottle's sides toward the camera; the tip sites are what the detector must find.
-    A right hand has its thumb on +y, a left hand (the mirror image) on −y.
+    the object's sides toward the camera; the tip sites are what the detector must find.
+    A right hand has its thumb on +y, a left hand (the mirror image) on −y. On a deep object
+    (a book held out edge first) the fingers reach as far as on the bottle, not to its front.
     """
     mirror = 1.0 if hand == "right" else -1.0
-    side = gen3.BOTTLE_RADIUS + 0.011
-    reach = RECEIVER_PALM_OFFSET + 0.028
+    side = held.half_width + 0.011
+    reach = min(held.half_depth, RECEIVER_MAX_REACH) + RECEIVER_PALM_GAP + 0.028
     fingers = []
-    for index, z in enumerate(RECEIVER_FINGER_Z):
+    for index, z in enumerate(finger_heights(held)):
         name = "thumb" if index == 0 else f"finger{index}"
         y = mirror * (side if index == 0 else -side)
         fingers.append(
@@ -196,16 +248,66 @@ def _receiver_hand(hand: str) -> str:
             f'<site name="receiver_{hand}_{name}_tip" pos="{-reach:.4f} {y * 0.97:.4f} {z}" '
             'size="0.006"/>'
         )
+    drop = RECEIVER_FINGER_Z[0] - finger_heights(held)[0]  # the palm goes down with them
     return (
-        f'<body name="receiver_{hand}" mocap="true" pos="1.6 {mirror * 0.3} 0.2">'
-        '<geom type="box" size="0.008 0.05 0.045" pos="0 0 0.045" material="skin"/>'
-        '<geom type="capsule" fromto="0.02 0 0.0 0.25 0 -0.25" size="0.04" material="sleeve"/>'
+        f'<body name="receiver_{hand}" mocap="true" pos="3.0 {mirror * 0.3} 0.2">'
+        f'<geom type="box" size="0.008 0.05 0.045" pos="0 0 {0.045 - drop:.4f}" material="skin"/>'
+        f'<geom type="capsule" fromto="0.02 0 {-drop:.4f} 0.25 0 {-0.25 - drop:.4f}" size="0.04" '
+        'material="sleeve"/>'
         f"{''.join(fingers)}</body>"
     )
 
 
-def lab_xml(appearance: Appearance | None = None, timestep: float = 0.001) -> str:
+def _held_body(held: HeldObject) -> str:
+    """The held object as a free body named ``bottle`` (what the lab's code holds and
+    welds), its geom ``bottle``; a mug's handle is a visual loop toward the robot."""
+    if held.shape == "cylinder":
+        geom = f'type="cylinder" size="{held.half_width} {held.height / 2}"'
+    else:  # body x along the tool axis (depth), y across the fingers (width), z up
+        geom = f'type="box" size="{held.half_depth} {held.half_width} {held.height / 2}"'
+    handle = ""
+    if held.handle:
+        reach, low, high = held.half_depth + 0.022, -0.03, 0.025
+        x0 = held.half_depth - 0.004
+        handle = "".join(
+            f'<geom type="capsule" fromto="{-a:.4f} 0 {z0:.4f} {-b:.4f} 0 {z1:.4f}" size="0.0055" '
+            'material="bottle"/>'
+            for a, z0, b, z1 in (
+                (x0, high, reach, high),
+                (reach, high, reach, low),
+                (reach, low, x0, low),
+            )
+        )
+    return (
+        f'<body name="bottle" pos="0.6 0 0.45"><freejoint name="bottle"/>'
+        f'<geom name="bottle" {geom} mass="{held.mass}" material="bottle" contype="1" '
+        'conaffinity="2" condim="4" friction="0.9 0.01 0.001"/>'
+        f"{handle}"
+        f'<site name="bottle_top" pos="0 0 {held.height / 2}" size="0.005"/></body>'
+    )
+
+
+def lab_xml(
+    appearance: Appearance | None = None,
+    timestep: float = 0.001,
+    hand_model: str = "capsules",
+    held: str = DEFAULT_OBJECT,
+) -> str:
+    """The lab holding ``held`` (a name in common/objects.py's catalogue), the receiver's
+    hands built around it as ``hand_model`` (``capsules`` or the human-shaped ``mesh``)."""
     look = appearance or Appearance()
+    obj = held_object(held)
+    if hand_model not in HAND_MODELS:
+        raise ValueError(f"hand_model {hand_model!r} must be one of {HAND_MODELS}")
+    if hand_model == "mesh":
+        (right_assets, right_hand), (left_assets, left_hand) = (
+            _receiver_mesh_hand("right", obj),
+            _receiver_mesh_hand("left", obj),
+        )
+        hand_assets = right_assets + left_assets
+    else:
+        right_hand, left_hand = _receiver_hand("right", obj), _receiver_hand("left", obj)
+        hand_assets = ""
     arm_open, arm_close = _arm_bodies()
     tilt = math.radians(CAMERA_TILT_DEG)
     camera_y_axis = (0.0, math.cos(tilt), math.sin(tilt))
@@ -215,13 +317,7 @@ def lab_xml(appearance: Appearance | None = None, timestep: float = 0.001) -> st
     palm_com_z = (
         gen3.HAND_MASS * gen3.HAND_COM[2] - 6 * FINGER_LINK_MASS * FINGER_COM_Z_GRASPED
     ) / hand_base_mass
-    bottle = (
-        f'<body name="bottle" pos="0.6 0 0.45"><freejoint name="bottle"/>'
-        f'<geom name="bottle" type="cylinder" size="{gen3.BOTTLE_RADIUS} {gen3.BOTTLE_HEIGHT / 2}" '
-        f'mass="{gen3.BOTTLE_MASS}" material="bottle" contype="1" conaffinity="2" condim="4" '
-        'friction="0.9 0.01 0.001"/>'
-        f'<site name="bottle_top" pos="0 0 {gen3.BOTTLE_HEIGHT / 2}" size="0.005"/></body>'
-    )
+    bottle = _held_body(obj)
     fingers = (
         _finger(1, -1.0, FINGER_1_3_Y, True)
         + _finger(2, 1.0, 0.0, False)
@@ -247,6 +343,8 @@ def lab_xml(appearance: Appearance | None = None, timestep: float = 0.001) -> st
     <material name="sdh" rgba="0.25 0.25 0.28 1"/>
     <material name="bottle" rgba="{_vec(look.bottle_rgb)} 1"/>
     <material name="skin" rgba="{_vec(look.skin_rgb)} 1"/>
+    <material name="nail" rgba="{_vec(nail_rgb(look.skin_rgb))} 1" specular="0.6" shininess="0.7"/>
+    {hand_assets}
     <material name="sleeve" rgba="{_vec(look.sleeve_rgb)} 1"/>
     <material name="background" rgba="{_vec(look.background_rgb)} 1" texrepeat="8 8"/>
     <material name="wall" rgba="{_vec(look.wall_rgb)} 1" texrepeat="6 4"/>
@@ -270,8 +368,8 @@ def lab_xml(appearance: Appearance | None = None, timestep: float = 0.001) -> st
       </body>
     {arm_close}
     {bottle}
-    {_receiver_hand("right")}
-    {_receiver_hand("left")}
+    {right_hand}
+    {left_hand}
   </worldbody>
   <equality>
     <weld name="robot_grasp" body1="tool" body2="bottle" solref="0.004 1" solimp="0.95 0.99 0.001"/>

@@ -11,10 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common import gen3
 from sim.lab import Lab
 from sim.receiver import Trial
-from sim.scene import RECEIVER_PALM_OFFSET
+from sim.scene import palm_offset
 
 TRIAL_S = 4.5
 TICK_S = 0.002  # the receiver's force is updated this often (tremor ≤ 12 Hz, bumps ≥ 30 ms)
@@ -50,7 +49,7 @@ class TrialRun:
         # axis however the pose tilts it; at LAB.md's pose it stands upright (the identity).
         self.hand_frame = np.eye(3) if frame is None else self._object_frame()
         self.grasp_offset = _yaw_rotation(trial.approach_yaw) @ np.array(
-            [RECEIVER_PALM_OFFSET, 0.0, 0.0]
+            [palm_offset(lab.held), 0.0, 0.0]
         )
         self.taken_at: float | None = None
         self._taken_palm: np.ndarray | None = None
@@ -103,7 +102,7 @@ class TrialRun:
             direction = np.asarray(trial.direction)
             # The hand sweeps along the force's direction and touches the bottle at onset.
             progress = (t - trial.onset_s) / max(trial.rise_s, 1e-3)
-            start = -direction * (gen3.BOTTLE_RADIUS + 0.03)
+            start = -direction * (lab.held.half_depth + 0.03)
             offset = start + direction * 0.12 * progress + np.array([0.0, 0.0, -0.02])
             yaw = math.atan2(-direction[1], -direction[0]) + math.pi
             if abs(t - trial.onset_s) > 0.4:

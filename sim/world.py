@@ -29,16 +29,18 @@ import numpy as np
 import zenoh
 
 from common import keys
+from common.objects import CATALOGUE, DEFAULT_OBJECT
 from common.service import (
     Service,
     parse_service_arguments,
     query_parameters,
     service_argument_parser,
 )
-from common.vocabulary import HOLDING_GRASPS, Grasp
+from common.vocabulary import HOLDING_GRASPS
 from sim import hardware
 from sim.lab import Lab
 from sim.receiver import ACTIONS, plan_trial, subject
+from sim.scene import HAND_MODELS
 from sim.trial import TRIAL_S, TrialRun
 
 STEP_S = 0.001
@@ -57,6 +59,8 @@ class World(Service):
         seed: int = 0,
         free_run: bool = False,
         speed: float = 1.0,
+        held: str = "bottle",
+        hand_model: str = "capsules",
     ) -> None:
         super().__init__("world", [robot], settings)
         if not 0 < speed <= 1:
@@ -66,7 +70,7 @@ class World(Service):
         # CPU does: its stamps fall behind, its acts take longer in our time.
         self.speed = speed
         self.robot = robot
-        self.lab = Lab(seed=seed, camera_size=camera_size)
+        self.lab = Lab(seed=seed, camera_size=camera_size, hand_model=hand_model, held=held)
         self.camera_rate = camera_rate if camera_size else 0.0
         self.feedback_period = 1.0 / feedback_rate
         self.lock = threading.Lock()
@@ -139,9 +143,14 @@ class World(Service):
         )
 
     def _on_reset(self, query: zenoh.Query) -> None:
-        grasp = query_parameters(query).get("grasp") or Grasp.POWER
+        grasp = query_parameters(query).get("grasp") or self.lab.held.grasps[0]
         if grasp not in HOLDING_GRASPS:
             self._reply(query, {"ok": False, "error": "grasp must be power or pinch"})
+            return
+        if grasp not in self.lab.held.grasps:
+            held = self.lab.held
+            error = f"the {held.name} is held in a {' or '.join(held.grasps)}"
+            self._reply(query, {"ok": False, "error": error})
             return
         with self.lock:
             self._reset(grasp)
@@ -155,7 +164,7 @@ class World(Service):
             query, {"ok": self.lab.settled, "object": self.lab.object_holder, "grasp": grasp}
         )
 
-    def _reset(self, grasp: str = Grasp.POWER) -> None:
+    def _reset(self, grasp: str | None = None) -> None:
         self.lab.reset(step=False, grasp=grasp)
         # The hand's set points, not its angles: the squeeze is the difference between them.
         fingers = np.degrees(self.lab.data.ctrl[self.lab.sdh_actuators])
@@ -383,6 +392,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--speed", type=float, default=1.0, help="the world's pace against the wall clock (≤ 1)"
     )
+    parser.add_argument(
+        "--object",
+        choices=list(CATALOGUE),
+        default=DEFAULT_OBJECT,
+        help="what the robot holds out (give the gripper the same --object)",
+    )
+    parser.add_argument(
+        "--hand-model",
+        choices=HAND_MODELS,
+        default="capsules",
+        help="the receiver's hand: capsules, or the human-shaped mesh (cylinders only)",
+    )
     args, robots, settings = parse_service_arguments(parser, argv)
     if len(robots) != 1:
         parser.error("one world simulates one robot")
@@ -396,6 +417,8 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed,
             free_run=args.free_run,
             speed=args.speed,
+            held=args.object,
+            hand_model=args.hand_model,
         )
     except ValueError as error:
         parser.error(str(error))

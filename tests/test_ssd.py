@@ -1,5 +1,6 @@
 """The SSD's box arithmetic, matching, loss, NMS and AP, each against a reference."""
 
+import json
 from pathlib import Path
 
 import cv2
@@ -238,11 +239,17 @@ def test_handover_train_fingertips_writes_weights_metrics_curves_and_card(tmp_pa
     listing.joinpath("test.txt").write_text("\n".join(names[8:]) + "\n")
     out = tmp_path / "run"
     arguments = ["--data", str(tmp_path / "voc"), "--out", str(out), "--iterations", "20"]
+    # Without a validation split the run refuses, rather than measure itself on the test.
+    with pytest.raises(SystemExit):
+        main([*arguments, "--batch", "4"])
+    listing.joinpath("val.txt").write_text("\n".join(names[6:8]) + "\n")
     assert main([*arguments, "--batch", "4", "--lr", "0.01"]) == 0
     for name in ("ssd-light.pt", "metrics.json", "loss.png", "pr.png", "MODEL_CARD.md"):
         assert (out / name).stat().st_size > 0, name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["split"] == "val" and metrics["images"] == 2
     card = (out / "MODEL_CARD.md").read_text()
-    assert "held-out" in card and "| 0.7 |" in card
+    assert "validation" in card and "| 0.7 |" in card
     detector = FingertipDetector.load(out / "ssd-light.pt")
     rows = detector(np.zeros((120, 200, 3), np.uint8))
     assert rows.shape[1] == 6

@@ -30,6 +30,9 @@ from sim.receiver import ACTIONS, plan_trial, subject
 
 DATASET_SUBJECTS = tuple(f"d{n:02d}" for n in range(1, 11))
 TEST_SUBJECTS = ("d09", "d10")
+# Every training decision (learning rates, iterations, thresholds) is made on these; the
+# test subjects are measured once, sealed.
+VALIDATION_SUBJECTS = ("d08",)
 
 _source = None
 
@@ -39,17 +42,21 @@ def _unit_rng(seed: int, *parts: object) -> np.random.Generator:
     return np.random.default_rng(int.from_bytes(digest[:8], "little"))
 
 
-def _render_unit(job: tuple[str, str, int, int, int, tuple[int, int], str]) -> list[dict]:
+def _render_unit(
+    job: tuple[str, str, int, int, int, tuple[int, int], str, str],
+) -> list[dict]:
     """All frames of one trial, written to disk; returns their records."""
     global _source
-    subject_id, action, trial_index, frames, seed, size, out = job
+    subject_id, action, trial_index, frames, seed, size, out, hand_model = job
     from sim.frames import FrameSource, frame_times
 
     if _source is None:
-        _source = FrameSource(camera_size=size)
+        _source = FrameSource(camera_size=size, hand_model=hand_model)
     rng = _unit_rng(seed, subject_id, action, trial_index)
     trial = plan_trial(subject(subject_id), action, trial_index)
     grasp = "power" if rng.uniform() < 0.5 else "pinch"
+    if grasp not in _source.lab.held.grasps:
+        grasp = _source.lab.held.grasps[0]
     records = []
     root = Path(out)
     intrinsics = _source.lab.intrinsics()
@@ -110,6 +117,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--subjects", type=_subjects, default=DATASET_SUBJECTS)
     parser.add_argument("--test-subjects", type=_subjects, default=TEST_SUBJECTS)
+    parser.add_argument(
+        "--val-subjects",
+        type=_subjects,
+        default=None,
+        help=f"the validation split (default {','.join(VALIDATION_SUBJECTS)} where among "
+        "--subjects; '' for none)",
+    )
+    parser.add_argument(
+        "--hand-model",
+        choices=("capsules", "mesh"),
+        default="capsules",
+        help="the receiver's hand: capsules (what the committed model learnt) or the "
+        "human-shaped mesh (sim/hand.py)",
+    )
     parser.add_argument("--trials", type=int, default=10, help="trials per subject and action")
     parser.add_argument("--frames-per-trial", type=int, default=4)
     parser.add_argument("--size", default="424x240", help="camera WIDTHxHEIGHT")
@@ -122,10 +143,25 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--size {args.size!r}: expected WIDTHxHEIGHT")
     if not set(args.test_subjects) <= set(args.subjects):
         parser.error("--test-subjects must be among --subjects")
+    if args.val_subjects is None:
+        args.val_subjects = tuple(s for s in VALIDATION_SUBJECTS if s in args.subjects)
+    if not set(args.val_subjects) <= set(args.subjects):
+        parser.error("--val-subjects must be among --subjects")
+    if set(args.val_subjects) & set(args.test_subjects):
+        parser.error("--val-subjects and --test-subjects must not share a subject")
     for folder in ("JPEGImages", "Annotations", "DepthImages", "ImageSets/Main"):
         (args.out / folder).mkdir(parents=True, exist_ok=True)
     jobs = [
-        (name, action, index, args.frames_per_trial, args.seed, (width, height), str(args.out))
+        (
+            name,
+            action,
+            index,
+            args.frames_per_trial,
+            args.seed,
+            (width, height),
+            str(args.out),
+            args.hand_model,
+        )
         for name in args.subjects
         for action in ACTIONS
         for index in range(args.trials)
@@ -137,10 +173,14 @@ def main(argv: list[str] | None = None) -> int:
     with context.Pool(max(1, args.jobs)) as pool:
         for unit in tqdm(pool.imap(_render_unit, jobs), total=len(jobs), unit="trial"):
             records.extend(unit)
-    test = set(args.test_subjects)
-    splits = {"train": [], "test": []}
+    test, validation = set(args.test_subjects), set(args.val_subjects)
+    splits: dict[str, list[str]] = {"train": [], "test": []}
+    if validation:
+        splits["val"] = []
     for record in records:
-        splits["test" if record["subject"] in test else "train"].append(record["name"])
+        subject_id = record["subject"]
+        split = "test" if subject_id in test else "val" if subject_id in validation else "train"
+        splits[split].append(record["name"])
     for split, names in splits.items():
         (args.out / "ImageSets" / "Main" / f"{split}.txt").write_text(
             "".join(f"{n}\n" for n in names)
@@ -150,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
             handle.write(json.dumps(record) + "\n")
     boxes = sum(len(record["boxes"]) for record in records)
     print(
-        f"{len(records)} frames ({len(splits['train'])} train, {len(splits['test'])} test), "
+        f"{len(records)} frames ({len(splits['train'])} train, {len(splits.get('val', []))} "
+        f"val, {len(splits['test'])} test), "
         f"{boxes} fingertip boxes → {args.out}",
         file=sys.stderr,
     )

@@ -7,7 +7,7 @@ in the frame's pixels, ``class`` as in PROTOCOL.md's ``FingertipDetections`` (0 
 """
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -25,6 +25,40 @@ DEFAULT_MODEL = MODELS / "ssd-light.pt"
 SCORE_THRESHOLD = 0.25
 NMS_THRESHOLD = 0.45
 MAX_DETECTIONS = 10  # two hands' fingertips
+
+
+DETECTORS = ("ssd", "mediapipe")
+
+
+class Detector(Protocol):
+    """What the service and the benchmarks drive: the SSD, or MediaPipe's landmarker."""
+
+    name: str
+    score_threshold: float
+
+    def __call__(self, rgb: np.ndarray) -> np.ndarray: ...
+
+    def batch(
+        self, frames: list[np.ndarray], score_threshold: float | None = None
+    ) -> list[np.ndarray]: ...
+
+
+def load_detector(
+    kind: str, model_path: Path = DEFAULT_MODEL, score_threshold: float | None = None
+) -> Detector:
+    """``ssd`` (the model at ``model_path``) or ``mediapipe`` (its models are in its wheel)."""
+    detector: Detector
+    if kind == "ssd":
+        detector = FingertipDetector.load(model_path)
+    elif kind == "mediapipe":
+        from services.fingertip_detector.landmarker import LandmarkDetector
+
+        detector = LandmarkDetector()
+    else:
+        raise ValueError(f"detector {kind!r} must be one of {', '.join(DETECTORS)}")
+    if score_threshold is not None:
+        detector.score_threshold = score_threshold
+    return detector
 
 
 def to_input(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -95,12 +129,13 @@ class FingertipDetector:
 
 
 def analyse_frame(
-    detector: FingertipDetector,
+    detector: Detector,
     rgb: np.ndarray,
     depth_mm: np.ndarray | None,
     intrinsics: tuple[float, float, float, float] | None,
     grasp: str,
     depth_scale: float = 0.001,
+    held: str = "bottle",
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """Boxes, their 3D points and the grasp verdict of one registered RGB-D frame.
 
@@ -108,7 +143,7 @@ def analyse_frame(
     grasp is never assumed from what cannot be measured.
     """
     boxes = detector(rgb)
-    points, verdict = frame_points(boxes, depth_mm, intrinsics, grasp, depth_scale)
+    points, verdict = frame_points(boxes, depth_mm, intrinsics, grasp, depth_scale, held)
     return boxes, points, verdict
 
 
@@ -118,9 +153,13 @@ def frame_points(
     intrinsics: tuple[float, float, float, float] | None,
     grasp: str,
     depth_scale: float = 0.001,
+    held: str | None = "bottle",
 ) -> tuple[np.ndarray, bool]:
-    """The detections' 3D points and the grasp verdict (NaN and False without depth)."""
+    """The detections' 3D points and the grasp verdict (NaN and False without depth; False
+    when the held object is not known, ``held`` None: its planes are not either)."""
     if depth_mm is None or intrinsics is None:
         return np.full((len(boxes), 3), np.nan), False
     points = fingertip_points(boxes, depth_mm, *intrinsics, depth_scale=depth_scale)
-    return points, grasped(points, boxes[:, 5].astype(int), object_planes(grasp))
+    if held is None:
+        return points, False
+    return points, grasped(points, boxes[:, 5].astype(int), object_planes(grasp, held))

@@ -2,9 +2,10 @@
 
 Fingertips are back-projected from their boxes with the registered depth: the median of
 the valid depth inside the box (holes, i.e. zeros, ignored), NaN when there is none. The
-held object lies between a front and a back plane, known from the hand's grasp geometry
-and the camera's calibration (:func:`object_planes`): both are perpendicular to the tool
-axis, the direction in which the hand holds the object out. The rule holds when at least
+held object lies between a front and a back plane, known from the hand's grasp geometry,
+the camera's calibration and the object's size in the catalogue (:func:`object_planes`):
+both are perpendicular to the tool axis, the direction in which the hand holds the object
+out. The rule holds when at least
 three fingertips lie between the planes, the thumb on one side of the object's axis and at
 least two other fingertips on the other.
 """
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common import gen3
+from common.objects import DEFAULT_OBJECT, centre_tool, held_object
 
 THUMB, FINGER = 1, 0  # detection classes
 # Depth sees a fingertip's surface, up to a finger's thickness nearer than its centre line,
@@ -52,15 +54,21 @@ class ObjectPlanes:
         return cls(centre, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (back_z - front_z) / 2)
 
 
-def object_planes(grasp: str, margin: float = FINGERTIP_MARGIN) -> ObjectPlanes:
-    """The held bottle's planes in the wrist camera's frame, for ``power`` or ``pinch``."""
+def object_planes(
+    grasp: str, held: str = DEFAULT_OBJECT, margin: float = FINGERTIP_MARGIN
+) -> ObjectPlanes:
+    """The planes of the object ``held`` (a name in common/objects.py's catalogue) in the
+    wrist camera's frame, for ``power`` or ``pinch``: its faces before and behind its centre
+    along the tool axis, moved out by ``margin``."""
     if grasp not in gen3.GRASP_CENTRES_TOOL:
         raise ValueError(f"grasp {grasp!r} must be one of {sorted(gen3.GRASP_CENTRES_TOOL)}")
     to_camera = gen3.camera_rotation_tool().T
-    centre = gen3.tool_to_camera(np.array(gen3.GRASP_CENTRES_TOOL[grasp]))
+    item = held_object(held)
+    centre = gen3.tool_to_camera(np.array(centre_tool(item, grasp)))
     normal = to_camera @ np.array([0.0, 0.0, 1.0])  # tool z: from the robot to the receiver
     lateral = to_camera @ np.array([1.0, 0.0, 0.0])  # tool x: across the fingers' plane
-    return ObjectPlanes(tuple(centre), tuple(normal), tuple(lateral), gen3.BOTTLE_RADIUS + margin)
+    half_depth = item.half_depth + margin
+    return ObjectPlanes(tuple(centre), tuple(normal), tuple(lateral), half_depth)
 
 
 def fingertip_points(

@@ -81,6 +81,8 @@ def write_model_card(record: dict[str, Any], weights: Path, path: Path) -> None:
         f"| {record[f'AP@{iou}']['thumb']:.4f} | {thesis} |"
         for iou, thesis in ((0.5, 0.96), (0.7, 0.61))
     )
+    split = record.get("split", "test")
+    split_name = {"val": "validation", "test": "test"}.get(split, f"`{split}`")
     path.write_text(
         f"""# Fingertip detector: `{weights.name}`
 
@@ -90,12 +92,13 @@ SSD (single-shot multibox detector) with the **{config["backbone"]}** backbone, 
 
 ## Data
 {record["train_frames"]} training frames from `{record["data"]}`; evaluated on
-{record["images"]} frames ({record["boxes"]} fingertip boxes) of **held-out subjects**.
+{record["images"]} frames ({record["boxes"]} fingertip boxes) of **held-out subjects**, the
+{split_name} split.
 The frames come from the simulated lab's wrist camera with domain randomisation (skin
 tones, sleeves, bottle colour and texture, backgrounds, lighting, occluders, exposure,
 blur, noise): `handover dataset fingertips`.
 
-## Results on held-out subjects (VOC AP, all-point)
+## Results on the {split_name} split (VOC AP, all-point)
 
 | IoU | mAP | finger | thumb | thesis (mAP) |
 |---|---|---|---|---|
@@ -115,7 +118,7 @@ The weights' training runs, in order:
 {history}
 
 ## Limits
-- Trained on simulated hands: capsule fingers in one pose family. Real hands, gloves or
+- Trained on simulated hands in one pose family. Real hands, gloves or
   unusual grips need real annotated frames (labelImg's VOC XML drops straight into the
   dataset folder) and a retrain.
 - The smallest default box is {config["priors"]["min_sizes"][0]:g} px at the input size:

@@ -11,11 +11,12 @@ import cv2
 import numpy as np
 
 from common import keys, schemas
+from common.objects import CATALOGUE, DEFAULT_OBJECT, held_object
 from common.service import RollingStats, Service
 from common.session import ZenohSettings
 from common.sync import Pair, PairMatcher
 from common.vocabulary import HOLDING_GRASPS, Grasp
-from services.fingertip_detector.detector import DEFAULT_MODEL, FingertipDetector, frame_points
+from services.fingertip_detector.detector import DEFAULT_MODEL, frame_points, load_detector
 from services.fingertip_detector.grasp_rule import THUMB
 
 PAIR_TOLERANCE_MS = 10.0  # colour and depth of one instant (registered streams: ~0)
@@ -62,7 +63,9 @@ class FingertipService(Service):
         settings: ZenohSettings,
         *,
         model_path: Path = DEFAULT_MODEL,
+        detector: str = "ssd",
         grasp: str = Grasp.POWER,
+        held: str = DEFAULT_OBJECT,
         pair_tolerance_ms: float = PAIR_TOLERANCE_MS,
         debug_image: bool = False,
         score_threshold: float | None = None,
@@ -70,11 +73,13 @@ class FingertipService(Service):
         super().__init__("fingertip_detector", robots, settings)
         if grasp not in GRASPS:
             raise ValueError(f"grasp {grasp!r} must be one of {', '.join(GRASPS)}")
-        self.detector = FingertipDetector.load(model_path)
-        if score_threshold is not None:
-            self.detector.score_threshold = score_threshold
+        self.detector = load_detector(detector, model_path, score_threshold)
         self.debug_image = debug_image
         self.grasp = dict.fromkeys(robots, grasp)
+        held_object(held)  # an unknown name fails here, not on the first frame
+        # What each robot's hand holds (sets the planes); None: a name the catalogue lacks,
+        # so no plane is known and no frame can show a grasp.
+        self.held: dict[str, str | None] = dict.fromkeys(robots, held)
         self.matchers = {
             r: PairMatcher[schemas.Message](int(pair_tolerance_ms * 1e6), PAIR_BUFFER)
             for r in robots
@@ -117,9 +122,14 @@ class FingertipService(Service):
                 check_stamps=False,
             )
 
-    def _on_gripper(self, robot: str, _key: str, state: schemas.GripperState) -> None:
+    def _on_gripper(self, robot: str, key: str, state: schemas.GripperState) -> None:
         if state.grasp in GRASPS:
             self.grasp[robot] = state.grasp
+        if state.object in CATALOGUE:
+            self.held[robot] = state.object
+        elif self.held[robot] is not None:
+            self.held[robot] = None
+            self.reject(key, "invalid", f"unknown object {state.object!r}: no grasp is seen")
 
     def _on_info(self, robot: str, _key: str, info: schemas.CameraInfo) -> None:
         self.info[robot] = info
@@ -234,7 +244,12 @@ class FingertipService(Service):
         robot = frame.robot
         # Without matching intrinsics there are no 3D fingertips, hence never a grasp.
         points, verdict = frame_points(
-            boxes, frame.depth_mm, frame.intrinsics, self.grasp[robot], frame.depth_scale
+            boxes,
+            frame.depth_mm,
+            frame.intrinsics,
+            self.grasp[robot],
+            frame.depth_scale,
+            self.held[robot],
         )
         self.fingertip_pubs[robot].publish(
             stamp_ns=frame.stamp_ns,
@@ -259,6 +274,11 @@ class FingertipService(Service):
         finish_ms = (time.perf_counter() - started) * 1e3
         self.process_ms.add(frame.prepare_ms + frame.detect_ms + finish_ms)
 
+    def teardown(self) -> None:
+        close = getattr(self.detector, "close", None)  # MediaPipe's graph holds threads
+        if close is not None:
+            close()
+
     def status_extra(self) -> dict[str, Any]:
         unpaired = sum(m.unpaired for m in self.matchers.values())
         return {
@@ -268,6 +288,7 @@ class FingertipService(Service):
             "dropped_stale": self.dropped,
             "unpaired": unpaired,
             "grasp": dict(self.grasp),
+            "object": dict(self.held),
             "camera_info": {r: r in self.info for r in self.robots},
             "process_ms_p50": self.process_ms.percentile(0.5),
             "process_ms_p99": self.process_ms.percentile(0.99),

@@ -166,15 +166,27 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="start from these weights (e.g. the committed model, to fine-tune on a lab's photos)",
     )
+    parser.add_argument(
+        "--eval-split",
+        default="val",
+        help="the split the run is measured on (default val; the test split is measured once, "
+        "sealed, by bench.bench_fingertips)",
+    )
     args = parser.parse_args(argv)
+    if not (args.data / "ImageSets" / "Main" / f"{args.eval_split}.txt").is_file():
+        parser.error(
+            f"{args.data} has no {args.eval_split!r} split (ImageSets/Main/{args.eval_split}.txt): "
+            "write one (handover dataset fingertips --val-subjects), or name another "
+            "with --eval-split"
+        )
     if args.threads:
         torch.set_num_threads(args.threads)
     config = (
         ssd_model.DetectorConfig() if args.backbone == "light" else ssd_model.DetectorConfig.vgg16()
     )
     train_samples = load_split(args.data, "train", args.limit)
-    test_samples = load_split(args.data, "test")
-    print(f"{len(train_samples)} training frames, {len(test_samples)} held-out frames")
+    eval_samples = load_split(args.data, args.eval_split)
+    print(f"{len(train_samples)} training frames, {len(eval_samples)} {args.eval_split} frames")
     lineage: list[dict[str, Any]] = []  # the training runs these weights went through before
     if args.init is not None:
         initial, init_extra = ssd_model.load(args.init)
@@ -203,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         args.seed,
     )
     train_s = time.perf_counter() - started
-    metrics = evaluate(network, test_samples)
+    metrics = {"split": args.eval_split, **evaluate(network, eval_samples)}
     curves = metrics.pop("curves")
     args.out.mkdir(parents=True, exist_ok=True)
     weights = args.out / f"ssd-{config.backbone}.pt"

@@ -6,6 +6,7 @@ import sys
 import zenoh
 
 import services.gripper as package
+from common.objects import CATALOGUE, DEFAULT_OBJECT
 from common.service import parse_service_arguments, service_argument_parser
 from services.gripper.hands import HANDS, Hand, HandContext
 from services.gripper.sdh import SdhError
@@ -22,6 +23,13 @@ def main(argv: list[str] | None = None) -> int:
         help="deprecated (one release): the same as --hand",
     )
     HANDS.add_arguments(parser, default="sim")
+    parser.add_argument(
+        "--object",
+        choices=list(CATALOGUE),
+        default=DEFAULT_OBJECT,
+        help="what the hand is given to hold (said on gripper/state: it sets the fingertip "
+        "detector's object planes)",
+    )
     args, robots, settings = parse_service_arguments(parser, argv)
     if len(robots) != 1:
         parser.error("one gripper service drives one hand")
@@ -38,7 +46,9 @@ def main(argv: list[str] | None = None) -> int:
         return HANDS.create(args.hand, hand_settings, HandContext(session, robot))
 
     try:
-        return Gripper(robot, settings, hand_factory=hand, hand_name=args.hand).run()
+        return Gripper(
+            robot, settings, hand_factory=hand, hand_name=args.hand, held=args.object
+        ).run()
     except SdhError as error:
         print(f"handover gripper: {error}", file=sys.stderr)
         return 2

@@ -10,6 +10,7 @@ import numpy as np
 import zenoh
 
 from common import keys, schemas
+from common.objects import DEFAULT_OBJECT, held_object
 from common.service import Service
 from common.session import ZenohSettings
 from common.vocabulary import Grasp
@@ -40,9 +41,11 @@ class Gripper(Service):
         hand_factory: Callable[[zenoh.Session], Hand],
         hand_name: str = "sim",
         gate: CommandGate | None = None,
+        held: str = DEFAULT_OBJECT,
     ) -> None:
         super().__init__("gripper", [robot], settings)
         self.robot = robot
+        self.held = held_object(held).name  # what the operator loaded, said on gripper/state
         self._hand_factory = hand_factory
         self.hand_name = hand_name
         self.gate = gate or CommandGate()
@@ -79,6 +82,12 @@ class Gripper(Service):
             command.command, command.decision_seq, time.time_ns()
         ):
             self.reject(key, "command", f"{command.command} from {command.issuer}: {reason}")
+            return
+        grasp = command.command.removeprefix("grasp_")
+        if command.command.startswith("grasp_") and grasp not in held_object(self.held).grasps:
+            # A grasp that cannot close on this object would never halt (a book is too thin
+            # for the power grasp's wrap): refused, as the hand would fail it.
+            self.reject(key, "command", f"the {self.held} is not held in a {grasp} grasp")
             return
         self.commands.put((time.monotonic_ns(), command))
 
@@ -146,6 +155,7 @@ class Gripper(Service):
             joints=np.radians(angles).tolist(),
             grasp=self.grasp,
             holding=self.holding,
+            object=self.held,
         )
 
     def _run_pending(self, angles: np.ndarray) -> None:
@@ -218,5 +228,6 @@ class Gripper(Service):
             "hand": self.hand_name,
             "grasp": self.grasp,
             "holding": self.holding,
+            "object": self.held,
             "executed": self.executed[-10:],
         }
