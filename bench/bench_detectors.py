@@ -13,7 +13,14 @@
   false grasps on no-action and bump, boxes on frames with no hand, and the time per frame
   on one core (the process pinned to core 0).
 
-Run: .venv/bin/python -m bench.bench_detectors [--part judge|compare] [--subjects N]
+- variations: what each variation of issue 17 costs the committed SSD, which learnt the
+  bottle, the capsule hand at its one shape and bare skin: the trial verdicts (as in
+  compare) on each other object, with every hand shaped at random (size, fingers, grasp
+  style, thumb), with every hand gloved, and with the human-shaped mesh hand, beside the
+  baseline; the bumps show LAB.md's 0–2 fingertips in all of them.
+
+Run: .venv/bin/python -m bench.bench_detectors [--part judge|compare|variations]
+[--subjects N]
 """
 
 import argparse
@@ -193,9 +200,75 @@ def compare(subject_ids: list[str]) -> None:
         )
 
 
+VARIATIONS = (
+    ("baseline", {}),
+    ("can", {"held": "can"}),
+    ("mug", {"held": "mug"}),
+    ("box", {"held": "box"}),
+    ("book", {"held": "book"}),
+    ("hands varied", {"vary_hands": True}),
+    ("gloves", {"glove_share": 1.0}),
+    ("mesh hand", {"hand_model": "mesh"}),
+)
+
+
+def variations(subject_ids: list[str]) -> None:
+    import torch
+
+    from sim.frames import FrameSource
+    from sim.hand_shape import random_hand_shape
+    from sim.looks import random_appearance
+    from sim.receiver import ACTIONS, plan_trial, subject
+
+    os.sched_setaffinity(0, {0})
+    torch.set_num_threads(1)
+    detector = load_detector("ssd")
+    for name, options in VARIATIONS:
+        held = str(options.get("held", "bottle"))
+        source = FrameSource(held=held, hand_model=str(options.get("hand_model", "capsules")))
+        camera = source.lab.intrinsics()
+        intrinsics = (camera.fx, camera.fy, camera.cx, camera.cy)
+        rng = np.random.default_rng(21)  # the same looks and shapes for every variation
+        verdicts: dict[str, list[bool]] = collections.defaultdict(list)
+        for subject_id in subject_ids:
+            for action in ACTIONS:
+                trial = plan_trial(subject(subject_id), action, 0)
+                look = random_appearance(
+                    rng, occluder_share=0.0, glove_share=float(options.get("glove_share", 0.0))
+                )
+                shape = random_hand_shape(rng) if options.get("vary_hands") else None
+                grasp = source.lab.held.grasps[0]
+                times = list(trial.onset_s + np.arange(0.0, 0.5, 1 / 15))
+                seen = []
+                for frame in source.trial_frames(trial, times, grasp, look=look, hand_shape=shape):
+                    boxes = detector(_jpeg_round_trip(frame.colour))
+                    seen.append(frame_points(boxes, frame.depth, intrinsics, grasp, held=held)[1])
+                verdicts[action].append((sum(seen) * 2 > len(seen)) == (action in GRASP_ACTIONS))
+        source.close()
+        trials = sum(len(v) for v in verdicts.values())
+        correct = sum(sum(v) for v in verdicts.values())
+        false_grasps = sum(len(verdicts[a]) - sum(verdicts[a]) for a in ("no-action", "bump"))
+        low, high = wilson(correct, trials)
+        print(
+            f"{name:13s}: {correct}/{trials} [{low:.3f}, {high:.3f}] ("
+            + ", ".join(f"{a} {sum(v)}/{len(v)}" for a, v in verdicts.items())
+            + f"), false grasps {false_grasps}"
+        )
+        result(
+            part="variations",
+            variation=name.replace(" ", "_"),
+            trials=trials,
+            correct=correct,
+            verdict=round(correct / trials, 4),
+            wilson_low=round(low, 4),
+            wilson_high=round(high, 4),
+            false_grasps=false_grasps,
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--part", choices=("judge", "compare", "all"), default="all")
+    parser.add_argument("--part", choices=("judge", "compare", "variations", "all"), default="all")
     parser.add_argument("--subjects", type=int, default=12, help="study subjects s01…")
     args = parser.parse_args()
     subject_ids = [f"s{n:02d}" for n in range(1, args.subjects + 1)]
@@ -203,6 +276,8 @@ def main() -> None:
         judge(subject_ids)
     if args.part in ("compare", "all"):
         compare(subject_ids)
+    if args.part in ("variations", "all"):
+        variations(subject_ids)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from sim.hand_shape import HandShape
 from sim.lab import RECEIVER_TIP_NAMES, Lab
 from sim.looks import apply_appearance, place_occluder, random_appearance, sensor_effects
 from sim.receiver import Trial
@@ -86,22 +87,26 @@ class FrameSource:
         grasp: str | None = None,
         rng: np.random.Generator | None = None,
         look: Appearance | None = None,
+        hand_shape: HandShape | None = None,
+        glove_share: float = 0.0,
     ) -> Iterator[Frame]:
         """Frames at the trial ``times`` (ascending); with ``rng``, each gets a random look.
-        Without ``grasp``, the held object's first (the power grasp, but for a book)."""
+        Without ``grasp``, the held object's first (the power grasp, but for a book);
+        ``hand_shape`` shapes the receiver's hand (sim/hand_shape.py); ``glove_share`` of the
+        random looks put a glove on it."""
         lab = self.lab
         grasp = grasp or lab.held.grasps[0]
         lab.reset(grasp=grasp, keep_clock=False)
         lab.hand = trial.hand  # not the hand of whichever trial this lab ran before
         if look is not None:
             apply_appearance(lab, look)
-        run = TrialRun(lab, trial)
+        run = TrialRun(lab, trial, hand_shape=hand_shape)
         for at in times:
             while run.t < at - 1e-9:
                 run.tick()
             frame_look = look
             if rng is not None:
-                frame_look = random_appearance(rng)
+                frame_look = random_appearance(rng, glove_share=glove_share)
                 apply_appearance(lab, frame_look)
             elif look is not None:
                 place_occluder(lab, look)
@@ -118,6 +123,7 @@ class FrameSource:
                 "t": round(at, 4),
                 "phase": run.phase(),
                 "hand": lab.hand,
+                "object": lab.held.name,
             }
             yield Frame(colour, depth, self.annotate(tips), tips, meta)
 
@@ -141,7 +147,13 @@ class FrameSource:
                 continue
             u = intrinsics.fx * point[0] / point[2] + intrinsics.cx
             v = intrinsics.fy * point[1] / point[2] + intrinsics.cy
-            radius = intrinsics.fy * RECEIVER_FINGER_RADIUS / point[2]
+            # The finger as it is now (a shaped hand's, sim/hand_shape.py), or as built.
+            finger_radius = (
+                float(lab.model.geom_size[geom, 0])
+                if lab.model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_CAPSULE
+                else RECEIVER_FINGER_RADIUS
+            )
+            radius = intrinsics.fy * finger_radius / point[2]
             reach = TIP_REACH * radius
             near = (cols - u) ** 2 + (rows - v) ** 2 <= reach**2
             mine = near & (ids == geom)

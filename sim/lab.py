@@ -90,6 +90,7 @@ class Lab:
         held: str = DEFAULT_OBJECT,
     ) -> None:
         self.held = held_object(held)
+        self.hand_model = hand_model
         self.model = mujoco.MjModel.from_xml_string(lab_xml(appearance, timestep, hand_model, held))
         self.floor_rest_z = self.held.height / 2 + 0.01
         self.data = mujoco.MjData(self.model)

@@ -7,12 +7,15 @@ next frame. Sensor effects (noise, blur, exposure) act on the rendered image:
 :func:`sensor_effects`.
 """
 
+import dataclasses
+import hashlib
 import math
 
 import cv2
 import mujoco
 import numpy as np
 
+from sim.hand_shape import HandShape, random_hand_shape
 from sim.lab import Lab
 from sim.scene import LOOKS, TEXTURES, Appearance, nail_rgb
 
@@ -41,8 +44,24 @@ def _texture(rng: np.random.Generator, plain_share: float) -> str:
     return str(rng.choice(TEXTURES[1:]))
 
 
-def random_appearance(rng: np.random.Generator, occluder_share: float = 0.25) -> Appearance:
-    """A random look of the lab; the bottle stays whitish half of the time (LAB.md §3)."""
+# Where hands vary (the dataset's --vary-hands, the world's): how often one wears a glove.
+GLOVE_SHARE = 0.2
+# Work and household gloves: blue and black nitrile, white cotton, grey knit, yellow rubber.
+GLOVES = (
+    ((0.25, 0.45, 0.85), "plain"),
+    ((0.06, 0.06, 0.07), "plain"),
+    ((0.92, 0.92, 0.9), "speckle"),
+    ((0.45, 0.45, 0.47), "speckle"),
+    ((0.95, 0.8, 0.15), "plain"),
+)
+
+
+def random_appearance(
+    rng: np.random.Generator, occluder_share: float = 0.25, glove_share: float = 0.0
+) -> Appearance:
+    """A random look of the lab; the bottle stays whitish half of the time (LAB.md §3).
+    With ``glove_share``, that share of hands wear a glove (drawn after everything else, so
+    that without it the looks are those of before)."""
     skin = np.clip(
         np.array(SKIN_TONES[rng.integers(len(SKIN_TONES))]) + rng.normal(0, 0.03, 3), 0, 1
     )
@@ -54,7 +73,7 @@ def random_appearance(rng: np.random.Generator, occluder_share: float = 0.25) ->
             float(rng.uniform(-0.07, 0.07)),
             float(rng.uniform(0.07, 0.16)),
         )
-    return Appearance(
+    look = Appearance(
         skin_rgb=tuple(float(v) for v in skin),
         sleeve_rgb=_colour(rng),
         bottle_rgb=tuple(float(v) for v in bottle),
@@ -72,6 +91,13 @@ def random_appearance(rng: np.random.Generator, occluder_share: float = 0.25) ->
         occluder_pos=occluder,
         occluder_size=tuple(float(v) for v in rng.uniform(0.008, 0.035, 3)),
     )
+    if glove_share > 0 and rng.uniform() < glove_share:
+        colour, texture = GLOVES[int(rng.integers(len(GLOVES)))]
+        tint = np.clip(np.array(colour) + rng.normal(0, 0.03, 3), 0, 1)
+        look = dataclasses.replace(
+            look, skin_rgb=tuple(float(v) for v in tint), skin_texture=texture, gloved=True
+        )
+    return look
 
 
 def apply_appearance(lab: Lab, look: Appearance) -> None:
@@ -83,7 +109,9 @@ def apply_appearance(lab: Lab, look: Appearance) -> None:
         m.mat_rgba[material, :3] = getattr(look, f"{name}_rgb")
         texture = getattr(look, f"{name}_texture", "plain")
         m.mat_texid[material, mujoco.mjtTextureRole.mjTEXROLE_RGB] = texture_ids[texture]
-    m.mat_rgba[m.material("nail").id, :3] = nail_rgb(look.skin_rgb)
+    m.mat_rgba[m.material("nail").id, :3] = (
+        look.skin_rgb if look.gloved else nail_rgb(look.skin_rgb)
+    )
     lamp = m.light("lamp").id
     m.light_diffuse[lamp] = look.light_diffuse
     m.light_pos[lamp] = LAMP_HOME + np.asarray(look.light_offset)
@@ -130,3 +158,18 @@ def sensor_effects(colour: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         image = cv2.filter2D(image, -1, kernel / max(kernel.sum(), 1e-6))
     image += rng.normal(0.0, rng.uniform(0.0, 6.0), image.shape).astype(np.float32)
     return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def trial_variation(
+    seed: int, subject_id: str, action: str, index: int, looks: bool, hands: bool
+) -> tuple[Appearance | None, HandShape | None]:
+    """A trial's random look (``looks``; gloved now and then with ``hands``) and hand shape
+    (``hands``), from its subject, act and index: a trial run again looks the same."""
+    if not (looks or hands):
+        return None, None
+    digest = hashlib.sha256(f"{seed}:{subject_id}:{action}:{index}".encode()).digest()
+    rng = np.random.default_rng(int.from_bytes(digest[:8], "little"))
+    look = None
+    if looks:
+        look = random_appearance(rng, occluder_share=0.0, glove_share=GLOVE_SHARE if hands else 0.0)
+    return look, random_hand_shape(rng) if hands else None

@@ -88,6 +88,8 @@ class Appearance:
     wall_texture: str = "plain"
     sleeve_texture: str = "plain"
     occluder_texture: str = "plain"
+    skin_texture: str = "plain"
+    gloved: bool = False  # the hand's colour is a glove's: nails take it too
     light_diffuse: float = 0.8
     light_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # from above the bottle (m)
     ambient: float = 0.35

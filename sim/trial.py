@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim.hand_shape import HandShape, apply_hand_shape, bump_shape
 from sim.lab import Lab
 from sim.receiver import Trial
 from sim.scene import palm_offset
@@ -37,11 +38,23 @@ class Sample:
 class TrialRun:
     """Drives one trial in a :class:`Lab` that was just reset."""
 
-    def __init__(self, lab: Lab, trial: Trial, frame: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        lab: Lab,
+        trial: Trial,
+        frame: np.ndarray | None = None,
+        hand_shape: HandShape | None = None,
+    ) -> None:
         """``frame``: the handover frame's axes in the base frame (a varied pose, LAB.md §7);
-        the receiver's directions and where they stand are taken in it."""
+        the receiver's directions and where they stand are taken in it. ``hand_shape``: how
+        the receiver's (capsule) hand is shaped, the lab's as built unless given; a bump
+        always shows its 0–2 fingertips (LAB.md §5)."""
         self.lab = lab
         self.trial = trial
+        if lab.hand_model == "capsules":
+            if trial.action == "bump":
+                hand_shape = bump_shape(trial.bump_visible_fingers)
+            apply_hand_shape(lab, hand_shape or HandShape())
         self.start_time = lab.time
         self.frame = np.eye(3) if frame is None else np.asarray(frame, dtype=float)
         # Where the receiver's hand goes: the handover frame turned so that its z is the held

@@ -19,6 +19,7 @@ Trial control (queryables, JSON replies):
   clock now (``now_ns``: the stamps' clock, behind the wall clock when the CPU is short).
 """
 
+import dataclasses
 import json
 import threading
 import time
@@ -29,18 +30,15 @@ import numpy as np
 import zenoh
 
 from common import keys
-from common.objects import CATALOGUE, DEFAULT_OBJECT
 from common.service import (
     Service,
-    parse_service_arguments,
     query_parameters,
-    service_argument_parser,
 )
 from common.vocabulary import HOLDING_GRASPS
 from sim import hardware
 from sim.lab import Lab
+from sim.looks import apply_appearance, trial_variation
 from sim.receiver import ACTIONS, plan_trial, subject
-from sim.scene import HAND_MODELS
 from sim.trial import TRIAL_S, TrialRun
 
 STEP_S = 0.001
@@ -61,8 +59,17 @@ class World(Service):
         speed: float = 1.0,
         held: str = "bottle",
         hand_model: str = "capsules",
+        random_looks: bool = False,
+        vary_hands: bool = False,
     ) -> None:
         super().__init__("world", [robot], settings)
+        if vary_hands and hand_model != "capsules":
+            raise ValueError("--vary-hands shapes the capsule hand; the mesh hand is built once")
+        self.seed = seed
+        # Each trial's look and hand shape come from its subject, act and index: a trial
+        # run again looks the same.
+        self.random_looks = random_looks
+        self.vary_hands = vary_hands
         if not 0 < speed <= 1:
             raise ValueError(f"speed {speed} must lie in (0, 1]")
         self.free_run = free_run  # as fast as it goes (benchmarks), stamps still on sim time
@@ -197,7 +204,12 @@ class World(Service):
                 )
                 self._reply(query, {"ok": False, "error": reason})
                 return
-            self.run_ = TrialRun(self.lab, trial)
+            look, shape = trial_variation(
+                self.seed, who, action, index, self.random_looks, self.vary_hands
+            )
+            if look is not None:
+                apply_appearance(self.lab, look)
+            self.run_ = TrialRun(self.lab, trial, hand_shape=shape)
             self.peak_force = self.pull_impulse = 0.0
             start_ns = self.stamp_ns()
             onset_ns = start_ns + round(trial.onset_s * 1e9)
@@ -210,6 +222,10 @@ class World(Service):
                 "planned_onset_ns": onset_ns,  # when a no-action trial's receiver would act
                 "ends_ns": start_ns + round(TRIAL_S * 1e9),
             }
+            if look is not None:
+                self.trial_info["look"] = dataclasses.asdict(look)
+            if shape is not None:
+                self.trial_info["hand_shape"] = dataclasses.asdict(shape)
         self._reply(query, {"ok": True, **self.trial_info})
 
     def _on_result(self, query: zenoh.Query) -> None:
@@ -373,53 +389,3 @@ class World(Service):
 
     def teardown(self) -> None:
         self.lab.close()
-
-
-def _size(text: str) -> tuple[int, int] | None:
-    if text == "none":
-        return None
-    width, _, height = text.partition("x")
-    return int(width), int(height)
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = service_argument_parser("world", __doc__.split("\n\n")[0])
-    parser.add_argument("--camera", default="424x240", help="WIDTHxHEIGHT, or none")
-    parser.add_argument("--camera-rate", type=float, default=30.0)
-    parser.add_argument("--feedback-rate", type=float, default=1000.0, help="arm feedback (Hz)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--free-run", action="store_true", help="not paced to the wall clock")
-    parser.add_argument(
-        "--speed", type=float, default=1.0, help="the world's pace against the wall clock (≤ 1)"
-    )
-    parser.add_argument(
-        "--object",
-        choices=list(CATALOGUE),
-        default=DEFAULT_OBJECT,
-        help="what the robot holds out (give the gripper the same --object)",
-    )
-    parser.add_argument(
-        "--hand-model",
-        choices=HAND_MODELS,
-        default="capsules",
-        help="the receiver's hand: capsules, or the human-shaped mesh (cylinders only)",
-    )
-    args, robots, settings = parse_service_arguments(parser, argv)
-    if len(robots) != 1:
-        parser.error("one world simulates one robot")
-    try:
-        world = World(
-            robots[0],
-            settings,
-            camera_size=_size(args.camera),
-            camera_rate=args.camera_rate,
-            feedback_rate=args.feedback_rate,
-            seed=args.seed,
-            free_run=args.free_run,
-            speed=args.speed,
-            held=args.object,
-            hand_model=args.hand_model,
-        )
-    except ValueError as error:
-        parser.error(str(error))
-    return world.run()

@@ -5,28 +5,40 @@ Writes the layout labelImg and the VOC tools know::
     OUT/JPEGImages/d03_pull_004_2.jpg
     OUT/Annotations/d03_pull_004_2.xml      (labelImg's XML: "thumb" and "finger" boxes)
     OUT/DepthImages/d03_pull_004_2.png      (registered depth, 16-bit millimetres)
-    OUT/ImageSets/Main/train.txt, test.txt  (split by subject: the test subjects are held out)
-    OUT/frames.jsonl                        (per frame: subject, action, grasp, t, boxes, tips)
+    OUT/ImageSets/Main/train.txt, val.txt, test.txt  (split by subject: validation d08 and
+                                            the test subjects d09, d10 held out)
+    OUT/frames.jsonl                        (per frame: subject, action, grasp, object, t,
+                                            hand shape, boxes, tips)
 
 Every frame has its own random look (skin tone, sleeve, bottle colour and texture,
 background, lighting, an occluder now and then, exposure, blur, noise; see
 :mod:`sim.looks`). The same arguments write the same files. A lab's own photos, annotated
 with labelImg, go into the same folders (and a line in train.txt) to train on them too.
+``--objects`` draws what the robot holds from the catalogue per trial (hold one out by
+leaving it off), ``--vary-hands`` shapes and gloves the hands, ``--hand-model mesh`` gives
+them the human shape.
 """
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import multiprocessing
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
+from common.objects import DEFAULT_OBJECT, held_object
 from services.fingertip_detector import voc
+from sim.looks import GLOVE_SHARE
 from sim.receiver import ACTIONS, plan_trial, subject
+
+if TYPE_CHECKING:
+    from sim.frames import FrameSource
 
 DATASET_SUBJECTS = tuple(f"d{n:02d}" for n in range(1, 11))
 TEST_SUBJECTS = ("d09", "d10")
@@ -34,7 +46,7 @@ TEST_SUBJECTS = ("d09", "d10")
 # test subjects are measured once, sealed.
 VALIDATION_SUBJECTS = ("d08",)
 
-_source = None
+_sources: dict[str, "FrameSource"] = {}
 
 
 def _unit_rng(seed: int, *parts: object) -> np.random.Generator:
@@ -43,25 +55,32 @@ def _unit_rng(seed: int, *parts: object) -> np.random.Generator:
 
 
 def _render_unit(
-    job: tuple[str, str, int, int, int, tuple[int, int], str, str],
+    job: tuple[str, str, int, int, int, tuple[int, int], str, str, tuple[str, ...], bool],
 ) -> list[dict]:
     """All frames of one trial, written to disk; returns their records."""
-    global _source
-    subject_id, action, trial_index, frames, seed, size, out, hand_model = job
-    from sim.frames import FrameSource, frame_times
+    subject_id, action, trial_index, frames, seed, size, out, hand_model, objects, vary = job
+    from sim.frames import frame_times
+    from sim.hand_shape import random_hand_shape
 
-    if _source is None:
-        _source = FrameSource(camera_size=size, hand_model=hand_model)
+    # The object and the hand's shape come from a stream of their own, so that without
+    # them every other draw is what it was.
+    varied = _unit_rng(seed, subject_id, action, trial_index, "variation")
+    held = objects[int(varied.integers(len(objects)))] if len(objects) > 1 else objects[0]
+    shape = random_hand_shape(varied) if vary else None
+    source = _source(held, size, hand_model)
     rng = _unit_rng(seed, subject_id, action, trial_index)
     trial = plan_trial(subject(subject_id), action, trial_index)
     grasp = "power" if rng.uniform() < 0.5 else "pinch"
-    if grasp not in _source.lab.held.grasps:
-        grasp = _source.lab.held.grasps[0]
+    if grasp not in source.lab.held.grasps:
+        grasp = source.lab.held.grasps[0]
     records = []
     root = Path(out)
-    intrinsics = _source.lab.intrinsics()
+    intrinsics = source.lab.intrinsics()
     times = frame_times(trial, frames, rng)
-    for number, frame in enumerate(_source.trial_frames(trial, times, grasp, rng=rng)):
+    frames_of_trial = source.trial_frames(
+        trial, times, grasp, rng=rng, hand_shape=shape, glove_share=GLOVE_SHARE if vary else 0.0
+    )
+    for number, frame in enumerate(frames_of_trial):
         stem = f"{subject_id}_{action}_{trial_index:03d}_{number}"
         quality = int(rng.integers(75, 96))
         ok, jpeg = cv2.imencode(
@@ -97,12 +116,31 @@ def _render_unit(
                 "name": stem,
                 **frame.meta,
                 "trial": trial_index,
+                "hand_shape": None if shape is None else dataclasses.asdict(shape),
                 "boxes": [[box.name, box.xmin, box.ymin, box.xmax, box.ymax] for box in boxes],
                 "tips_camera": np.round(frame.tips_camera, 5).tolist(),
                 "intrinsics": [intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy],
             }
         )
     return records
+
+
+def _source(held: str, size: tuple[int, int], hand_model: str) -> "FrameSource":
+    """This worker's renderer for ``held`` (one lab per object, kept)."""
+    from sim.frames import FrameSource
+
+    if held not in _sources:
+        _sources[held] = FrameSource(camera_size=size, hand_model=hand_model, held=held)
+    return _sources[held]
+
+
+def _objects(text: str) -> tuple[str, ...]:
+    names = tuple(name.strip() for name in text.split(",") if name.strip())
+    for name in names:
+        held_object(name)  # fails clearly on an unknown name
+    if not names:
+        raise argparse.ArgumentTypeError("name at least one object")
+    return names
 
 
 def _subjects(text: str) -> tuple[str, ...]:
@@ -123,6 +161,18 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help=f"the validation split (default {','.join(VALIDATION_SUBJECTS)} where among "
         "--subjects; '' for none)",
+    )
+    parser.add_argument(
+        "--objects",
+        type=_objects,
+        default=(DEFAULT_OBJECT,),
+        help="what the robot holds out, one drawn per trial (names in common/objects.py)",
+    )
+    parser.add_argument(
+        "--vary-hands",
+        action="store_true",
+        help="each trial's hand shaped at random (size, fingers, grasp style, thumb) and "
+        f"{GLOVE_SHARE:.0%} of the looks gloved (sim/hand_shape.py, sim/looks.py)",
     )
     parser.add_argument(
         "--hand-model",
@@ -161,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
             (width, height),
             str(args.out),
             args.hand_model,
+            args.objects,
+            args.vary_hands,
         )
         for name in args.subjects
         for action in ACTIONS
