@@ -27,12 +27,18 @@ import argparse
 import collections
 import os
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from bench._harness import percentile, result
-from services.fingertip_detector.detector import Detector, frame_points, load_detector
+from services.fingertip_detector.detector import (
+    DEFAULT_MODEL,
+    Detector,
+    frame_points,
+    load_detector,
+)
 from services.fingertip_detector.evaluate import GroundTruth, mean_average_precision
 from services.fingertip_detector.grasp_rule import FINGER, THUMB
 from tools.action_trials import wilson
@@ -40,6 +46,22 @@ from tools.action_trials import wilson
 RECEIVING = ("push", "hold", "pull", "pull-up")
 GRASP_ACTIONS = ("push", "hold", "pull", "pull-up")  # the hand is around the object
 JUDGE_OFFSETS_S = {"approach": -0.2, "closing": 0.1, "closed": 0.3}
+
+
+def _scored(by_action: dict[str, list[bool]]) -> dict[str, float | int]:
+    """Trial verdicts right, their rate with its Wilson 95 % interval, and false grasps."""
+    trials = sum(len(v) for v in by_action.values())
+    correct = sum(sum(v) for v in by_action.values())
+    low, high = wilson(correct, trials)
+    keep = [v for a in ("no-action", "bump") for v in by_action.get(a, [])]
+    return {
+        "trials": trials,
+        "correct": correct,
+        "verdict": round(correct / trials, 4),
+        "wilson_low": round(low, 4),
+        "wilson_high": round(high, 4),
+        "false_grasps": len(keep) - sum(keep),
+    }
 
 
 def _jpeg_round_trip(rgb: np.ndarray) -> np.ndarray:
@@ -170,28 +192,19 @@ def compare(subject_ids: list[str]) -> None:
     source.close()
     for name in detectors:
         by_action = verdicts[name]
-        trials = sum(len(v) for v in by_action.values())
-        correct = sum(sum(v) for v in by_action.values())
-        false_grasps = sum(
-            len(by_action[a]) - sum(by_action[a]) for a in ("no-action", "bump") if a in by_action
-        )
-        low, high = wilson(correct, trials)
+        score = _scored(by_action)
         p50 = percentile(timings[name], 50)
         print(
-            f"{name}: verdicts {correct}/{trials} [{low:.3f}, {high:.3f}] ("
+            f"{name}: verdicts {score['correct']}/{score['trials']} "
+            f"[{score['wilson_low']:.3f}, {score['wilson_high']:.3f}] ("
             + ", ".join(f"{a} {sum(v)}/{len(v)}" for a, v in by_action.items())
-            + f"), false grasps {false_grasps}, boxes on {empty_frames} empty frames "
+            + f"), false grasps {score['false_grasps']}, boxes on {empty_frames} empty frames "
             f"{empty_boxes[name]}, {p50:.1f} ms per frame on one core"
         )
         result(
             part="compare_trials",
             detector=name,
-            trials=trials,
-            correct=correct,
-            verdict=round(correct / trials, 4),
-            wilson_low=round(low, 4),
-            wilson_high=round(high, 4),
-            false_grasps=false_grasps,
+            **score,
             empty_frames=empty_frames,
             boxes_on_empty_frames=empty_boxes[name],
             frame_ms_p50=round(p50, 2),
@@ -212,7 +225,7 @@ VARIATIONS = (
 )
 
 
-def variations(subject_ids: list[str]) -> None:
+def variations(subject_ids: list[str], model: Path = DEFAULT_MODEL) -> None:
     import torch
 
     from sim.frames import FrameSource
@@ -222,7 +235,8 @@ def variations(subject_ids: list[str]) -> None:
 
     os.sched_setaffinity(0, {0})
     torch.set_num_threads(1)
-    detector = load_detector("ssd")
+    detector = load_detector("ssd", model)
+    print(f"model {model}")
     for name, options in VARIATIONS:
         held = str(options.get("held", "bottle"))
         source = FrameSource(held=held, hand_model=str(options.get("hand_model", "capsules")))
@@ -245,31 +259,21 @@ def variations(subject_ids: list[str]) -> None:
                     seen.append(frame_points(boxes, frame.depth, intrinsics, grasp, held=held)[1])
                 verdicts[action].append((sum(seen) * 2 > len(seen)) == (action in GRASP_ACTIONS))
         source.close()
-        trials = sum(len(v) for v in verdicts.values())
-        correct = sum(sum(v) for v in verdicts.values())
-        false_grasps = sum(len(verdicts[a]) - sum(verdicts[a]) for a in ("no-action", "bump"))
-        low, high = wilson(correct, trials)
+        score = _scored(verdicts)
         print(
-            f"{name:13s}: {correct}/{trials} [{low:.3f}, {high:.3f}] ("
+            f"{name:13s}: {score['correct']}/{score['trials']} "
+            f"[{score['wilson_low']:.3f}, {score['wilson_high']:.3f}] ("
             + ", ".join(f"{a} {sum(v)}/{len(v)}" for a, v in verdicts.items())
-            + f"), false grasps {false_grasps}"
+            + f"), false grasps {score['false_grasps']}"
         )
-        result(
-            part="variations",
-            variation=name.replace(" ", "_"),
-            trials=trials,
-            correct=correct,
-            verdict=round(correct / trials, 4),
-            wilson_low=round(low, 4),
-            wilson_high=round(high, 4),
-            false_grasps=false_grasps,
-        )
+        result(part="variations", variation=name.replace(" ", "_"), **score)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--part", choices=("judge", "compare", "variations", "all"), default="all")
     parser.add_argument("--subjects", type=int, default=12, help="study subjects s01…")
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="the SSD's weights")
     args = parser.parse_args()
     subject_ids = [f"s{n:02d}" for n in range(1, args.subjects + 1)]
     if args.part in ("judge", "all"):
@@ -277,7 +281,7 @@ def main() -> None:
     if args.part in ("compare", "all"):
         compare(subject_ids)
     if args.part in ("variations", "all"):
-        variations(subject_ids)
+        variations(subject_ids, args.model)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from sim.scene import (
     PAD_LENGTH,
     PAD_NAMES,
     PAD_WIDTH,
+    RECEIVER_PARKED,
     SDH_JOINTS,
     Appearance,
     lab_xml,
@@ -49,10 +50,6 @@ GRASP_SQUEEZE_RAD = {
     "power": {"f1": (0.025, 0.025), "f2": (0.025, 0.025), "f3": (0.025, 0.025)},
     "pinch": {"f1": (0.306, -0.306), "f2": (0.0925, -0.0925), "f3": (0.0925, -0.0925)},
 }
-# Where a receiver's hand waits between acts: behind the wall, out of the camera's sight.
-# (In front of it, the wrist camera saw both hands far off in every frame with nobody there:
-# unlabelled hands, which MediaPipe rightly found.)
-RECEIVER_PARKED = (3.0, 0.3, 0.2)
 # Where the thesis's grasp controllers halt on each object other than the bottle, in this
 # lab, from the hand open: set points and finger positions (degrees, axes 0…6), as
 # `python -m tools.calibrate_grasps` writes them. A reset leaves the hand there, as it does
@@ -291,11 +288,8 @@ class Lab:
 
     def park_receiver(self) -> None:
         for index, hand in enumerate(self.hands.values()):
-            self.data.mocap_pos[hand["mocap"]] = (
-                *RECEIVER_PARKED[:1],
-                RECEIVER_PARKED[1] * (1 - 2 * index),
-                RECEIVER_PARKED[2],
-            )
+            x, y, z = RECEIVER_PARKED
+            self.data.mocap_pos[hand["mocap"]] = (x, y if index == 0 else -y, z)
 
     def place_receiver(
         self, offset: np.ndarray, yaw: float, hand: str = "right", up: np.ndarray | None = None

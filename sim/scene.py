@@ -181,7 +181,19 @@ def _finger(number: int, side: float, y: float, rotating: bool) -> str:
     )
 
 
-RECEIVER_PALM_GAP = 0.016  # the palm's centre behind the object's back face (m)
+# Where a receiver's hand waits between acts: behind the wall, out of the camera's sight.
+# (In front of it, the wrist camera saw both hands far off in every frame with nobody there:
+# unlabelled hands, which MediaPipe rightly found.) The left hand waits at −y.
+RECEIVER_PARKED = (3.0, 0.3, 0.2)
+RECEIVER_PALM_GAP = 0.016
+
+
+def _parked(mirror: float) -> str:
+    x, y, z = RECEIVER_PARKED
+    return _vec((x, mirror * y, z))
+
+
+# the palm's centre behind the object's back face (m)
 RECEIVER_PALM_OFFSET = gen3.BOTTLE_RADIUS + RECEIVER_PALM_GAP  # behind the bottle's axis (m)
 # Heights on the bottle (from its centre): receivers take the free upper half above the SDH.
 RECEIVER_FINGER_Z = (0.075, 0.07, 0.05, 0.03, 0.01)  # thumb, then index … little finger
@@ -225,7 +237,7 @@ def _receiver_mesh_hand(hand: str, held: HeldObject) -> tuple[str, str]:
     )
     mirror = 1.0 if hand == "right" else -1.0
     return assets, (
-        f'<body name="receiver_{hand}" mocap="true" pos="3.0 {mirror * 0.3} 0.2">{geoms}</body>'
+        f'<body name="receiver_{hand}" mocap="true" pos="{_parked(mirror)}">{geoms}</body>'
     )
 
 
@@ -252,7 +264,7 @@ def _receiver_hand(hand: str, held: HeldObject) -> str:
         )
     drop = RECEIVER_FINGER_Z[0] - finger_heights(held)[0]  # the palm goes down with them
     return (
-        f'<body name="receiver_{hand}" mocap="true" pos="3.0 {mirror * 0.3} 0.2">'
+        f'<body name="receiver_{hand}" mocap="true" pos="{_parked(mirror)}">'
         f'<geom type="box" size="0.008 0.05 0.045" pos="0 0 {0.045 - drop:.4f}" material="skin"/>'
         f'<geom type="capsule" fromto="0.02 0 {-drop:.4f} 0.25 0 {-0.25 - drop:.4f}" size="0.04" '
         'material="sleeve"/>'

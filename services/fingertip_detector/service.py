@@ -127,7 +127,7 @@ class FingertipService(Service):
             self.grasp[robot] = state.grasp
         if state.object in CATALOGUE:
             self.held[robot] = state.object
-        elif self.held[robot] is not None:
+        else:
             self.held[robot] = None
             self.reject(key, "invalid", f"unknown object {state.object!r}: no grasp is seen")
 
