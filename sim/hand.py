@@ -163,8 +163,9 @@ def wrap_joints(
 
 
 @dataclass(frozen=True)
-class HandShape:
-    """How big this receiver's hand is; 1.0 is the tables' adult hand."""
+class MeshProportions:
+    """How big the mesh hand is (1.0 is the tables' adult hand); sim/hand_shape.py varies
+    the capsule hand at run time."""
 
     scale: float = 1.0
     finger_length: float = 1.0  # on top of scale
@@ -201,7 +202,7 @@ def right_hand(
     heights: dict[str, float],
     axis_xy: np.ndarray,
     object_radius: float,
-    shape: HandShape = HandShape(),
+    shape: MeshProportions = MeshProportions(),
 ) -> HandMeshes:
     """The hand closed around a vertical cylinder of ``object_radius`` at ``axis_xy``
     (palm frame), each finger at its height in ``heights``; the tips are the last joints."""
@@ -232,7 +233,7 @@ def right_hand(
 
 
 def _palm(
-    joints: dict[str, np.ndarray], axis_xy: np.ndarray, object_radius: float, shape: HandShape
+    joints: dict[str, np.ndarray], axis_xy: np.ndarray, object_radius: float, shape: MeshProportions
 ) -> Mesh:
     """The palm behind the object: metacarpals from the wrist's side to each knuckle, the
     thenar under the thumb, the heel of the hand, and the wrist."""
@@ -273,7 +274,7 @@ def hand_mjcf(
     heights: dict[str, float],
     axis_xy: np.ndarray,
     object_radius: float,
-    shape: HandShape = HandShape(),
+    shape: MeshProportions = MeshProportions(),
 ) -> tuple[str, str]:
     """(assets, geoms and sites) of the receiver's ``hand`` ("right" or "left") for the body
     ``receiver_{hand}``: one mesh per finger named ``receiver_{hand}_{finger}``, its tip

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sim.hand import PHALANGES, HandShape, Mesh, right_hand, tapered_capsule, wrap_joints
+from sim.hand import PHALANGES, Mesh, MeshProportions, right_hand, tapered_capsule, wrap_joints
 
 
 def _volume(mesh: Mesh) -> float:
@@ -51,7 +51,7 @@ def test_the_joints_of_a_wrapping_finger_lie_on_the_circle_a_phalanx_apart() -> 
 def test_the_fingers_close_around_the_object_with_the_thumb_on_the_other_side(scale) -> None:
     heights = dict(zip(PHALANGES, (0.075, 0.07, 0.05, 0.03, 0.01), strict=True))
     axis, radius = np.array([-0.05, 0.0]), 0.0325
-    hand = right_hand(heights, axis, radius, HandShape(scale=scale))
+    hand = right_hand(heights, axis, radius, MeshProportions(scale=scale))
     for name, tip in hand.tips.items():
         offset = tip[:2] - axis
         assert np.linalg.norm(offset) > radius  # outside the object, touching it
