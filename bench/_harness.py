@@ -51,3 +51,21 @@ def percentile(values: list[float], q: float) -> float:
 def result(**figures: float | int | str) -> None:
     """The one line every benchmark ends with."""
     print("RESULT " + " ".join(f"{k}={v}" for k, v in figures.items()), flush=True)
+
+
+def sealed_commit(kind: str) -> tuple[str, Path]:
+    """The commit a sealed run reports, and its report's folder (both refused if unfit)."""
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True
+    ).stdout
+    if dirty.strip():
+        raise SystemExit(
+            "the sealed evaluation runs on a committed tree only (git status is not clean)"
+        )
+    commit = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    out = ROOT / "docs/study" / f"{kind}-sealed-{commit[:7]}"
+    if out.exists():
+        raise SystemExit(f"{out} exists: the sealed population has been run at this commit")
+    return commit, out

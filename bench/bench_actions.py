@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from bench._harness import free_port, result
+from bench._harness import free_port, result, sealed_commit
 from services.torque_classifier.service import (
     DEFAULT_EARLY_MODEL,
     DEFAULT_MODEL,
@@ -169,26 +169,8 @@ def minirocket(data_path: Path) -> str:
     )
 
 
-def _sealed_commit(kind: str) -> tuple[str, Path]:
-    """The commit a sealed run reports, and its report's folder (both refused if unfit)."""
-    dirty = subprocess.run(
-        ["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True
-    ).stdout
-    if dirty.strip():
-        raise SystemExit(
-            "the sealed evaluation runs on a committed tree only (git status is not clean)"
-        )
-    commit = subprocess.run(
-        ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
-    out = ROOT / "docs/study" / f"{kind}-sealed-{commit[:7]}"
-    if out.exists():
-        raise SystemExit(f"{out} exists: the sealed population has been run at this commit")
-    return commit, out
-
-
 def sealed(args: argparse.Namespace) -> None:
-    commit, out = _sealed_commit("actions")
+    commit, out = sealed_commit("actions")
     keys = action_trials.population("sealed", None, "all", args.subjects)
     subjects = action_trials.POPULATIONS["sealed"][: args.subjects]
     started = time.monotonic()
@@ -216,7 +198,7 @@ def sealed(args: argparse.Namespace) -> None:
 def fusion_sealed(args: argparse.Namespace) -> None:
     from tools import fusion_scoring, fusion_trials
 
-    commit, out = _sealed_commit("fusion")
+    commit, out = sealed_commit("fusion")
     keys = action_trials.population("sealed-fusion", None, "all", args.subjects)
     subjects = action_trials.POPULATIONS["sealed-fusion"][: args.subjects]
     started = time.monotonic()

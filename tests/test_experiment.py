@@ -5,6 +5,7 @@ per policy run as separate processes; every trial is recorded. One trial's recor
 then replayed into fresh fusion processes: the same decisions come out, twice alike.
 """
 
+import argparse
 import csv
 import json
 import signal
@@ -70,9 +71,12 @@ def test_one_subject_part_a_is_scored_reported_and_recorded(study: Path) -> None
             assert row["released"] == "True"  # vision alone cannot tell a push (LAB.md §5)
     report = (study / "report.md").read_text()
     assert "thesis fusion s/f" in report and "| push | 1 |" in report
+    # The study's camera sees each trial in its own random look, as the detector's data do.
+    assert "The lab: bottle, pinch grasp, looks random." in report
     assert (study / "report.png").stat().st_size > 10_000
     summary = json.loads((study / "summary.json").read_text())
     assert summary["success"]["fusion"] == 6 and summary["false_releases"]["fusion"] == 0
+    assert summary["conditions"] == "bottle, pinch grasp, looks random"
     for row in rows:
         path = study / row["policy"].replace("+", "_") / f"s01_{row['action']}_000.mcap"
         meta = read_metadata(path)
@@ -179,3 +183,20 @@ def test_sigterm_ends_the_study_stops_its_services_and_keeps_what_ran(tmp_path: 
     assert len(recordings) == 2  # the trial cut short is closed as a valid file too
     for path in recordings:
         assert any(m.key.endswith("/joint_states") for m in read_recording(path)), path
+
+
+def test_the_study_refuses_a_grasp_its_object_is_not_held_in() -> None:
+    argv = [sys.executable, "-m", "tools.cli", "experiment", "--object", "book", "--grasp", "power"]
+    result = subprocess.run(argv, cwd=ROOT, text=True, capture_output=True, timeout=60)
+    assert result.returncode == 2
+    assert "the book is held in pinch only, not power" in result.stderr
+
+
+def test_the_study_tells_the_world_and_the_gripper_its_looks_hands_and_object() -> None:
+    from tools.experiment import pipeline_options
+
+    args = argparse.Namespace(looks="plain", object="mug", vary_hands=True)
+    assert pipeline_options(args) == {
+        "world": ["--looks", "plain", "--object", "mug", "--vary-hands"],
+        "gripper": ["--object", "mug"],
+    }

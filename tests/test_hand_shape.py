@@ -152,3 +152,18 @@ def test_the_dataset_draws_objects_and_hands_and_keeps_a_validation_subject(tmp_
     assert {r["object"] for r in records} <= {"can", "book"} and len(records) == 18
     assert all(r["hand_shape"] is not None for r in records)
     assert all(r["grasp"] == "pinch" for r in records if r["object"] == "book")
+
+
+def test_a_second_dataset_folder_takes_other_trials(tmp_path) -> None:
+    import json
+
+    from tools.fingertip_dataset import main
+
+    arguments = ["--subjects", "d01", "--test-subjects", "", "--val-subjects", "", "--jobs", "1"]
+    arguments += ["--frames-per-trial", "1", "--trials", "2", "--first-trial", "5"]
+    assert main([*arguments, "--out", str(tmp_path)]) == 0
+    records = [json.loads(line) for line in (tmp_path / "frames.jsonl").read_text().splitlines()]
+    assert sorted({r["trial"] for r in records}) == [5, 6]
+    assert all(r["name"].split("_")[2] in ("005", "006") for r in records)
+    train = (tmp_path / "ImageSets" / "Main" / "train.txt").read_text().split()
+    assert len(train) == len(records) == 12

@@ -211,6 +211,29 @@ def test_the_loss_falls_on_a_tiny_set_and_the_model_saves(tmp_path: Path) -> Non
     assert all(rows.shape[1] == 6 for rows in found)
 
 
+def test_handover_train_fingertips_learns_from_several_folders_and_measures_on_their_val(
+    tmp_path: Path,
+) -> None:
+    from services.fingertip_detector.train import main
+
+    _tiny_voc(tmp_path / "sim", 8)
+    listing = tmp_path / "sim" / "ImageSets" / "Main"
+    names = listing.joinpath("train.txt").read_text().split()
+    listing.joinpath("train.txt").write_text("\n".join(names[:6]) + "\n")
+    listing.joinpath("val.txt").write_text("\n".join(names[6:]) + "\n")
+    _tiny_voc(tmp_path / "photos", 5, seed=1)  # a lab's own frames: a train split only
+    out = tmp_path / "run"
+    arguments = ["--data", str(tmp_path / "sim"), "--data", str(tmp_path / "photos")]
+    assert main([*arguments, "--out", str(out), "--iterations", "2", "--batch", "4"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["train_frames"] == 6 + 5 and metrics["images"] == 2
+    # A folder with a validation split but no train.txt would train on its validation frames.
+    (tmp_path / "photos" / "ImageSets" / "Main" / "train.txt").unlink()
+    (tmp_path / "photos" / "ImageSets" / "Main" / "val.txt").write_text("tiny_000\n")
+    with pytest.raises(SystemExit):
+        main([*arguments, "--out", str(out), "--iterations", "2", "--batch", "4"])
+
+
 def test_detect_returns_per_class_nms_rows() -> None:
     priors = centres(
         torch.tensor([[0.1, 0.1, 0.3, 0.3], [0.11, 0.11, 0.31, 0.31], [0.6, 0.6, 0.8, 0.8]])

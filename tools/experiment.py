@@ -14,6 +14,14 @@ receives the object ``--receivings`` times from each of T, T+V, F and F+V (torqu
 force, force+vision); the objective measures are compared pairwise. The report (Markdown,
 CSV, plot) is written beside the recordings; see :mod:`tools.study`.
 
+The world renders each trial with its own random look (``--looks random``, the default:
+skin, sleeve, object colour and texture, background, lighting, exposure; sim/looks.py), so
+the study's camera sees what the detector's training and held-out frames vary over;
+``--looks plain`` is the thesis's one lab, as the study ran before 2026-12-17.
+``--vary-hands`` also shapes each receiver's hand at random and gloves some (sim/hand_shape.py),
+and ``--object`` hands over another object of the catalogue (common/objects.py) with the
+gripper and the detector told which.
+
 ``--connect ENDPOINT`` runs the trials on a pipeline that is already running (the compose
 stack, ``handover up``, services on other machines) and starts nothing: the policy scored
 is the one its fusion service runs.
@@ -40,6 +48,7 @@ import zenoh
 from common import keys, schemas, vocabulary
 from common.logs import add_logging_arguments, setup_logging
 from common.mcap_io import RecordingWriter
+from common.objects import CATALOGUE, DEFAULT_OBJECT, held_object
 from common.session import ZenohSettings, open_session
 from common.vocabulary import Grasp
 from tools import study
@@ -105,7 +114,7 @@ class Lab:
             return None
 
     def grasp(self, grasp: str, timeout_s: float = 8.0) -> None:
-        """Have the gripper grasp the bottle the world placed in the hand.
+        """Have the gripper grasp the object the world placed in the hand.
 
         Every trial: the grasp reports ``closing`` first, so fusion sees one handover end
         and the next begin after the reset (whose jolt to the arm then lies before it).
@@ -352,6 +361,14 @@ def wait_for_pipeline(
     raise RuntimeError(f"not up after {timeout_s:.0f} s: {', '.join(missing) or 'gripper state'}")
 
 
+def pipeline_options(args: argparse.Namespace) -> dict[str, list[str]]:
+    """The world's and the gripper's arguments for the study's looks, hands and object."""
+    world = ["--looks", args.looks, "--object", args.object]
+    if args.vary_hands:
+        world.append("--vary-hands")
+    return {"world": world, "gripper": ["--object", args.object]}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="handover experiment",
@@ -365,17 +382,42 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--grasp", choices=[str(g) for g in vocabulary.HOLDING_GRASPS], default=Grasp.PINCH
     )
+    parser.add_argument(
+        "--looks",
+        choices=("random", "plain"),
+        default="random",
+        help="random: each trial its own look (sim/looks.py); plain: the thesis's lab",
+    )
+    parser.add_argument(
+        "--vary-hands",
+        action="store_true",
+        help="each receiver's hand shaped at random, some gloved (sim/hand_shape.py)",
+    )
+    parser.add_argument(
+        "--object",
+        choices=list(CATALOGUE),
+        default=DEFAULT_OBJECT,
+        help="what the robot hands over (common/objects.py)",
+    )
     parser.add_argument("--robot", default="gen3")
     parser.add_argument("--listen", default="tcp/127.0.0.1:7447")
     parser.add_argument("--out", type=Path, help="folder for recordings and the report")
     parser.add_argument(
-        "--connect", metavar="ENDPOINT", help="use the pipeline running there; start nothing"
+        "--connect",
+        metavar="ENDPOINT",
+        help="use the pipeline running there; start nothing (its world's looks, hands and "
+        "object are its own)",
     )
     add_logging_arguments(parser)
     args = parser.parse_args(argv)
     setup_logging(args.log_format, args.log_level)
     if not 1 <= args.subjects <= 30:
         parser.error("--subjects must be 1 … 30 (the study's subjects s01 … s30)")
+    if args.grasp not in held_object(args.object).grasps:
+        parser.error(
+            f"the {args.object} is held in {' or '.join(held_object(args.object).grasps)} "
+            f"only, not {args.grasp}"
+        )
     default = study.PART_A_POLICIES if args.part == "a" else PART_B_POLICIES
     policies = args.policies.split(",") if args.policies else list(default)
     unknown = [p for p in policies if p not in study.PART_A_POLICIES]
@@ -390,7 +432,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         plan = [(s, PART_B_ACTIONS[i % 5], i) for s in subjects for i in range(args.receivings)]
     interrupted = Interrupted()
+    conditions = f"{args.object}, {args.grasp} grasp, looks {args.looks}" + (
+        ", hands varied" if args.vary_hands else ""
+    )
     if args.connect:
+        conditions = f"{args.grasp} grasp, the world of the pipeline at {args.connect}"
         began = time.monotonic()
         rows: list[dict[str, Any]] = []
         try:
@@ -409,17 +455,24 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             if rows:
                 policies = [str(rows[0]["policy"])]
-                study.write_report(out, args.part, rows, policies, time.monotonic() - began)
+                study.write_report(
+                    out, args.part, rows, policies, time.monotonic() - began, conditions
+                )
             return interrupted.exit_status(len(rows), len(plan))
-        report = study.write_report(out, args.part, rows, [policy], time.monotonic() - began)
+        report = study.write_report(
+            out, args.part, rows, [policy], time.monotonic() - began, conditions
+        )
         print(f"\n{report}\n\n{len(rows)} trials; report {out / 'report.md'}")
         return 0
     connect = args.listen.replace("0.0.0.0", "127.0.0.1")
-    children = plan_children(args.robot, args.listen, connect, services=list(PIPELINE))
+    children = plan_children(
+        args.robot, args.listen, connect, services=list(PIPELINE), extra=pipeline_options(args)
+    )
     supervisor = Supervisor(children, threading.Event())
     watcher = threading.Thread(target=supervisor.supervise, daemon=True)
     total = len(plan) * len(policies)
     print(f"part {args.part}: {len(subjects)} subjects, {total} trials, policies {policies}")
+    print(f"the lab: {conditions}")
     print(f"recordings and report: {out}")
     began = time.monotonic()
     rows = []
@@ -445,10 +498,10 @@ def main(argv: list[str] | None = None) -> int:
             supervisor.stop_all()
     except KeyboardInterrupt:
         if rows:
-            study.write_report(out, args.part, rows, policies, time.monotonic() - began)
+            study.write_report(out, args.part, rows, policies, time.monotonic() - began, conditions)
         return interrupted.exit_status(len(rows), total)
     elapsed = time.monotonic() - began
-    report = study.write_report(out, args.part, rows, policies, elapsed)
+    report = study.write_report(out, args.part, rows, policies, elapsed, conditions)
     print()
     print(report)
     print(

@@ -182,6 +182,12 @@ def main(argv: list[str] | None = None) -> int:
         "human-shaped mesh (sim/hand.py)",
     )
     parser.add_argument("--trials", type=int, default=10, help="trials per subject and action")
+    parser.add_argument(
+        "--first-trial",
+        type=int,
+        default=0,
+        help="the first trial index: a second folder of other trials, to train on both",
+    )
     parser.add_argument("--frames-per-trial", type=int, default=4)
     parser.add_argument("--size", default="424x240", help="camera WIDTHxHEIGHT")
     parser.add_argument("--seed", type=int, default=0)
@@ -191,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
         width, height = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
         parser.error(f"--size {args.size!r}: expected WIDTHxHEIGHT")
+    if args.first_trial < 0 or args.trials < 1:
+        parser.error("--first-trial must be ≥ 0 and --trials ≥ 1")
     if not set(args.test_subjects) <= set(args.subjects):
         parser.error("--test-subjects must be among --subjects")
     if args.val_subjects is None:
@@ -216,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         for name in args.subjects
         for action in ACTIONS
-        for index in range(args.trials)
+        for index in range(args.first_trial, args.first_trial + args.trials)
     ]
     from tqdm import tqdm
 

@@ -257,8 +257,15 @@ def plot(out: Path, part: str, rows: list[dict[str, Any]], policies: list[str]) 
 
 
 def write_report(
-    out: Path, part: str, rows: list[dict[str, Any]], policies: list[str], elapsed_s: float
+    out: Path,
+    part: str,
+    rows: list[dict[str, Any]],
+    policies: list[str],
+    elapsed_s: float,
+    conditions: str = "",
 ) -> str:
+    """Write report.md, trials.csv, summary.json and the plot; ``conditions`` (the lab's
+    looks, hands and object) heads the report. Returns the report's body."""
     columns = list(rows[0]) if rows else ["policy"]
     extra = sorted({k for r in rows for k in r} - set(columns))
     with open(out / "trials.csv", "w", newline="") as file:
@@ -293,7 +300,9 @@ def write_report(
     text = (
         f"# handover experiment, part {part.upper()}\n\n{len(rows)} trials in "
         f"{elapsed_s / 60:.1f} min. Success per LAB.md §5. Recordings: one MCAP per trial "
-        f"under `<policy>/`. Plot: `{plot_path.name}`. Every trial: `trials.csv`.\n\n{body}\n"
+        f"under `<policy>/`. Plot: `{plot_path.name}`. Every trial: `trials.csv`.\n\n"
+        + (f"The lab: {conditions}.\n\n" if conditions else "")
+        + f"{body}\n"
     )
     (out / "report.md").write_text(text)
     (out / "summary.json").write_text(
@@ -302,6 +311,7 @@ def write_report(
                 "part": part,
                 "trials": len(rows),
                 "elapsed_s": round(elapsed_s, 1),
+                "conditions": conditions,
                 "success": {
                     p: sum(r["success"] for r in rows if r["policy"] == p) for p in policies
                 },

@@ -140,7 +140,14 @@ def _size(text: str) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="handover train fingertips", description=__doc__)
-    parser.add_argument("--data", type=Path, required=True, help="a VOC folder")
+    parser.add_argument(
+        "--data",
+        type=Path,
+        action="append",
+        required=True,
+        help="a VOC folder; again for more (the simulated frames and a lab's photos): "
+        "training takes every folder's train split, measuring every folder's --eval-split",
+    )
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "models")
     parser.add_argument("--backbone", choices=("light", "vgg16"), default="light")
     parser.add_argument("--iterations", type=int, default=THESIS["iterations"])
@@ -173,19 +180,28 @@ def main(argv: list[str] | None = None) -> int:
         "sealed, by bench.bench_fingertips)",
     )
     args = parser.parse_args(argv)
-    if not (args.data / "ImageSets" / "Main" / f"{args.eval_split}.txt").is_file():
+    measured = [
+        folder
+        for folder in args.data
+        if (folder / "ImageSets" / "Main" / f"{args.eval_split}.txt").is_file()
+    ]
+    if not measured:
         parser.error(
-            f"{args.data} has no {args.eval_split!r} split (ImageSets/Main/{args.eval_split}.txt): "
-            "write one (handover dataset fingertips --val-subjects), or name another "
-            "with --eval-split"
+            f"{', '.join(map(str, args.data))}: no {args.eval_split!r} split "
+            f"(ImageSets/Main/{args.eval_split}.txt): write one (handover dataset fingertips "
+            "--val-subjects), or name another with --eval-split"
         )
+    for folder in measured:
+        if not (folder / "ImageSets" / "Main" / "train.txt").is_file():
+            # Without train.txt a folder trains on every annotation, its evaluation split's too.
+            parser.error(f"{folder} has a {args.eval_split!r} split but no train.txt")
     if args.threads:
         torch.set_num_threads(args.threads)
     config = (
         ssd_model.DetectorConfig() if args.backbone == "light" else ssd_model.DetectorConfig.vgg16()
     )
-    train_samples = load_split(args.data, "train", args.limit)
-    eval_samples = load_split(args.data, args.eval_split)
+    train_samples = [s for folder in args.data for s in load_split(folder, "train")][: args.limit]
+    eval_samples = [s for folder in measured for s in load_split(folder, args.eval_split)]
     print(f"{len(train_samples)} training frames, {len(eval_samples)} {args.eval_split} frames")
     lineage: list[dict[str, Any]] = []  # the training runs these weights went through before
     if args.init is not None:
@@ -230,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         "train_frames": len(train_samples),
         "train_s": round(train_s, 1),
         "hyper_parameters": hyper,
-        "data": str(args.data),
+        "data": ", ".join(map(str, args.data)),
         "config": config.to_dict(),
         "lineage": lineage,
         "final_loss": {k: float(np.mean([h[k] for h in history[-50:]])) for k in ("loc", "conf")},
