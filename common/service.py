@@ -182,6 +182,7 @@ class TopicPublisher:
         self._service = service
         self._seq = 0
         self._lock = threading.Lock()
+        self._undeclared = False
         self._publisher = service.session.declare_publisher(
             self.key,
             encoding=zenoh.Encoding(schemas.zenoh_encoding(self.message_type)),
@@ -189,16 +190,26 @@ class TopicPublisher:
         )
 
     def publish(self, **fields: Any) -> schemas.Message:
-        """Build, number and send one message; ``stamp_ns`` must be given by the caller."""
+        """Build, number and send one message; ``stamp_ns`` must be given by the caller.
+
+        After :meth:`undeclare` the message is built but not sent: a device callback that
+        was already running when the service began to close (a camera frame arriving from
+        the driver's own thread) ends quietly instead of raising Zenoh's "Undeclared
+        publisher"."""
         with self._lock:
             message = self.message_type(robot=self.robot, seq=self._seq, **fields)
+            if self._undeclared:
+                return message
             self._seq += 1
             self._publisher.put(schemas.encode(message))
         self._service.counters.count_published()
         return message
 
     def undeclare(self) -> None:
-        self._publisher.undeclare()
+        with self._lock:  # waits for a publish in flight
+            if not self._undeclared:
+                self._undeclared = True
+                self._publisher.undeclare()
 
 
 class Service:

@@ -52,6 +52,9 @@ def study(tmp_path_factory: pytest.TempPathFactory) -> Path:
         timeout=900,
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    # Every service's log goes to this stderr: a clean run ends without a traceback.
+    for marker in ("Traceback", "ZError"):
+        assert marker not in result.stderr, result.stderr[-3000:]
     assert "| **total** | 6 |" in result.stdout and str(out) in result.stdout
     return out
 

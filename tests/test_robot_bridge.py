@@ -160,3 +160,22 @@ def test_kortex_backend_without_its_library_says_how_to_install(router, spawn) -
     proc = spawn("robot_bridge", "--connect", router, "--backend", "kortex")
     assert proc.popen.wait(30) == 2
     assert "kortex_api" in proc.output() and "pip install" in proc.output()
+
+
+def test_the_bridge_stops_cleanly_while_frames_stream(router, client, spawn) -> None:
+    """SIGTERM with camera frames in flight: no traceback, no error line, exit status 0.
+
+    The race behind issue 18's ``zenoh.ZError: Undeclared publisher`` (a frame callback
+    publishing as the service closed) is tested deterministically in test_service.py; this
+    is the bridge's whole stop, three times over.
+    """
+    spawn("world", "--connect", router)
+    for _ in range(3):
+        bridge = spawn("robot_bridge", "--connect", router)
+        wait_for(lambda: alive_tokens(client, "handover/gen3/alive/robot_bridge"), 20)
+        time.sleep(1.5)  # 30 fps of colour and depth arriving
+        assert bridge.terminate() == 0, bridge.output()
+        output = bridge.output()
+        for marker in ("Traceback", "ZError", "ERROR", "Undeclared"):
+            assert marker not in output, output
+        wait_for(lambda: not alive_tokens(client, "handover/gen3/alive/robot_bridge"), 10)

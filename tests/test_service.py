@@ -128,3 +128,36 @@ def test_a_service_may_not_redefine_a_base_status_field() -> None:
     service = Clashing("clashing", ["gen3"], ZenohSettings())
     with pytest.raises(ValueError, match="may not redefine"):
         service.status()
+
+
+def test_a_publish_after_the_service_closed_is_dropped_not_raised(router, client) -> None:
+    """A device callback still running as the service closes (a camera frame from the
+    driver's thread) publishes after its publisher is undeclared: it is dropped quietly, not
+    ``zenoh.ZError: Undeclared publisher``, and not counted as published."""
+    from common.service import Service
+    from common.session import ZenohSettings
+
+    class Bridge(Service):
+        def setup(self) -> None:
+            self.joints = self.publisher("gen3", "joint_states")
+
+    got: list[bytes] = []
+    subscriber = client.declare_subscriber(JOINT_KEY, lambda s: got.append(s.payload.to_bytes()))
+    service = Bridge("robot_bridge", ["gen3"], ZenohSettings(connect=[router]))
+    service.start()
+    example = next(m for m in examples() if isinstance(m, schemas.JointState))
+    fields = {
+        name: getattr(example, name)
+        for name in example.__struct_fields__
+        if name not in ("robot", "seq", "stamp_ns")
+    }
+    fields["stamp_ns"] = time.time_ns()
+    service.joints.publish(**fields)
+    wait_for(lambda: len(got) == 1, 5)
+    published = service.counters.published
+    service.close()
+    late = service.joints.publish(**fields)  # after close: no exception
+    assert late.seq == 1 and service.counters.published == published
+    time.sleep(0.3)
+    assert len(got) == 1
+    subscriber.undeclare()
