@@ -68,10 +68,13 @@ def test_one_subject_part_a_is_scored_reported_and_recorded(study: Path) -> None
     fusion = [r for r in rows if r["policy"] == "fusion"]
     assert all(r["success"] == "True" for r in fusion), [(r["action"], r["reason"]) for r in fusion]
     for row in rows:
-        if row["action"] in ("no-action", "bump", "push") and row["policy"] != "vision":
+        if row["action"] not in ("no-action", "bump", "push"):
             continue
         if row["action"] == "push" and row["policy"] == "vision":
             assert row["released"] == "True"  # vision alone cannot tell a push (LAB.md §5)
+        elif row["policy"] in ("fusion", "force", "force+vision"):
+            # The README's main-job figures: no false release for these three policies.
+            assert row["released"] == "False", (row["policy"], row["action"], row["reason"])
     report = (study / "report.md").read_text()
     assert "thesis fusion s/f" in report and "| push | 1 |" in report
     # The study's camera sees each trial in its own random look, as the detector's data do.

@@ -139,10 +139,13 @@ def test_a_split_recording_is_complete_files_that_together_hold_every_sample(
     sent = {(e["key"], e["seq"]) for e in _manifest(manifest_path)}
     time.sleep(2.0)
     status = query_json(client, keys.RECORDER_STATUS)
-    assert status["recorded_total"] == status["received"] >= 0.99 * len(sent), status
+    # Every sample sent is recorded, the ones that arrived during a split included (until
+    # 2026-12-17 those were let go, uncounted, and a 1 % tolerance here hid it).
+    assert status["recorded_total"] == status["received"] == len(sent), status
+    assert status["dropped"] == 0, status
     assert recorder.terminate(timeout=30) == 0, recorder.output()
     parts = [out, *sorted(tmp_path.glob("long-*.mcap"))]
     assert len(parts) >= 3, parts
     recorded = [(m.key, m.sequence) for p in parts for m in read_recording(p, validate_crcs=True)]
     assert len(recorded) == len(set(recorded)) == status["received"]  # no sample twice
-    assert set(recorded) <= sent
+    assert set(recorded) == sent

@@ -100,3 +100,16 @@ def test_part_b_report_compares_the_four_pairs(tmp_path: Path) -> None:
         assert body.count(f"| {pair} | 6 |") == 3  # one row per measure
     assert "| controller | Min | 1st Qu. | Median | Mean | 3rd Qu. | Max |" in body
     assert (tmp_path / "report.png").stat().st_size > 10_000
+
+
+def test_the_report_says_which_timing_is_the_pipelines_and_which_the_worlds_lag(
+    tmp_path: Path,
+) -> None:
+    policies = ["fusion"]
+    rows = _rows(policies)
+    rows[-1] |= {"fusion_overhead_ms_p99": 412.0, "fusion_processing_ms_p99": 1.9}
+    body = study.write_report(tmp_path, "a", rows, policies, 60.0, "bottle, pinch grasp")
+    assert "| fusion | 412.0 ms | 1.9 ms |" in body
+    assert "that lag is the world's, not the pipeline's" in body
+    assert "bench/bench_fusion.py" in body
+    assert "The lab: bottle, pinch grasp." in (tmp_path / "report.md").read_text()

@@ -355,15 +355,18 @@ def test_training_is_reproducible_and_reports(small_dataset, tmp_path) -> None:
     from services.torque_classifier.train import train
 
     data = dict(np.load(small_dataset / "windows.npz"))
-    first = train(data, tmp_path / "a", epochs=15, test_subjects=["d03"], quiet=True)
-    second = train(data, tmp_path / "b", epochs=15, test_subjects=["d03"], quiet=True)
+    first = train(data, tmp_path / "a", epochs=60, test_subjects=["d03"], quiet=True)
+    second = train(data, tmp_path / "b", epochs=60, test_subjects=["d03"], quiet=True)
     assert first["history"] == second["history"]
     assert first["test"] == second["test"]
+    # It learns: 60 epochs on the 48 windows of d01 and d02 tell d03's acts apart well above
+    # the chance of one in six (0.667 when this was written; 15 epochs gave 0.29).
+    assert first["test"]["accuracy"] >= 0.5, first["test"]
     assert first["subjects"]["test"] == ["d03"]
     assert "d03" not in first["subjects"]["train"] + first["subjects"]["validation"]
     for name in ("model.pt", "metrics.json", "training_curve.png", "confusion.png"):
         assert (tmp_path / "a" / name).stat().st_size > 0
-    assert (tmp_path / "a" / "checkpoints" / "epoch_0015.pt").is_file()
+    assert (tmp_path / "a" / "checkpoints" / "epoch_0060.pt").is_file()
     assert set(first["test"]["per_class"]) == {
         "no-action",
         "bump",

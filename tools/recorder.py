@@ -134,14 +134,15 @@ class Recorder(Service):
             writer = self._writer
             if writer is None:
                 return
-            self._writer = None
-            writer.close()
-            self._note_finished(writer)
+            # The next file first: a sample arriving while this one closes must find a
+            # writer (with none, _on_sample takes it for "not recording" and lets it go).
             self._part += 1
             first = self._first_path
             path = first.with_name(f"{first.stem}-{self._part:03d}{first.suffix}")
             self._writer = self._new_writer(path)
             self._file_started = time.monotonic()
+            writer.close()  # only this thread writes: its count is final
+            self._note_finished(writer)
         self.log.info("split: finished %s, going on in %s", writer.path, path)
 
     def _new_writer(self, path: Path) -> RecordingWriter:

@@ -256,6 +256,20 @@ def plot(out: Path, part: str, rows: list[dict[str, Any]], policies: list[str]) 
     return path
 
 
+OVERHEAD_NOTE = (
+    "Fusion's own timing, p99 over its decisions. *Processing* is fusion's work: from the "
+    "arrival of the input that decided to the decision's publication; it is the pipeline's "
+    "figure. *Stamp → decision* runs from the newest evidence's acquisition stamp to the "
+    "publication, on the wall clock: it adds the classifier's and the detector's work and "
+    "the transport, and here also the simulated world's lag. The world stamps its sensors "
+    "on its own clock, anchored to the wall clock at each reset, and on a machine short of "
+    "CPU it runs below real time within a trial, so its stamps fall behind the wall clock by "
+    "hundreds of milliseconds: that lag is the world's, not the pipeline's. The pipeline's "
+    "own stamp → decision figure, with sensors on time, is `bench/bench_fusion.py`'s "
+    "(p99 5.2 ms on this machine; docs/measured.md)."
+)
+
+
 def write_report(
     out: Path,
     part: str,
@@ -292,9 +306,12 @@ def write_report(
     lines = [f"| {p} | {o} ms | {q} ms |" for p, (o, q) in overhead.items()]
     if lines:
         body += (
-            "\n\nFusion's own figures (p99 over its decisions): newest evidence stamp → "
-            "publication, and arrival of the deciding input → publication.\n\n"
-            "| policy | overhead p99 | processing p99 |\n|---|---|---|\n" + "\n".join(lines)
+            "\n\n"
+            + OVERHEAD_NOTE
+            + (
+                "\n\n| policy | stamp → decision p99 | processing p99 |\n|---|---|---|\n"
+                + "\n".join(lines)
+            )
         )
     plot_path = plot(out, part, rows, policies)
     text = (
