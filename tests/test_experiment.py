@@ -72,8 +72,9 @@ def test_one_subject_part_a_is_scored_reported_and_recorded(study: Path) -> None
             continue
         if row["action"] == "push" and row["policy"] == "vision":
             assert row["released"] == "True"  # vision alone cannot tell a push (LAB.md §5)
-        elif row["policy"] in ("fusion", "force", "force+vision"):
-            # The README's main-job figures: no false release for these three policies.
+        elif row["policy"] in ("fusion", "force+vision"):
+            # No false release for these two in any study run (docs/measured.md); force alone
+            # released 2 of 30 pushes in the 30-subject study.
             assert row["released"] == "False", (row["policy"], row["action"], row["reason"])
     report = (study / "report.md").read_text()
     assert "thesis fusion s/f" in report and "| push | 1 |" in report
