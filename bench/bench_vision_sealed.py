@@ -111,7 +111,9 @@ def trials_part(
         source = FrameSource(held=held)
         camera = source.lab.intrinsics()
         intrinsics = (camera.fx, camera.fy, camera.cx, camera.cy)
-        rng = np.random.default_rng([SEED, list(CATALOGUE).index(held)])
+        # Seeded by the population too: the sealed run at 4a44bba drew, per object, the same
+        # looks and hands as the development run (docs/fingertip_detector.md).
+        rng = np.random.default_rng([SEED, list(CATALOGUE).index(held), ord(PREFIX[population])])
         verdicts: dict[str, list[bool]] = collections.defaultdict(list)
         without: dict[str, list[bool]] = collections.defaultdict(list)  # no two-digit grasps
         for subject_id in _ids(population, FRAME_SUBJECTS + 1, subjects):
