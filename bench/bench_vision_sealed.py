@@ -69,10 +69,8 @@ def frames_part(population: str, subjects: int, objects: list[str], model: Path,
     network, _ = ssd_model.load(model)
     samples = load_split(folder, "test")
     detections = predict(network, samples)
-    held = {
-        json.loads(line)["name"]: json.loads(line)["object"]
-        for line in (folder / "frames.jsonl").read_text().splitlines()
-    }
+    records = map(json.loads, (folder / "frames.jsonl").read_text().splitlines())
+    held = {record["name"]: record["object"] for record in records}
     figures: dict[str, Any] = {
         "images": len(samples),
         "boxes": int(sum(len(s.boxes) for s in samples)),
