@@ -560,3 +560,32 @@ def test_on_the_real_arm_fusion_runs_with_a_strict_clock_and_in_the_lab_with_a_l
     assert hardware[0] == simulated[0] == "fusion"
     assert parse(hardware[1:])[2].clock_drift == 0.05
     assert parse(simulated[1:])[2].clock_drift == 1.0
+
+
+def _pushed_torques(force: tuple[float, float, float]) -> list[float]:
+    """The joint torques at rest (zero) with ``force`` at the object: τ = −Jᵀ F (LAB.md §1)."""
+    jacobian = gen3.Gen3Kinematics(grasp="pinch").linear_jacobian(np.asarray(gen3.Q_HANDOVER))
+    return list(-jacobian.T @ np.asarray(force))
+
+
+@pytest.mark.parametrize("policy", ["fusion", "torque"])
+def test_a_pull_estimate_while_the_receiver_pushes_is_kept_and_the_reason_says_so(policy) -> None:
+    rig = Rig(policy).holding()
+    rig.advance(300, effort=_pushed_torques((-8.0, 0.0, -2.0)))  # a push, held
+    rig.frame(True)
+    [decision] = [d for d in rig.action("pull-up", onset_ms=rig_onset(rig)) if d.action]
+    assert not decision.release and rig.machine.state == "holding"
+    assert "pushed: the force at the object" in decision.reason and "goes back" in decision.reason
+    rig.advance(300)  # the push let go: the next estimate may release
+    rig.frame(True)
+    [decision] = [d for d in rig.action("pull", onset_ms=rig_onset(rig)) if d.action]
+    assert decision.release
+
+
+def test_the_push_guard_can_be_turned_off_and_never_guards_the_force_or_vision_policies() -> None:
+    rig = Rig("torque", push_guard_n=0.0).holding()
+    rig.advance(300, effort=_pushed_torques((-8.0, 0.0, -2.0)))
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert decision.release
+    for policy in ("vision", "force", "force+vision"):
+        assert Rig(policy).machine.push_guard is None

@@ -44,6 +44,7 @@ from services.fusion.evidence import (
 )
 from services.fusion.force import ForceMonitor
 from services.fusion.policies import MODALITIES, POLICY_TABLE, required_services
+from services.fusion.push_guard import PushGuard
 
 __all__ = ["FusionConfig", "FusionState", "ReleaseMachine", "required_services"]
 
@@ -73,6 +74,18 @@ class ReleaseMachine:
             raise ValueError(f"policy {config.policy} needs a ForceMonitor")
         self.config = config
         self.force = force
+        # Action-triggered policies only: the force policies trigger on the force itself,
+        # and the vision policy is the thesis's baseline, which a push fools by design.
+        self.push_guard = (
+            PushGuard.for_gen3(
+                config.push_guard_n,
+                config.push_guard_span_ms,
+                config.force,
+                config.push_guard_pull_n,
+            )
+            if self.row.trigger == "action" and config.push_guard_n > 0
+            else None
+        )
         self.needs = self.row.needs
         self.state = FusionState.IDLE
         self.handover = 0
@@ -111,6 +124,8 @@ class ReleaseMachine:
         grasping = state.holding and state.grasp in HOLDING_GRASPS
         if self.force is not None and state.grasp in HOLDING_GRASPS:
             self.force.set_grasp(state.grasp)
+        if self.push_guard is not None and state.grasp in HOLDING_GRASPS:
+            self.push_guard.set_grasp(state.grasp)
         if self.state == FusionState.RELEASED and not grasping:
             self.state = FusionState.IDLE  # the hand let go: this handover is over
         elif self.state == FusionState.IDLE and grasping:
@@ -131,6 +146,8 @@ class ReleaseMachine:
             if fired is not None:
                 trigger = Trigger(TriggerKind.FORCE, fired.stamp_ns, fired.onset_ns, force=fired)
                 decisions += self.triggered(trigger, arrival_ns)
+        if self.push_guard is not None and self.state in ENGAGED:
+            self.push_guard.push(state.stamp_ns, state.position, state.effort)
         decisions += self._expire(arrival_ns)
         return decisions
 
@@ -191,6 +208,8 @@ class ReleaseMachine:
                 self.sync.discard(stream, stamp)
         if self.force is not None:
             self.force.reset()
+        if self.push_guard is not None:
+            self.push_guard.reset()
 
     def _state_words(self) -> str:
         return {
@@ -297,6 +316,11 @@ class ReleaseMachine:
         if self.state not in ENGAGED and forced_keep is None:
             problems.append(f"the robot is {self._state_words()}")
         verdict = bool(verdicts) and all(verdicts)
+        if verdict and self.push_guard is not None and trigger.kind == TriggerKind.ACTION:
+            label = trigger.action.label if trigger.action is not None else None
+            pushed = self.push_guard.problem(now, label)
+            if pushed is not None:
+                problems.append(pushed)
         release = verdict and not problems
         ages = {stream: ms(now - stamp) for stream, stamp in evidence.items()}
         evidence["joint_states"] = now

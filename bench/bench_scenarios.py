@@ -1,0 +1,59 @@
+"""Issue 18's adversarial scenario suite at full size: ≥ 500 runs, development or sealed.
+
+``handover scenarios`` (tools/scenarios.py) plays the scenarios of sim/scenarios.py through
+a real torque_classifier and fusion, the detector played as seeing a wrapped hand throughout.
+``--population dev`` (subjects sc01–sc30) is the one to develop on; ``--population sealed``
+(sz01–sz30, never used before) runs once per commit, on a committed tree only, its report
+written to ``docs/study/scenarios-sealed-<commit>/``.
+
+Targets (issue 18): no false release in ≥ 500 runs; ≥ 99 % of receiving acts released.
+
+Run: .venv/bin/python -m bench.bench_scenarios --population dev|sealed [--runs 520]
+     [--robots 16] [--out DIR]
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from bench._harness import ROOT, result, sealed_commit
+from tools import scenarios
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--population", choices=("dev", "sealed"), default="dev")
+    parser.add_argument("--runs", type=int, default=520)
+    parser.add_argument("--robots", type=int, default=16)
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args(argv)
+    out = args.out or ROOT / "build/scenarios-dev"
+    if args.population == "sealed":
+        if args.runs < 500:
+            parser.error("the sealed run is the whole suite: --runs 500 or more")
+        _, out = sealed_commit("scenarios")
+    command = [
+        "--runs", str(args.runs), "--robots", str(args.robots), "--out", str(out),
+    ]  # fmt: skip
+    status = scenarios.run_population(command, args.population)
+    if status != 0:
+        return status
+    summary = json.loads((out / "summary.json").read_text())
+    false, received = summary["false_release_rate"], summary["receiving_released"]
+    result(
+        population=args.population,
+        runs=summary["runs"],
+        false_releases=false["count"],
+        false_release_wilson_high=false["wilson95"][1],
+        receiving_released=received["rate"],
+        receiving_wilson_low=received["wilson95"][0],
+        latency_p50_ms=(summary["latency_ms"] or {}).get("p50", "nan"),
+        latency_p90_ms=(summary["latency_ms"] or {}).get("p90", "nan"),
+        commit=summary["commit"],
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""The push guard: no release on an action estimate while the receiver pushes (pure).
+
+The torque classifier sees one act per window, and a window cut in the middle of an act
+(a push that goes on after a bump's window, a second push, a push that drifts) is baselined
+there and can read as anything, a pull or a hold among them. The adversarial scenarios
+(sim/scenarios.py) found it so: a bump followed by a push, and a push let go and pushed
+again, were released as pull-ups and holds. Whatever a window says, the force at the object
+says whether the receiver pushes now: estimated from the joint torques against their quiet
+baseline (:class:`services.fusion.force.ForceMonitor`, LAB.md §1), averaged over
+``span_ms`` (tremor is 8–12 Hz), and turned into the handover frame (LAB.md §7: x toward
+the receiver, z up). LAB.md §5's push goes back (−x) and/or down at 5–20 N; every
+receiving act pulls toward the receiver (+x, a pull ±30° in elevation: at least 4.3 N of
+it at 5 N) or supports the object (a hold: up to 3 N, mostly up). So a release on an
+action estimate is refused while the mean force goes back by more than ``threshold_n``, or
+goes down by more than ``threshold_n`` without pulling by as much, or while no estimate
+exists yet (the baseline is still being learnt: the first ~0.15 s of a handover).
+
+The estimate needs the arm's kinematics (the Gen3's, common/gen3.py); the force map
+(−(Jᵀ)⁺) is computed again only when a joint moves by more than ``REMAP_RAD``, so a still
+arm costs a 3 × 7 product per sample.
+"""
+
+from collections import deque
+from collections.abc import Sequence
+
+import numpy as np
+
+from common.gen3 import Gen3Kinematics
+from common.vocabulary import HOLDING_GRASPS
+from services.fusion.force import ForceConfig, ForceMonitor
+
+REMAP_RAD = 1e-3
+PULLS = frozenset({"pull", "pull-up"})
+
+
+class CachedForceMap:
+    """``estimate_force`` of a Gen3Kinematics, its map and frame kept while the arm is still."""
+
+    def __init__(self, kinematics: Gen3Kinematics) -> None:
+        self.kinematics = kinematics
+        self.q: np.ndarray | None = None
+        self.force_map = np.zeros((3, 7))
+        self.frame = np.eye(3)
+
+    def _at(self, q: np.ndarray) -> None:
+        if self.q is not None and float(np.max(np.abs(q - self.q))) <= REMAP_RAD:
+            return
+        self.q = q.copy()
+        self.force_map = -np.linalg.pinv(self.kinematics.linear_jacobian(q).T)
+        try:
+            self.frame = self.kinematics.handover_rotation(q)
+        except ValueError:  # the tool axis is vertical: the base frame stands in
+            self.frame = np.eye(3)
+
+    def estimate_force(self, q: np.ndarray, tau: np.ndarray, tau_before: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        self._at(q)
+        return np.asarray(self.force_map @ (np.asarray(tau) - np.asarray(tau_before)))
+
+    def handover_frame(self, q: np.ndarray) -> np.ndarray:
+        self._at(np.asarray(q, dtype=float))
+        return self.frame
+
+
+class PushGuard:
+    """Feed joint states in stamp order; :meth:`problem` says why a release must wait."""
+
+    def __init__(
+        self,
+        threshold_n: float,
+        span_ms: float,
+        force: ForceConfig,
+        maps: dict[str, CachedForceMap],
+        pull_n: float = 0.0,
+    ) -> None:
+        if threshold_n <= 0 or span_ms <= 0 or pull_n < 0:
+            raise ValueError("the push guard's threshold and span must be positive, pull_n ≥ 0")
+        self.threshold_n = threshold_n
+        self.pull_n = pull_n
+        self.span_ns = round(span_ms * 1e6)
+        self.maps = maps
+        self.monitor = ForceMonitor(force, maps)  # type: ignore[arg-type]
+        self.recent: deque[tuple[int, np.ndarray]] = deque()
+
+    @classmethod
+    def for_gen3(
+        cls, threshold_n: float, span_ms: float, force: ForceConfig, pull_n: float = 0.0
+    ) -> "PushGuard":
+        maps = {str(g): CachedForceMap(Gen3Kinematics(grasp=g)) for g in HOLDING_GRASPS}
+        return cls(threshold_n, span_ms, force, maps, pull_n)
+
+    def set_grasp(self, grasp: str) -> None:
+        if grasp != self.monitor.grasp:
+            self.recent.clear()
+        self.monitor.set_grasp(grasp)
+
+    def reset(self) -> None:
+        self.monitor.reset()
+        self.recent.clear()
+
+    def push(self, stamp_ns: int, position: Sequence[float], effort: Sequence[float]) -> None:
+        before = self.monitor.last_force
+        self.monitor.push(stamp_ns, position, effort)
+        force = self.monitor.last_force
+        if force is None or force is before:
+            return  # no baseline yet
+        frame = self.maps[self.monitor.grasp].handover_frame(np.asarray(position, dtype=float))
+        self.recent.append((stamp_ns, frame.T @ force))
+        while self.recent and self.recent[0][0] < stamp_ns - self.span_ns:
+            self.recent.popleft()
+
+    def mean_force(self, now_ns: int) -> np.ndarray | None:
+        """The mean force over the span that ends at ``now_ns`` (handover frame, N)."""
+        forces = [f for t, f in self.recent if now_ns - self.span_ns <= t <= now_ns]
+        return np.mean(forces, axis=0) if forces else None
+
+    def problem(self, now_ns: int, label: str | None = None) -> str | None:
+        """Why a release on an estimate of ``label`` must wait now, or None."""
+        force = self.mean_force(now_ns)
+        if force is None:
+            return (
+                "missing: no estimate of the force at the object yet (its baseline is being learnt)"
+            )
+        back, down, threshold = -float(force[0]), -float(force[2]), self.threshold_n
+        shown = f"({force[0]:+.1f}, {force[1]:+.1f}, {force[2]:+.1f}) N"
+        if back > threshold:
+            return f"pushed: the force at the object {shown} goes back by more than {threshold:g} N"
+        if down > threshold and -back < threshold:
+            return f"pushed: the force at the object {shown} goes down by more than {threshold:g} N"
+        if self.pull_n > 0 and label in PULLS and float(force[0]) < self.pull_n:
+            return (
+                f"not pulled: the force at the object {shown} pulls by less than "
+                f"{self.pull_n:g} N, which a {label} does"
+            )
+        return None

@@ -1,0 +1,121 @@
+"""The adversarial scenarios: plans inside LAB.md §5's ranges, and the suite end to end."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sim.receiver import DATASET_SUBJECTS, PEAK_RANGE, STUDY_SUBJECTS
+from sim.scenarios import CATALOGUE, KEEP, NAMES, RELEASE, plan_scenario
+from tools.scenarios import POPULATIONS, plan
+
+PLANS = [
+    plan_scenario(name, subject, i)
+    for name in NAMES
+    for subject in ("sc01", "sc17")
+    for i in range(3)
+]
+
+
+def test_the_suite_has_every_scenario_the_issue_names() -> None:
+    keep = {n for n in NAMES if CATALOGUE[n][0] == KEEP}
+    release = {n for n in NAMES if CATALOGUE[n][0] == RELEASE}
+    assert {"push-held", "push-again", "two-bumps", "bump-push", "nothing", "grasp-let-go"} <= keep
+    assert {"bump-pull", "push-pull", "bump-hold", "bump-ringing-pull"} <= release
+
+
+def test_a_scenario_is_the_same_plan_every_time_and_differs_by_subject_and_index() -> None:
+    assert plan_scenario("push-pull", "sc03", 2) == plan_scenario("push-pull", "sc03", 2)
+    assert plan_scenario("push-pull", "sc03", 2) != plan_scenario("push-pull", "sc03", 3)
+    with pytest.raises(ValueError):
+        plan_scenario("juggle", "sc01", 0)
+
+
+@pytest.mark.parametrize("scenario", PLANS, ids=lambda s: f"{s.name}-{s.subject}-{s.index}")
+def test_every_force_stays_inside_lab_md_ranges(scenario) -> None:
+    times = np.arange(0.0, scenario.duration_s, 0.002)
+    for part, wander in zip(scenario.parts, scenario.wanders, strict=True):
+        if part.action in PEAK_RANGE and part.action != "bump":
+            lo, hi = PEAK_RANGE[part.action]
+            plateau = [
+                t
+                for t in times
+                if part.onset_s + part.rise_s <= t < part.onset_s + part.rise_s + part.hold_s
+            ]
+            for t in plateau[::25]:
+                force = part.force(t) if wander is None else wander.apply(part, t, part.force(t))
+                assert lo - 1e-9 <= np.linalg.norm(force) <= hi + 1e-9
+    assert all(np.all(np.isfinite(scenario.force(t))) for t in times[::50])
+
+
+def test_release_scenarios_receive_last_and_keep_scenarios_never_take_the_object() -> None:
+    for s in PLANS:
+        takes = [p for p in s.parts if p.takes_object]
+        if s.expect == RELEASE:
+            assert s.receiving_onset_s == takes[-1].onset_s
+            assert all(p.onset_s < s.receiving_onset_s for p in s.parts[:-1])
+            assert s.duration_s > s.receiving_onset_s + 2.0
+        else:
+            assert not takes and s.receiving_onset_s is None
+
+
+def test_the_held_pushes_last_three_to_six_seconds_and_the_grasp_carries_no_hold_force() -> None:
+    for s in PLANS:
+        if s.name == "push-held":
+            assert 3.0 <= s.parts[0].hold_s <= 6.0 and s.wanders[0] is not None
+        if s.name == "grasp-let-go":
+            grasp = s.parts[0]
+            assert grasp.peak_n < 0.5 and 0.3 <= grasp.hold_s <= 1.0 and grasp.tremor_amplitude > 0
+            assert np.allclose(s.force(grasp.onset_s + grasp.rise_s + grasp.hold_s + 0.01), 0.0)
+        if s.name == "bump-ringing-pull":
+            bump, pull = s.parts
+            assert 0.0 <= pull.onset_s - (bump.onset_s + bump.rise_s) <= 0.25
+
+
+def test_the_populations_are_disjoint_from_every_other_one() -> None:
+    dev, sealed = set(POPULATIONS["dev"]), set(POPULATIONS["sealed"])
+    assert not dev & sealed
+    assert not (dev | sealed) & (set(STUDY_SUBJECTS) | set(DATASET_SUBJECTS))
+    runs = plan(26, "dev")
+    assert [r.name for r in runs[:13]] == list(NAMES) and {r.subject for r in runs} <= dev
+
+
+def test_the_suite_runs_through_the_real_classifier_and_fusion(tmp_path) -> None:
+    """One run of each scenario, 13 robots at once: real router, classifier and fusion."""
+    out = tmp_path / "suite"
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "scenarios",
+            "--runs",
+            str(len(NAMES)),
+            "--robots",
+            str(len(NAMES)),
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == len(NAMES) and set(summary["scenarios"]) == set(NAMES)
+    rows = (out / "runs.csv").read_text().splitlines()
+    assert len(rows) == 1 + len(NAMES)
+    # The acts every earlier measurement kept, and the plain receiving acts: these must hold.
+    for name in ("nothing", "push-held", "two-bumps"):
+        assert summary["scenarios"][name]["outcomes"] == {"kept": 1}, summary["scenarios"][name]
+    released = [summary["scenarios"][n]["correct"] for n in ("pull-up", "hold")]
+    assert sum(released) >= 1, summary["scenarios"]
+    assert "Traceback" not in done.stderr
+    report = (out / "REPORT.md").read_text()
+    assert "False releases" in report and "latency" in report
+    assert not math.isnan(summary["false_release_rate"]["rate"])

@@ -1,0 +1,260 @@
+"""Adversarial scenarios played against the real torque_classifier and fusion.
+
+The scenarios' joint torques are simulated in batch by the lab's physics (sim/lab.py), one
+lab per robot so that its sensors' noise and drift run on from one scenario to the next,
+then played live over Zenoh, as a driver would: stamped as they go out, at 40 Hz, and never
+pausing (between handovers the arm stands still and its stream goes on). One process plays
+every robot (:class:`Player`): its arm, its gripper (``released``, then ``closing`` and
+``pinch`` when the next handover begins, ``releasing`` once a release arrives) and a
+fingertip detector that sees a wrapped hand in every frame. That is the worst case for
+vision: during a push the receiver's hand is on the object too, so the torque side alone
+must keep the object.
+
+A run is scored from the decisions that fusion publishes: ``keep`` scenarios must see no
+release from the moment the hand grasps the object to the end; ``release`` scenarios a
+release no earlier than the first sample of the receiving act's force, within
+``RELEASE_TAIL_S`` of it. A run is cut shortly after its release, as a handover ends there.
+"""
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from common import gen3, keys, schemas
+from sim.scenarios import KEEP, Scenario
+
+JOINT_PERIOD_S = 0.025
+GRIPPER_PERIOD_S = 0.1  # PROTOCOL.md: ≥ 10 Hz
+FRAME_PERIOD_S = 1 / 30
+GAP_S = 0.5  # the hand is open between handovers (fusion is idle)
+PRE_S = 2.0  # rest before each scenario's own timeline: the gap, then the grasp settles
+AFTER_RELEASE_S = 0.3  # a run goes on this long after its release, the hand opening
+PLAYED_SERVICES = ("robot_bridge", "gripper", "fingertip_detector")
+
+
+def simulate_torques(scenarios: list[Scenario], seed: int) -> list[np.ndarray]:
+    """Joint torques (N × 7, 40 Hz) of each scenario in turn, ``PRE_S`` of rest first."""
+    from sim.lab import Lab
+    from sim.trial import TICK_S
+
+    lab = Lab(camera_size=None, seed=seed)
+    out = []
+    for scenario in scenarios:
+        lab.reset(grasp="pinch")
+        samples = []
+        for _ in range(round(PRE_S / JOINT_PERIOD_S)):
+            samples.append(lab.joint_torques())
+            lab.step(JOINT_PERIOD_S)
+        start, next_sample = lab.time, 0.0
+        while (t := lab.time - start) < scenario.duration_s - 1e-9:
+            if t >= next_sample - 1e-9:
+                samples.append(lab.joint_torques())
+                next_sample += JOINT_PERIOD_S
+            lab.receiver_force[:] = scenario.force(t)
+            lab.receiver_holding = scenario.holding(t)
+            lab.step(TICK_S)
+        out.append(np.asarray(samples))
+    return out
+
+
+def _simulate_job(job: tuple[list[Scenario], int]) -> list[np.ndarray]:
+    return simulate_torques(*job)
+
+
+@dataclass
+class Run:
+    robot: str
+    scenario: Scenario
+    torques: np.ndarray
+    handover_wall_ns: int | None = None  # the gripper reported its grasp
+    onset_wall_ns: int | None = None  # the receiving act's first sample went out
+    release_wall_ns: int | None = None
+    release_reason: str = ""
+    releases: int = 0
+    keeps: list[str] = field(default_factory=list)  # reasons of its action decisions that kept
+
+    @property
+    def outcome(self) -> str:
+        """``kept``, ``released``, ``false release``, ``early release`` or ``missed``."""
+        released = self.release_wall_ns is not None
+        if self.scenario.expect == KEEP:
+            return "false release" if released else "kept"
+        if not released:
+            return "missed"
+        assert self.release_wall_ns is not None
+        if self.onset_wall_ns is None or self.release_wall_ns < self.onset_wall_ns:
+            return "early release"
+        return "released"
+
+    @property
+    def correct(self) -> bool:
+        return self.outcome in ("kept", "released")
+
+    @property
+    def latency_ms(self) -> float | None:
+        if self.outcome != "released":
+            return None
+        assert self.release_wall_ns is not None and self.onset_wall_ns is not None
+        return (self.release_wall_ns - self.onset_wall_ns) / 1e6
+
+
+@dataclass
+class RobotPlay:
+    robot: str
+    runs: list[Run]
+    current: int = 0
+    started: float = 0.0  # monotonic time of the current run's first sample
+    sample: int = 0
+    next_gripper: float = 0.0
+    next_frame: float = 0.0
+    grasp_sent: bool = False
+    released_at: float | None = None  # monotonic
+    seq: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def run(self) -> Run | None:
+        return self.runs[self.current] if self.current < len(self.runs) else None
+
+
+class Player:
+    def __init__(self, session: zenoh.Session, plays: list[RobotPlay], tick_s: float = 0.002):
+        self.session = session
+        self.plays = {p.robot: p for p in plays}
+        self.tick_s = tick_s
+        self.lock = threading.Lock()
+        self.late_samples = 0  # samples that went out over 50 ms late: the player fell behind
+        self.publishers: dict[tuple[str, str], zenoh.Publisher] = {}
+        self.tokens = [
+            session.liveliness().declare_token(keys.alive_key(p.robot, s))
+            for p in plays
+            for s in PLAYED_SERVICES
+        ]
+        self.subscriber = session.declare_subscriber(f"{keys.ROOT}/*/decision", self._on_decision)
+
+    def _on_decision(self, sample: zenoh.Sample) -> None:
+        arrived = time.time_ns()
+        try:
+            decision = schemas.decode(sample.payload.to_bytes(), schemas.ReleaseDecision)
+        except schemas.SchemaError:
+            return
+        with self.lock:
+            play = self.plays.get(decision.robot)
+            run = play.run if play else None
+            if play is None or run is None or run.handover_wall_ns is None:
+                return
+            if not decision.release:
+                if decision.action is not None:
+                    run.keeps.append(decision.reason)
+                return
+            run.releases += 1
+            if run.release_wall_ns is None:
+                run.release_wall_ns = arrived
+                run.release_reason = decision.reason
+                play.released_at = time.monotonic()
+
+    def _put(self, play: RobotPlay, topic: str, message_type: type, **fields: object) -> None:
+        key = (play.robot, topic)
+        publisher = self.publishers.get(key)
+        if publisher is None:
+            publisher = self.session.declare_publisher(keys.topic_key(play.robot, topic))
+            self.publishers[key] = publisher
+        seq = play.seq.get(topic, 0)
+        play.seq[topic] = seq + 1
+        fields.setdefault("stamp_ns", time.time_ns())
+        publisher.put(schemas.encode(message_type(seq=seq, robot=play.robot, **fields)))
+
+    def _gripper(self, play: RobotPlay, elapsed: float, run: Run) -> None:
+        if elapsed < GAP_S:
+            grasp, holding = "released", False
+        elif play.released_at is not None:
+            grasp, holding = "releasing", False
+        elif not play.grasp_sent:
+            grasp, holding = "closing", True
+        else:
+            grasp, holding = "pinch", True
+        self._put(play, "gripper/state", schemas.GripperState, joints=[0.0] * 7, grasp=grasp,
+                  holding=holding)  # fmt: skip
+        if grasp == "closing":
+            play.grasp_sent = True
+        elif grasp == "pinch" and run.handover_wall_ns is None:
+            with self.lock:
+                run.handover_wall_ns = time.time_ns()
+
+    def _frame(self, play: RobotPlay) -> None:
+        stamp = time.time_ns() - 20_000_000  # the detector's output, 20 ms after its frame
+        self._put(
+            play,
+            "fingertips",
+            schemas.FingertipDetections,
+            frame_stamp_ns=stamp,
+            boxes=[[5.0, 5.0, 9.0, 9.0, 0.9, float(j == 0)] for j in range(4)],
+            points=[[0.0, 0.0, 0.3]] * 4,
+            grasped=True,
+            model="scenario-player",
+        )
+
+    def _step(self, play: RobotPlay, now: float) -> None:
+        run = play.run
+        if run is None:
+            return
+        elapsed = now - play.started
+        if elapsed >= play.next_gripper:
+            self._gripper(play, elapsed, run)
+            play.next_gripper += GRIPPER_PERIOD_S
+        if elapsed >= play.next_frame:
+            self._frame(play)
+            play.next_frame += FRAME_PERIOD_S
+        due = play.sample * JOINT_PERIOD_S
+        cut = play.released_at is not None and now - play.released_at >= AFTER_RELEASE_S
+        if elapsed >= due:
+            if play.sample >= len(run.torques) or cut:
+                self._next_run(play, now)
+                return
+            if elapsed - due > 0.05:
+                self.late_samples += 1
+            onset = run.scenario.receiving_onset_s
+            if onset is not None and run.onset_wall_ns is None and due >= PRE_S + onset - 1e-9:
+                with self.lock:
+                    run.onset_wall_ns = time.time_ns()
+            self._put(
+                play,
+                "joint_states",
+                schemas.JointState,
+                name=list(schemas.JOINT_NAMES),
+                position=list(gen3.Q_HANDOVER),
+                velocity=[0.0] * 7,
+                effort=run.torques[play.sample].tolist(),
+            )
+            play.sample += 1
+
+    def _next_run(self, play: RobotPlay, now: float) -> None:
+        with self.lock:
+            play.current += 1
+            play.released_at = None
+        play.started, play.sample = now, 0
+        play.next_gripper = play.next_frame = 0.0
+        play.grasp_sent = False
+
+    def run(self, stop: threading.Event) -> None:
+        started = time.monotonic()
+        for index, play in enumerate(self.plays.values()):  # staggered starts
+            play.started = started + index * JOINT_PERIOD_S / len(self.plays)
+        while not stop.is_set() and any(p.run is not None for p in self.plays.values()):
+            now = time.monotonic()
+            for play in self.plays.values():
+                if now >= play.started:
+                    self._step(play, now)
+            time.sleep(self.tick_s)
+
+    def runs(self) -> list[Run]:
+        return [r for p in self.plays.values() for r in p.runs[: p.current]]
+
+    def close(self) -> None:
+        self.subscriber.undeclare()
+        for token in self.tokens:
+            token.undeclare()
+        for publisher in self.publishers.values():
+            publisher.undeclare()

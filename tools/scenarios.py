@@ -1,0 +1,341 @@
+"""``handover scenarios``: the adversarial scenario suite, through the real classifier and fusion.
+
+Each scenario (sim/scenarios.py) is one handover with the outcome a safe controller must
+give: keep the object through pushes held for seconds with a wandering force, a push let go
+and pushed again, two bumps, a bump and a push, a quiet receiver, a grasp let go; release on
+a pull or hold that follows a bump or a push, never before that receiving act begins. This
+command starts a Zenoh router on a free loopback port, one ``torque_classifier`` and one
+``fusion`` (``--policy``, fusion by default) serving ``--robots`` robots, and plays the
+robots from one process (tools/scenario_play.py): their arms at 40 Hz with the lab's
+simulated torques, their grippers, and a detector that sees a wrapped hand throughout, the
+worst case for vision.
+
+``--runs`` scenario runs go through the catalogue in turn, each by the next subject of the
+population: ``dev`` (sc01–sc30), the one this command runs; ``sealed`` (sz01–sz30) is
+reported once per commit, from a committed tree, by ``bench/bench_scenarios.py``. Targets
+(issue 18): no false release in ≥ 500 runs, and ≥ 99 % of receiving acts released. The
+report (``REPORT.md``, ``runs.csv``, ``summary.json`` in ``--out``) gives each scenario's
+outcomes and the latency of each receiving one, from its act's first force sample to the
+release decision's arrival.
+
+Exit status: 0 when the suite ran (whatever it found), 1 when the pipeline did not come up.
+"""
+
+import argparse
+import csv
+import json
+import logging
+import multiprocessing
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from common import keys
+from common.logs import add_logging_arguments, setup_logging
+from common.session import ZenohSettings, open_session
+from common.vocabulary import POLICIES
+from sim.scenarios import CATALOGUE, KEEP, NAMES, Scenario, plan_scenario
+from tools.action_trials import wilson
+from tools.launcher import Supervisor, plan_children
+from tools.scenario_play import Player, RobotPlay, Run, _simulate_job
+
+log = logging.getLogger("handover.scenarios")
+POPULATIONS = {
+    "dev": tuple(f"sc{i:02d}" for i in range(1, 31)),
+    "sealed": tuple(f"sz{i:02d}" for i in range(1, 31)),
+}
+SERVICES = ("torque_classifier", "fusion")
+
+
+def plan(runs: int, population: str, names: tuple[str, ...] = NAMES) -> list[Scenario]:
+    """``runs`` scenarios: ``names`` in turn, each by the population's next subject."""
+    subjects = POPULATIONS[population]
+    return [
+        plan_scenario(names[k % len(names)], subjects[k % len(subjects)], k // len(names))
+        for k in range(runs)
+    ]
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _wait_up(session: zenoh.Session, robots: list[str], timeout_s: float) -> list[str]:
+    """The (robot, service) pairs still not answering their status after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    missing = [f"{r}/{s}" for r in robots for s in SERVICES]
+    while time.monotonic() < deadline and missing:
+        still = []
+        for name in missing:
+            robot, service = name.split("/")
+            replies = session.get(keys.status_key(robot, service), timeout=2.0)
+            if not any(reply.ok is not None for reply in replies):
+                still.append(name)
+        missing = still
+        if missing:
+            time.sleep(0.5)
+    return missing
+
+
+def simulate(scenarios: list[Scenario], robots: list[str], workers: int) -> list[RobotPlay]:
+    """The robots' runs, scenario k to robot k mod N, their torques simulated in parallel."""
+    shares = [scenarios[i :: len(robots)] for i in range(len(robots))]
+    jobs = [(share, 7919 * (i + 1)) for i, share in enumerate(shares)]
+    if workers > 1:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            torques = pool.map(_simulate_job, jobs)
+    else:
+        torques = [_simulate_job(job) for job in jobs]
+    return [
+        RobotPlay(robot, [Run(robot, s, t) for s, t in zip(share, series, strict=True)])
+        for robot, share, series in zip(robots, shares, torques, strict=True)
+    ]
+
+
+def summarise(runs: list[Run], meta: dict[str, Any]) -> dict[str, Any]:
+    per: dict[str, Any] = {}
+    for name in NAMES:
+        mine = [r for r in runs if r.scenario.name == name]
+        if not mine:
+            continue
+        outcomes = [r.outcome for r in mine]
+        latencies = [r.latency_ms for r in mine if r.latency_ms is not None]
+        per[name] = {
+            "expect": CATALOGUE[name][0],
+            "what": CATALOGUE[name][2],
+            "runs": len(mine),
+            "correct": sum(r.correct for r in mine),
+            "outcomes": {o: outcomes.count(o) for o in sorted(set(outcomes))},
+            "latency_ms": _spread(latencies),
+        }
+    keep_runs = [r for r in runs if r.scenario.expect == KEEP]
+    receiving = [r for r in runs if r.scenario.expect != KEEP]
+    false = [r for r in runs if r.outcome in ("false release", "early release")]
+    released = [r for r in receiving if r.outcome == "released"]
+    return {
+        **meta,
+        "runs": len(runs),
+        "false_releases": len(false),
+        "false_release_rate": _rate(len(false), len(runs)),
+        "keep_runs": len(keep_runs),
+        "receiving_runs": len(receiving),
+        "receiving_released": _rate(len(released), len(receiving)),
+        "latency_ms": _spread([r.latency_ms for r in released if r.latency_ms is not None]),
+        "scenarios": per,
+    }
+
+
+def _rate(successes: int, trials: int) -> dict[str, Any]:
+    low, high = wilson(successes, trials)
+    share = successes / trials if trials else 0.0
+    return {
+        "count": successes,
+        "of": trials,
+        "rate": round(share, 4),
+        "wilson95": [round(low, 4), round(high, 4)],
+    }
+
+
+def _spread(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    array = np.asarray(values)
+    return {
+        "p50": round(float(np.percentile(array, 50)), 1),
+        "p90": round(float(np.percentile(array, 90)), 1),
+        "max": round(float(array.max()), 1),
+    }
+
+
+def report(summary: dict[str, Any]) -> str:
+    false, received = summary["false_release_rate"], summary["receiving_released"]
+    lines = [
+        "# Adversarial scenarios",
+        "",
+        f"Population **{summary['population']}**, policy **{summary['policy']}**, "
+        f"{summary['runs']} runs on {summary['robots']} robots, at {summary['commit']}"
+        + (f", fusion given `{' '.join(summary['fusion_args'])}`" if summary["fusion_args"] else "")
+        + ". "
+        "The detector is played as seeing a wrapped hand in every frame (the worst case for "
+        "vision); the torques are the simulated lab's, through the real torque_classifier "
+        "and fusion.",
+        "",
+        f"- **False releases:** {false['count']} of {false['of']} runs "
+        f"(Wilson 95 % [{false['wilson95'][0]:.4f}, {false['wilson95'][1]:.4f}]); target 0 "
+        "in ≥ 500.",
+        f"- **Receiving acts released:** {received['count']} of {received['of']} "
+        f"({100 * received['rate']:.1f} %, Wilson 95 % [{received['wilson95'][0]:.3f}, "
+        f"{received['wilson95'][1]:.3f}]); target ≥ 99 %.",
+        f"- **Player late samples:** {summary['late_samples']} (samples that went out over "
+        "50 ms late; nonzero means the machine could not carry the player).",
+        "",
+        "| scenario | expect | runs | correct | outcomes | latency p50 / p90 / max (ms) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, row in summary["scenarios"].items():
+        outcomes = ", ".join(f"{k} {v}" for k, v in row["outcomes"].items())
+        spread = row["latency_ms"]
+        latency = f"{spread['p50']} / {spread['p90']} / {spread['max']}" if spread else "–"
+        lines.append(
+            f"| {name}: {row['what']} | {row['expect']} | {row['runs']} | {row['correct']} "
+            f"| {outcomes} | {latency} |"
+        )
+    lines += [
+        "",
+        "Latency: from the first joint-state sample of the receiving act's force to the "
+        "release decision's arrival at the player. `early release`: a release before that "
+        "sample; `false release`: any release in a keep scenario.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write(runs: list[Run], summary: dict[str, Any], out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "REPORT.md").write_text(report(summary))
+    with (out / "runs.csv").open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(
+            [
+                "scenario",
+                "subject",
+                "index",
+                "robot",
+                "acts",
+                "expect",
+                "outcome",
+                "latency_ms",
+                "reason",
+            ]
+        )
+        for r in runs:
+            s = r.scenario
+            latency = "" if r.latency_ms is None else f"{r.latency_ms:.1f}"
+            writer.writerow(
+                [
+                    s.name,
+                    s.subject,
+                    s.index,
+                    r.robot,
+                    s.acts,
+                    s.expect,
+                    r.outcome,
+                    latency,
+                    r.release_reason or " | ".join(r.keeps),
+                ]
+            )
+
+
+def commit() -> str:
+    import subprocess
+
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+changes" if dirty else "")
+
+
+def run_suite(args: argparse.Namespace, scenarios: list[Scenario]) -> tuple[list[Run], dict]:
+    robots = [f"sc{i:03d}" for i in range(1, args.robots + 1)]
+    started = time.monotonic()
+    plays = simulate(scenarios, robots, args.workers)
+    log.info("simulated %d scenario runs in %.0f s", len(scenarios), time.monotonic() - started)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    extra = {"fusion": ["--policy", args.policy, *args.fusion_arg]}
+    children = plan_children(
+        ",".join(robots), endpoint, endpoint, services=list(SERVICES), extra=extra
+    )
+    supervisor = Supervisor(children, threading.Event())
+    supervisor.start_all()
+    try:
+        with open_session(ZenohSettings(connect=[endpoint])) as session:
+            player = Player(session, plays)
+            missing = _wait_up(session, robots, args.startup_timeout)
+            if missing:
+                raise RuntimeError(f"not up after {args.startup_timeout:.0f} s: {missing[:5]}")
+            time.sleep(1.0)  # fusion sees the played services' liveliness tokens
+            log.info("playing %d runs on %d robots", len(scenarios), len(robots))
+            player.run(threading.Event())
+            time.sleep(0.5)
+            player.close()
+            runs = player.runs()
+            meta = {"late_samples": player.late_samples}
+    finally:
+        supervisor.stop_all()
+    return runs, meta
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_population(argv, None)
+
+
+def run_population(argv: list[str] | None, population: str | None) -> int:
+    """The command line; ``population`` is given only by bench/bench_scenarios.py (the
+    sealed one runs only through it, on a committed tree)."""
+    parser = argparse.ArgumentParser(
+        prog="handover scenarios",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--runs", type=int, default=520, help="scenario runs (40 of each)")
+    parser.add_argument("--robots", type=int, default=16, help="robots played at once")
+    parser.add_argument("--policy", choices=list(POLICIES), default="fusion")
+    parser.add_argument("--scenarios", help=f"comma separated subset of: {', '.join(NAMES)}")
+    parser.add_argument(
+        "--fusion-arg",
+        action="append",
+        default=[],
+        metavar="ARG",
+        help="passed on to fusion, e.g. --fusion-arg=--push-guard-pull-n=1",
+    )
+    parser.add_argument("--workers", type=int, default=2, help="processes simulating torques")
+    parser.add_argument("--startup-timeout", type=float, default=60.0)
+    parser.add_argument("--out", type=Path, default=Path("build/scenarios"))
+    add_logging_arguments(parser)
+    args = parser.parse_args(argv)
+    args.population = population or "dev"
+    setup_logging(args.log_format, args.log_level)
+    names = tuple(args.scenarios.split(",")) if args.scenarios else NAMES
+    unknown = [n for n in names if n not in CATALOGUE]
+    if unknown:
+        parser.error(f"unknown scenarios {unknown}; known: {', '.join(NAMES)}")
+    if args.runs < 1 or args.robots < 1:
+        parser.error("--runs and --robots must be positive")
+    return execute(args, plan(args.runs, args.population, names))
+
+
+def execute(args: argparse.Namespace, scenarios: list[Scenario]) -> int:
+    try:
+        runs, meta = run_suite(args, scenarios)
+    except RuntimeError as error:
+        log.error("%s", error)
+        return 1
+    meta.update(
+        population=args.population,
+        policy=args.policy,
+        robots=args.robots,
+        fusion_args=args.fusion_arg,
+        commit=commit(),
+    )
+    summary = summarise(runs, meta)
+    write(runs, summary, args.out)
+    print(report(summary))
+    log.info("report in %s", args.out / "REPORT.md")
+    return 0
