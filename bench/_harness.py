@@ -1,5 +1,6 @@
 """Shared by the benchmarks: real routers and handover processes on loopback."""
 
+import os
 import socket
 import subprocess
 import sys
@@ -17,10 +18,20 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-def handover(*args: str, log: Path | None = None) -> subprocess.Popen[bytes]:
+def handover(
+    *args: str, log: Path | None = None, tree: Path | None = None
+) -> subprocess.Popen[bytes]:
+    """A ``handover`` process; ``tree``: another checkout to run it from (a baseline)."""
     out = open(log, "wb") if log else subprocess.DEVNULL  # noqa: SIM115
+    env = None
+    if tree is not None:
+        env = {**os.environ, "PYTHONPATH": str(tree)}
     return subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", *args], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT
+        [sys.executable, "-m", "tools.cli", *args],
+        cwd=tree or ROOT,
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        env=env,
     )
 
 

@@ -14,8 +14,12 @@ robots. Target: ≥ 100 robots.
 Everything, the fleet included, shares this machine's cores: the figures are for the
 whole pipeline on them.
 
+``--baseline DIR`` runs every step twice, in turn: the services from the checkout in DIR
+(``git worktree add DIR <commit>``), then from this one, the fleet the same, so that a
+change is measured side by side with the code before it, on the same machine in one run.
+
 Run: .venv/bin/python -m bench.bench_scale [--part classifier|fusion|both]
-     [--robots 10,25,50] [--seconds 60]
+     [--robots 10,25,50] [--seconds 60] [--baseline DIR]
 """
 
 import argparse
@@ -40,11 +44,14 @@ def _status(session, robot: str, service: str) -> dict[str, Any] | None:
     return None
 
 
-def run_step(part: str, robots: int, seconds: float, pool, out: Path) -> dict[str, Any]:
+def run_step(
+    part: str, robots: int, seconds: float, pool, out: Path, tree: Path | None = None
+) -> dict[str, Any]:
     names = [f"r{i:03d}" for i in range(1, robots + 1)]
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    procs = {"router": handover("router", "--listen", endpoint, log=out / f"router-{robots}.log")}
+    tag = f"{robots}-{'baseline' if tree else 'current'}"
+    procs = {"router": handover("router", "--listen", endpoint, log=out / f"router-{tag}.log")}
     deadline = time.monotonic() + 15
     while time.monotonic() < deadline:
         with socket.socket() as sock:
@@ -57,7 +64,7 @@ def run_step(part: str, robots: int, seconds: float, pool, out: Path) -> dict[st
         extra = ["--policy", "fusion"] if service == "fusion" else []
         procs[service] = handover(
             service, "--robot", robot_arg, "--connect", endpoint, *extra,
-            log=out / f"{service}-{robots}.log",
+            log=out / f"{service}-{tag}.log", tree=tree,
         )  # fmt: skip
     session = open_session(ZenohSettings(connect=[endpoint]))
     try:
@@ -102,6 +109,7 @@ def main() -> int:
     parser.add_argument("--part", choices=("classifier", "fusion", "both"), default="both")
     parser.add_argument("--robots", help="comma separated (default 10,25,50 | 25,50,100)")
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--baseline", type=Path, help="a checkout whose services run first")
     args = parser.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench-scale-"))
     print("simulating 36 acts …", flush=True)
@@ -110,20 +118,27 @@ def main() -> int:
     for part in parts:
         default = "10,25,50" if part == "classifier" else "25,50,100"
         for robots in [int(n) for n in (args.robots or default).split(",")]:
-            step = run_step(part, robots, args.seconds, pool, out)
-            print(json.dumps(step), flush=True)
-            result(
-                bench=f"scale_{part}",
-                robots=robots,
-                trials=step["trials"],
-                missed=step["missed"],
-                false_releases=step["false_releases"],
-                overhead_ms_p50=step["overhead_ms_p50"],
-                overhead_ms_p99=step["overhead_ms_p99"],
-                fleet_late_ticks=step["fleet_late_ticks"],
-            )
+            trees = [args.baseline, None] if args.baseline else [None]
+            for tree in trees:
+                step = run_step(part, robots, args.seconds, pool, out, tree)
+                print(json.dumps(step), flush=True)
+                _result(part, robots, step, "baseline" if tree else "current")
     print(f"logs: {out}")
     return 0
+
+
+def _result(part: str, robots: int, step: dict[str, Any], code: str) -> None:
+    result(
+        bench=f"scale_{part}",
+        code=code,
+        robots=robots,
+        trials=step["trials"],
+        missed=step["missed"],
+        false_releases=step["false_releases"],
+        overhead_ms_p50=step["overhead_ms_p50"],
+        overhead_ms_p99=step["overhead_ms_p99"],
+        fleet_late_ticks=step["fleet_late_ticks"],
+    )
 
 
 if __name__ == "__main__":

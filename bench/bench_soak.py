@@ -11,6 +11,14 @@ finished, about 3 kB a chunk here, which would otherwise grow with the recording
 Targets (issue 8): memory growth under 10 % after the warm-up, no decision missed (every
 receiving act released, no other), no recorder drop, the MCAP file complete and valid.
 
+Every act is drawn fresh (issue 18): the pool holds as many as the run's trials can use,
+each its own subject and index, simulated before the run on two processes
+(``acts_replayed`` says whether the pool ran out). The detector is still played from the
+true act, so the soak's "no false release" holds by construction: it shows load, memory
+and the recorder, not the safety of a decision (docs/safety.md; ``handover scenarios``
+does that). CI's minute (tests/test_soak.py) replays a pool of 12 acts: it checks the
+load, the memory and the recorder, and a fixed pool keeps its "nothing missed" exact.
+
 Run: .venv/bin/python -m bench.bench_soak [--robots 10] [--minutes 30] [--warmup-minutes 3]
 """
 
@@ -25,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from bench._harness import free_port, handover, percentile, result
-from bench.fleet import RECEIVE, Fleet, rss_mb, simulate_acts
+from bench.fleet import GAP_S, PRE_ROLL_S, RECEIVE, Fleet, rss_mb, simulate_acts
 from common import keys
 from common.mcap_io import read_recording
 from common.session import ZenohSettings, open_session
@@ -50,17 +58,26 @@ def _query(session, key: str) -> dict[str, Any] | None:
     return None
 
 
+# The shortest a fleet's trial can be: the gap, the still pre-roll, the earliest onset
+# (1.0 s), the act's 1.2 s and the 0.3 s for late decisions.
+TRIAL_S_MIN = GAP_S + PRE_ROLL_S + 1.0 + 1.2 + 0.3
+
+
 def run_soak(
     robots: int,
     duration_s: float,
     warmup_s: float,
     out: Path,
-    acts: int = 36,
+    acts: int | None = None,
     split_minutes: float = 5.0,
+    workers: int = 2,
 ) -> dict[str, Any]:
+    """``acts``: the pool's size; by default enough that no act is played twice."""
     names = [f"r{i:02d}" for i in range(1, robots + 1)]
+    if acts is None:
+        acts = round(robots * (duration_s / TRIAL_S_MIN + 2))
     print(f"simulating {acts} acts …", flush=True)
-    pool = simulate_acts(acts)
+    pool = simulate_acts(acts, workers=workers)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     recording = out / "soak.mcap"
@@ -142,6 +159,8 @@ def run_soak(
         "robots": robots,
         "duration_s": round(duration_s),
         "trials": len(trials),
+        "acts_simulated": len(pool),
+        "acts_replayed": fleet.replayed,
         "missed": len(missed),
         "false_releases": len(false),
         "missed_examples": [(t.robot, t.act.action) for t in missed[:5]],

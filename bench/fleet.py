@@ -2,8 +2,10 @@
 
 Each robot runs trials back to back, as the study does: its gripper reports a grasp
 (``closing``, then ``pinch`` holding), the arm's joint torques of a simulated receiver's
-act follow at 40 Hz (study subjects, all six actions, simulated once in batch by the lab's
-physics and then replayed, stamped as they go out, as a driver stamps them), the
+act follow at 40 Hz (study subjects, all six actions, simulated in batch by the lab's physics
+before the run, stamped as they go out, as a driver stamps them; each act is a fresh draw,
+subject and index, and the robots take them in turn from one pool, so none is played twice
+unless the pool runs out, which ``replayed`` counts), the
 fingertip detector's frames at 30 Hz (grasped from 0.2 s before a receiving act's contact),
 and, once a release decision for the robot arrives, the hand opens (``releasing``, then
 ``released``, no longer holding). The robot's arm, gripper and detector hold their
@@ -43,16 +45,33 @@ class Act:
     torques: np.ndarray
 
 
-def simulate_acts(count: int, actions: tuple[str, ...] = vocabulary.ACTION_LABELS) -> list[Act]:
+def simulate_acts(
+    count: int, actions: tuple[str, ...] = vocabulary.ACTION_LABELS, workers: int = 1
+) -> list[Act]:
+    """``count`` acts, every one its own draw: subject ``i mod 30``, index ``i div 30``."""
+    if workers > 1:
+        import multiprocessing
+
+        jobs = [(list(range(w, count, workers)), actions) for w in range(workers)]
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            shares = pool.starmap(_simulate_indices, jobs)
+        merged: dict[int, Act] = {}
+        for (indices, _), share in zip(jobs, shares, strict=True):
+            merged.update(zip(indices, share, strict=True))
+        return [merged[i] for i in range(count)]
+    return _simulate_indices(list(range(count)), actions)
+
+
+def _simulate_indices(indices: list[int], actions: tuple[str, ...]) -> list[Act]:
     from sim.lab import Lab
     from sim.receiver import STUDY_SUBJECTS, plan_trial, subject
     from sim.trial import TICK_S, TrialRun
 
     lab = Lab(camera_size=None)
     out = []
-    for i in range(count):
+    for i in indices:
         action = actions[i % len(actions)]
-        trial = plan_trial(subject(STUDY_SUBJECTS[i % 30]), action, 0)
+        trial = plan_trial(subject(STUDY_SUBJECTS[i % 30]), action, i // 30)
         lab.reset(keep_clock=False, grasp="pinch")
         samples = []
         for _ in range(round(PRE_ROLL_S / JOINT_PERIOD_S)):
@@ -84,7 +103,7 @@ class Trial:
 @dataclass
 class RobotPlay:
     robot: str
-    offset: int  # which act it starts with
+    index: int  # its place in the fleet
     trial: Trial | None = None
     started: float = 0.0  # monotonic, of the current phase
     phase: str = "gap"
@@ -112,7 +131,9 @@ class Fleet:
         # 1 s after the true onset), so that fusion can be measured on its own.
         self.classify = classify
         self.tick_s = tick_s
-        self.plays = {r: RobotPlay(r, i * 7 % len(acts)) for i, r in enumerate(robots)}
+        self.plays = {r: RobotPlay(r, i) for i, r in enumerate(robots)}
+        self.next_act = 0  # the pool's next act, for whichever robot begins a trial
+        self.replayed = 0  # trials that had to play an act again: the pool ran out
         self.lock = threading.Lock()
         self.stop = threading.Event()
         self.decisions = 0
@@ -158,7 +179,9 @@ class Fleet:
         elapsed = now - play.started
         if play.phase == "gap":
             if elapsed >= GAP_S:
-                act = self.acts[(play.offset + len(play.done)) % len(self.acts)]
+                act = self.acts[self.next_act % len(self.acts)]
+                self.replayed += self.next_act >= len(self.acts)
+                self.next_act += 1
                 with self.lock:
                     play.trial = Trial(play.robot, act, time.time_ns())
                 play.phase, play.started, play.sample = "act", now, 0

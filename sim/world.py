@@ -13,7 +13,9 @@ Trial control (queryables, JSON replies):
   feedback pauses while the grasp settles (0.6 s), and the clock re-anchors to the wall
   clock (time lost to a stalled CPU does not carry over to the next trial);
 - ``handover/{robot}/sim/trial?subject=s07;action=pull;index=0``: the subject performs the
-  action now (Zenoh separates parameters with ``;``; ``&`` works too);
+  action now (Zenoh separates parameters with ``;``; ``&`` works too); with
+  ``scenario=push-pull`` instead of ``action``, one of sim/scenarios.py's adversarial
+  handovers (the reply adds ``scenario``, ``expect`` and ``receiving_onset_ns``);
 - ``handover/{robot}/sim/result``: the current trial's phase, where the object is, onset,
   release, the receiver's peak force and pull impulse before the release, and the world's
   clock now (``now_ns``: the stamps' clock, behind the wall clock when the CPU is short).
@@ -38,8 +40,9 @@ from common.vocabulary import HOLDING_GRASPS
 from sim import hardware
 from sim.lab import Lab
 from sim.looks import apply_appearance, trial_variation
-from sim.receiver import ACTIONS, plan_trial, subject
-from sim.trial import TRIAL_S, TrialRun
+from sim.receiver import ACTIONS, Trial, plan_trial, subject
+from sim.scenarios import Scenario, plan_scenario
+from sim.trial import TrialRun
 
 STEP_S = 0.001
 TRUTH_RATE_HZ = 30.0
@@ -185,13 +188,19 @@ class World(Service):
     def _on_trial(self, query: zenoh.Query) -> None:
         params = query_parameters(query)
         who, action = params.get("subject") or "", params.get("action") or ""
+        name = params.get("scenario") or ""
+        trial: Trial | Scenario
         try:
             index = int(params.get("index") or 0)
-            if action not in ACTIONS:
-                raise ValueError(f"action must be one of {ACTIONS}")
             if not who:
                 raise ValueError("a trial needs subject=…")
-            trial = plan_trial(subject(who), action, index)
+            if name:
+                trial = plan_scenario(name, who, index)
+                action = trial.parts[0].action
+            elif action not in ACTIONS:
+                raise ValueError(f"action must be one of {ACTIONS}")
+            else:
+                trial = plan_trial(subject(who), action, index)
         except ValueError as error:
             self._reply(query, {"ok": False, "error": str(error)})
             return
@@ -205,14 +214,20 @@ class World(Service):
                 self._reply(query, {"ok": False, "error": reason})
                 return
             look, shape = trial_variation(
-                self.seed, who, action, index, self.random_looks, self.vary_hands
+                self.seed,
+                who,
+                f"scenario:{name}" if name else action,
+                index,
+                self.random_looks,
+                self.vary_hands,
             )
             if look is not None:
                 apply_appearance(self.lab, look)
             self.run_ = TrialRun(self.lab, trial, hand_shape=shape)
             self.peak_force = self.pull_impulse = 0.0
             start_ns = self.stamp_ns()
-            onset_ns = start_ns + round(trial.onset_s * 1e9)
+            first = trial.parts[0] if isinstance(trial, Scenario) else trial
+            onset_ns = start_ns + round(first.onset_s * 1e9)
             self.trial_info = {
                 "subject": who,
                 "action": action,
@@ -220,8 +235,17 @@ class World(Service):
                 "start_ns": start_ns,
                 "onset_ns": None if action == "no-action" else onset_ns,
                 "planned_onset_ns": onset_ns,  # when a no-action trial's receiver would act
-                "ends_ns": start_ns + round(TRIAL_S * 1e9),
+                "ends_ns": start_ns + round(self.run_.duration_s * 1e9),
             }
+            if isinstance(trial, Scenario):
+                receiving = trial.receiving_onset_s
+                self.trial_info |= {
+                    "scenario": name,
+                    "expect": trial.expect,
+                    "receiving_onset_ns": None
+                    if receiving is None
+                    else start_ns + round(receiving * 1e9),
+                }
             if look is not None:
                 self.trial_info["look"] = dataclasses.asdict(look)
             if shape is not None:
@@ -253,7 +277,7 @@ class World(Service):
         lab = self.lab
         self._sdh_setpoint_deg = self.sdh.setpoint(self._sdh_setpoint_deg, STEP_S)
         lab.set_finger_targets(np.radians(self._sdh_setpoint_deg))
-        if self.run_ is not None and self.run_.t < TRIAL_S:
+        if self.run_ is not None and self.run_.t < self.run_.duration_s:
             self.run_.tick(STEP_S)
             if lab.object_holder == "robot":
                 force = lab.receiver_force
@@ -313,7 +337,7 @@ class World(Service):
         self.truth.publish(
             stamp_ns=self.stamp_ns(),
             subject=info.get("subject", ""),
-            action=info.get("action", "no-action"),
+            action=run.trial.action if run else info.get("action", "no-action"),
             phase=run.phase() if run else "idle",
             onset_ns=info.get("onset_ns") if run and run.onset_time() is not None else None,
             object=self.lab.object_holder,

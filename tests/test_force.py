@@ -89,3 +89,33 @@ def test_the_grasp_selects_where_the_force_acts(kinematics) -> None:
     assert len(fired) == 1 and fired[0].toward_n == pytest.approx(6.0, abs=1e-6)
     monitor.set_grasp("pinch")  # a new grasp starts the baseline afresh
     assert monitor.baseline(10**12) is None
+
+
+def test_the_kept_baseline_is_the_mean_of_the_quiet_samples_in_its_window(kinematics) -> None:
+    """The running sum (kept for fusion's per-sample cost) against the plain definition:
+    the mean of the quiet samples stamped within [t − 600 ms, t − 100 ms], t the reference
+    (now, or the start of the force under way), over rests, pushes and pulls with jitter."""
+    model = kinematics["pinch"]
+    q = np.asarray(gen3.Q_HANDOVER)
+    config = ForceConfig()
+    monitor = ForceMonitor(config, kinematics)
+    rng = np.random.default_rng(3)
+    quiet: list[tuple[int, np.ndarray]] = []
+    stamp = 0
+    for piece in range(40):
+        force = np.zeros(3) if piece % 2 == 0 else rng.uniform(-12, 12, 3)
+        for _ in range(int(rng.integers(5, 40))):
+            stamp += int(rng.integers(15, 35)) * MS
+            effort = torques(model, q, force) + rng.normal(0, 0.03, 7)
+            reference = stamp if monitor.active_since is None else monitor.active_since
+            expected = [
+                tau for t, tau in quiet if reference - 600 * MS <= t <= reference - 100 * MS
+            ]
+            before = monitor.baseline(reference)
+            if len(expected) < 2:
+                assert before is None
+            else:
+                assert before is not None and np.allclose(before, np.mean(expected, axis=0))
+            monitor.push(stamp, q, effort)
+            if monitor.active_since is None:
+                quiet.append((stamp, np.asarray(effort)))

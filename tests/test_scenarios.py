@@ -119,3 +119,40 @@ def test_the_suite_runs_through_the_real_classifier_and_fusion(tmp_path) -> None
     report = (out / "REPORT.md").read_text()
     assert "False releases" in report and "latency" in report
     assert not math.isnan(summary["false_release_rate"]["rate"])
+
+
+def test_a_scenario_plays_in_the_lab_the_hand_following_each_act() -> None:
+    from sim.lab import Lab
+    from sim.trial import TrialRun
+
+    scenario = plan_scenario("bump-pull", "sc02", 0)
+    bump, pull = scenario.parts
+    lab = Lab(camera_size=None)
+    lab.reset(grasp="pinch")
+    run = TrialRun(lab, scenario)
+    assert run.duration_s == scenario.duration_s and run.trial is bump
+    seen = set()
+    while run.t < pull.onset_s + 0.3:
+        run.tick()
+        seen.add(run.trial.action)
+        np.testing.assert_allclose(lab.receiver_force, scenario.force(run.t - 0.002), atol=1e-9)
+    assert seen == {"bump", "pull"} and run.trial is pull
+    assert run.phase() == "acting" and lab.receiver_holding
+
+
+def test_a_scenario_plays_in_the_world_through_the_whole_pipeline(tmp_path) -> None:
+    """--detector real: world, bridge, gripper, classifier, the real detector and fusion."""
+    out = tmp_path / "world"
+    done = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "scenarios", "--detector", "real",
+         "--scenarios", "nothing,pull", "--runs", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["detector"] == "real" and summary["runs"] == 2
+    assert summary["scenarios"]["nothing"]["outcomes"] == {"kept": 1}
+    assert set(summary["scenarios"]["pull"]["outcomes"]) <= {"released", "missed"}
+    assert "Traceback" not in done.stderr and "ZError" not in done.stderr

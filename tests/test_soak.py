@@ -13,7 +13,7 @@ def test_ten_robots_for_a_minute_miss_nothing_drop_nothing_and_record_a_valid_fi
     tmp_path,
 ) -> None:
     report = run_soak(
-        robots=10, duration_s=60, warmup_s=20, out=tmp_path, acts=12, split_minutes=0.4
+        robots=10, duration_s=60, warmup_s=20, out=tmp_path, acts=12, split_minutes=0.4, workers=1
     )
     assert report["trials"] >= 100, report  # ~4.8 s a trial, per robot (1.5 s still first)
     assert report["fleet_late_ticks"] == 0, report  # the fleet kept its own schedule

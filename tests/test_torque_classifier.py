@@ -620,3 +620,36 @@ def test_the_studys_held_push_that_drifted_is_one_act_and_a_push() -> None:
     assert abs(ready[0].onset_ns - int(recorded["onset_ns"])) < 100_000_000
     probabilities = model.probabilities(np.stack([r.window for r in ready]))
     assert model.config.labels[int(np.argmax(probabilities[0]))] == "push"
+
+
+def test_a_new_handover_ends_the_last_act_so_the_next_handovers_pull_is_seen() -> None:
+    """Two handovers back to back on a still arm that never stops streaming (issue 18).
+
+    The first ends with a pull still on (no release came); the second is a plain pull.
+    The grasp that begins the second handover ends the first act, so the pull is an act of
+    its own, not the "continuation" of a baseline cut in mid-act a few seconds before.
+    """
+    from common import gen3
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.pipeline import RobotPipeline
+    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+    from sim.scenarios import plan_scenario
+    from tools.scenario_play import GAP_S, JOINT_PERIOD_S, PRE_S, simulate_torques
+
+    first, second = plan_scenario("push-pull", "sc04", 2), plan_scenario("pull", "sc20", 3)
+    torques = simulate_torques([first, second], seed=7919 * 2)
+    pipeline = RobotPipeline(Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL))
+    position, still = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
+    period_ns = round(JOINT_PERIOD_S * 1e9)
+    second_start_ns = len(torques[0]) * period_ns
+    estimates = []
+    for k, effort in enumerate(np.concatenate(torques)):
+        stamp = k * period_ns
+        if stamp == second_start_ns + round(GAP_S * 1e9):
+            pipeline.new_handover()  # what the service does on the gripper's new grasp
+        estimates += pipeline.push(stamp, position, still, effort)
+    assert second.receiving_onset_s is not None
+    onset_ns = second_start_ns + round((PRE_S + second.receiving_onset_s) * 1e9)
+    pulls = [e for e in estimates if abs(e.ready.onset_ns - onset_ns) < 300_000_000]
+    assert pulls and pulls[0].label == "pull", [(e.label, e.ready.onset_ns) for e in estimates]
+    assert pipeline.stream.forgotten == 1

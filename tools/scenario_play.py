@@ -75,6 +75,8 @@ class Run:
     release_reason: str = ""
     releases: int = 0
     keeps: list[str] = field(default_factory=list)  # reasons of its action decisions that kept
+    started_wall_ns: int = 0  # its first sample went out
+    estimates: list[str] = field(default_factory=list)  # the classifier's, as "t label p"
 
     @property
     def outcome(self) -> str:
@@ -133,6 +135,23 @@ class Player:
             for s in PLAYED_SERVICES
         ]
         self.subscriber = session.declare_subscriber(f"{keys.ROOT}/*/decision", self._on_decision)
+        self.estimates = session.declare_subscriber(f"{keys.ROOT}/*/action", self._on_estimate)
+
+    def _on_estimate(self, sample: zenoh.Sample) -> None:
+        """Kept for the report: what the classifier said, on the run's own timeline."""
+        try:
+            estimate = schemas.decode(sample.payload.to_bytes(), schemas.ActionEstimate)
+        except schemas.SchemaError:
+            return
+        with self.lock:
+            play = self.plays.get(estimate.robot)
+            run = play.run if play else None
+            if run is None or not run.started_wall_ns:
+                return
+            onset = (estimate.onset_ns - run.started_wall_ns) / 1e9 - PRE_S
+            kind = "window" if estimate.complete else "early"
+            p = estimate.probs.get(estimate.label, 0.0)
+            run.estimates.append(f"{onset:+.2f}s {estimate.label} {p:.2f} {kind}")
 
     def _on_decision(self, sample: zenoh.Sample) -> None:
         arrived = time.time_ns()
@@ -215,6 +234,9 @@ class Player:
                 return
             if elapsed - due > 0.05:
                 self.late_samples += 1
+            if play.sample == 0:
+                with self.lock:
+                    run.started_wall_ns = time.time_ns()
             onset = run.scenario.receiving_onset_s
             if onset is not None and run.onset_wall_ns is None and due >= PRE_S + onset - 1e-9:
                 with self.lock:
@@ -254,6 +276,7 @@ class Player:
 
     def close(self) -> None:
         self.subscriber.undeclare()
+        self.estimates.undeclare()
         for token in self.tokens:
             token.undeclare()
         for publisher in self.publishers.values():

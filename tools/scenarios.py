@@ -18,6 +18,10 @@ report (``REPORT.md``, ``runs.csv``, ``summary.json`` in ``--out``) gives each s
 outcomes and the latency of each receiving one, from its act's first force sample to the
 release decision's arrival.
 
+``--detector real`` plays each scenario in the simulated world instead, through the whole
+pipeline with the real fingertip detector on the rendered frames (tools/scenario_world.py):
+one robot, in real time, so a few runs of each scenario rather than hundreds.
+
 Exit status: 0 when the suite ran (whatever it found), 1 when the pipeline did not come up.
 """
 
@@ -43,6 +47,7 @@ from sim.scenarios import CATALOGUE, KEEP, NAMES, Scenario, plan_scenario
 from tools.action_trials import wilson
 from tools.launcher import Supervisor, plan_children
 from tools.scenario_play import Player, RobotPlay, Run, _simulate_job
+from tools.scenario_world import run_in_world
 
 log = logging.getLogger("handover.scenarios")
 POPULATIONS = {
@@ -99,7 +104,7 @@ def simulate(scenarios: list[Scenario], robots: list[str], workers: int) -> list
     ]
 
 
-def summarise(runs: list[Run], meta: dict[str, Any]) -> dict[str, Any]:
+def summarise(runs: list[Any], meta: dict[str, Any]) -> dict[str, Any]:
     per: dict[str, Any] = {}
     for name in NAMES:
         mine = [r for r in runs if r.scenario.name == name]
@@ -156,16 +161,24 @@ def _spread(values: list[float]) -> dict[str, float] | None:
 
 def report(summary: dict[str, Any]) -> str:
     false, received = summary["false_release_rate"], summary["receiving_released"]
+    if summary["detector"] == "real":
+        seen = (
+            "The world renders every frame (random looks) and the real fingertip detector "
+            "judges them; the whole pipeline runs, one robot in real time."
+        )
+    else:
+        seen = (
+            "The detector is played as seeing a wrapped hand in every frame (the worst case "
+            "for vision); the torques are the simulated lab's, through the real "
+            "torque_classifier and fusion."
+        )
     lines = [
         "# Adversarial scenarios",
         "",
         f"Population **{summary['population']}**, policy **{summary['policy']}**, "
-        f"{summary['runs']} runs on {summary['robots']} robots, at {summary['commit']}"
+        f"{summary['runs']} runs on {summary['robots']} robot(s), at {summary['commit']}"
         + (f", fusion given `{' '.join(summary['fusion_args'])}`" if summary["fusion_args"] else "")
-        + ". "
-        "The detector is played as seeing a wrapped hand in every frame (the worst case for "
-        "vision); the torques are the simulated lab's, through the real torque_classifier "
-        "and fusion.",
+        + f". {seen}",
         "",
         f"- **False releases:** {false['count']} of {false['of']} runs "
         f"(Wilson 95 % [{false['wilson95'][0]:.4f}, {false['wilson95'][1]:.4f}]); target 0 "
@@ -173,8 +186,13 @@ def report(summary: dict[str, Any]) -> str:
         f"- **Receiving acts released:** {received['count']} of {received['of']} "
         f"({100 * received['rate']:.1f} %, Wilson 95 % [{received['wilson95'][0]:.3f}, "
         f"{received['wilson95'][1]:.3f}]); target ≥ 99 %.",
-        f"- **Player late samples:** {summary['late_samples']} (samples that went out over "
-        "50 ms late; nonzero means the machine could not carry the player).",
+    ]
+    if summary["late_samples"] is not None:
+        lines.append(
+            f"- **Player late samples:** {summary['late_samples']} (samples that went out "
+            "over 50 ms late; nonzero means the machine could not carry the player)."
+        )
+    lines += [
         "",
         "| scenario | expect | runs | correct | outcomes | latency p50 / p90 / max (ms) |",
         "|---|---|---|---|---|---|",
@@ -190,14 +208,15 @@ def report(summary: dict[str, Any]) -> str:
     lines += [
         "",
         "Latency: from the first joint-state sample of the receiving act's force to the "
-        "release decision's arrival at the player. `early release`: a release before that "
-        "sample; `false release`: any release in a keep scenario.",
+        "release decision's arrival at the player (with the real detector: the decision's "
+        "stamp less the act's onset, on the world's clock). `early release`: a release "
+        "before the receiving act began; `false release`: any release in a keep scenario.",
         "",
     ]
     return "\n".join(lines)
 
 
-def write(runs: list[Run], summary: dict[str, Any], out: Path) -> None:
+def write(runs: list[Any], summary: dict[str, Any], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "REPORT.md").write_text(report(summary))
@@ -214,6 +233,7 @@ def write(runs: list[Run], summary: dict[str, Any], out: Path) -> None:
                 "outcome",
                 "latency_ms",
                 "reason",
+                "estimates",
             ]
         )
         for r in runs:
@@ -230,6 +250,7 @@ def write(runs: list[Run], summary: dict[str, Any], out: Path) -> None:
                     r.outcome,
                     latency,
                     r.release_reason or " | ".join(r.keeps),
+                    "; ".join(r.estimates),
                 ]
             )
 
@@ -252,7 +273,11 @@ def commit() -> str:
     return head + ("+changes" if dirty else "")
 
 
-def run_suite(args: argparse.Namespace, scenarios: list[Scenario]) -> tuple[list[Run], dict]:
+def run_suite(args: argparse.Namespace, scenarios: list[Scenario]) -> tuple[list[Any], dict]:
+    if args.detector == "real":
+        endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        runs = run_in_world(scenarios, args.policy, args.fusion_arg, endpoint)
+        return runs, {"late_samples": None}
     robots = [f"sc{i:03d}" for i in range(1, args.robots + 1)]
     started = time.monotonic()
     plays = simulate(scenarios, robots, args.workers)
@@ -295,6 +320,12 @@ def run_population(argv: list[str] | None, population: str | None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--runs", type=int, default=520, help="scenario runs (40 of each)")
+    parser.add_argument(
+        "--detector",
+        choices=("played", "real"),
+        default="played",
+        help="played: sees a wrapped hand throughout; real: the world's frames, the detector",
+    )
     parser.add_argument("--robots", type=int, default=16, help="robots played at once")
     parser.add_argument("--policy", choices=list(POLICIES), default="fusion")
     parser.add_argument("--scenarios", help=f"comma separated subset of: {', '.join(NAMES)}")
@@ -330,8 +361,9 @@ def execute(args: argparse.Namespace, scenarios: list[Scenario]) -> int:
     meta.update(
         population=args.population,
         policy=args.policy,
-        robots=args.robots,
+        robots=1 if args.detector == "real" else args.robots,
         fusion_args=args.fusion_arg,
+        detector=args.detector,
         commit=commit(),
     )
     summary = summarise(runs, meta)

@@ -49,7 +49,13 @@ class ForceMonitor:
         self.config = config
         self.kinematics = kinematics  # by grasp: the bottle sits deeper in a pinch
         self.grasp = next(iter(kinematics))
-        self._quiet: deque[tuple[int, np.ndarray]] = deque()
+        # The quiet samples: those the baseline's window holds, with their running sum, and
+        # the newer ones, not yet ``baseline_gap_ms`` old. Fusion asks for the baseline at
+        # every joint state of every robot it serves, so it is kept, not recomputed.
+        self._window: deque[tuple[int, np.ndarray]] = deque()
+        self._pending: deque[tuple[int, np.ndarray]] = deque()
+        self._sum = np.zeros(0)
+        self._slides = 0
         self.active_since: int | None = None  # first sample of the current force, any way
         self.above_since: int | None = None  # first sample above the threshold toward them
         self.fired = False
@@ -66,19 +72,33 @@ class ForceMonitor:
 
     def reset(self) -> None:
         """Start afresh (a new handover, a stream gap): the baseline is rebuilt."""
-        self._quiet.clear()
+        self._window.clear()
+        self._pending.clear()
+        self._sum = np.zeros(0)
         self.active_since = self.above_since = None
         self.fired = False
         self.last_force = None
 
-    def baseline(self, stamp_ns: int) -> np.ndarray | None:
+    def _slide(self, stamp_ns: int) -> None:
+        """The window to [stamp − gap − length, stamp − gap] (stamps never go back)."""
         gap_ns = round(self.config.baseline_gap_ms * 1e6)
-        window_ns = round(self.config.baseline_ms * 1e6)
-        start, end = stamp_ns - gap_ns - window_ns, stamp_ns - gap_ns
-        samples = [tau for t, tau in self._quiet if start <= t <= end]
-        if len(samples) < 2:
+        start = stamp_ns - gap_ns - round(self.config.baseline_ms * 1e6)
+        end = stamp_ns - gap_ns
+        while self._pending and self._pending[0][0] <= end:
+            stamp, tau = self._pending.popleft()
+            self._sum = tau.copy() if not self._window else self._sum + tau
+            self._window.append((stamp, tau))
+        while self._window and self._window[0][0] < start:
+            self._sum = self._sum - self._window.popleft()[1]
+        self._slides += 1
+        if self._window and self._slides % 1000 == 0:  # rounding never accumulates
+            self._sum = np.sum([tau for _, tau in self._window], axis=0)
+
+    def baseline(self, stamp_ns: int) -> np.ndarray | None:
+        self._slide(stamp_ns)
+        if len(self._window) < 2:
             return None
-        return np.mean(samples, axis=0)
+        return self._sum / len(self._window)
 
     def push(
         self,
@@ -90,12 +110,9 @@ class ForceMonitor:
         # While any force is applied, the baseline stays the one from before it began: a
         # sustained push must not become the reference that its own end looks like a pull to.
         reference = stamp_ns if self.active_since is None else self.active_since
-        horizon_ns = round((self.config.baseline_ms + self.config.baseline_gap_ms) * 1e6)
-        while self._quiet and self._quiet[0][0] < reference - horizon_ns:
-            self._quiet.popleft()
         baseline = self.baseline(reference)
         if baseline is None:
-            self._quiet.append((stamp_ns, effort))
+            self._pending.append((stamp_ns, effort))
             return None
         force = self.kinematics[self.grasp].estimate_force(np.asarray(position), effort, baseline)
         self.last_force = force
@@ -103,7 +120,7 @@ class ForceMonitor:
         if float(np.linalg.norm(force)) < self.config.quiet_n:
             self.active_since = self.above_since = None
             self.fired = False
-            self._quiet.append((stamp_ns, effort))
+            self._pending.append((stamp_ns, effort))
             return None
         if self.active_since is None:
             self.active_since = stamp_ns

@@ -39,12 +39,19 @@ class CachedForceMap:
     def __init__(self, kinematics: Gen3Kinematics) -> None:
         self.kinematics = kinematics
         self.q: np.ndarray | None = None
+        self._q_values: list[float] | None = None
         self.force_map = np.zeros((3, 7))
         self.frame = np.eye(3)
 
     def _at(self, q: np.ndarray) -> None:
-        if self.q is not None and float(np.max(np.abs(q - self.q))) <= REMAP_RAD:
+        # Per sample and robot: a plain loop over seven floats beats numpy's call overhead.
+        values = q.tolist()
+        cached = self._q_values
+        if cached is not None and all(
+            abs(a - b) <= REMAP_RAD for a, b in zip(values, cached, strict=True)
+        ):
             return
+        self._q_values = values
         self.q = q.copy()
         self.force_map = -np.linalg.pinv(self.kinematics.linear_jacobian(q).T)
         try:

@@ -280,6 +280,8 @@ class AdaptiveOnset:
         self.rule = rule
         self.rate_hz = rate_hz
         self.recent: list[np.ndarray] = []
+        self._short_floor = np.asarray(rule.short_floor, dtype=float)
+        self._long_floor = np.asarray(rule.long_floor, dtype=float)
         self.forget()
 
     def forget(self) -> None:
@@ -297,7 +299,7 @@ class AdaptiveOnset:
 
     def thresholds(self) -> tuple[np.ndarray, np.ndarray]:
         rule = self.rule
-        short_floor, long_floor = np.asarray(rule.short_floor), np.asarray(rule.long_floor)
+        short_floor, long_floor = self._short_floor, self._long_floor
         if self.mean_square_short is None or self.mean_square_long is None:
             return short_floor, long_floor
         return (
@@ -309,8 +311,14 @@ class AdaptiveOnset:
     def short_eps(self) -> np.ndarray:
         return self.thresholds()[0]
 
-    def _learn(self, short: np.ndarray | None, long: np.ndarray | None) -> None:
-        short_eps, long_eps = self.thresholds()
+    def _learn(
+        self,
+        short: np.ndarray | None,
+        long: np.ndarray | None,
+        eps: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        """``eps``: the thresholds now, if the caller has them (they are the same)."""
+        short_eps, long_eps = self.thresholds() if eps is None else eps
         self.quiet_seen += 1
         if self.quiet_seen <= self.rule.warmup:
             if short is not None:
@@ -336,34 +344,40 @@ class AdaptiveOnset:
 
     def push(self, sample: np.ndarray, learn: bool = True) -> bool:
         """Add one resampled sample; True when it completes an onset (as StreamingOnset)."""
+        # Per sample, for every robot a service serves: indexing the list of recent
+        # samples, not an array made of it, and the thresholds computed once.
         rule = self.rule
-        self.recent.append(np.asarray(sample, dtype=float))
-        del self.recent[: -(rule.long + 1)]
-        values = np.asarray(self.recent)
-        last = len(values) - 1
+        recent = self.recent
+        value = np.asarray(sample, dtype=float)
+        recent.append(value)
+        if len(recent) > rule.long + 1:
+            del recent[: len(recent) - (rule.long + 1)]
+        last = len(recent) - 1
         short = (
-            np.abs(values[last] - values[last - rule.short]) * self.rate_hz / rule.short
+            np.abs(value - recent[last - rule.short]) * self.rate_hz / rule.short
             if last >= rule.short
             else None
         )
         long = (
-            np.abs(values[last] - values[last - rule.long]) * self.rate_hz / rule.long
+            np.abs(value - recent[last - rule.long]) * self.rate_hz / rule.long
             if last >= rule.long
             else None
         )
+        eps = self.thresholds()
         if self.quiet_seen >= rule.warmup:
-            short_eps, long_eps = self.thresholds()
-            if short is not None and np.any(short > short_eps):
-                del self.recent[: last - rule.short]
+            short_eps, long_eps = eps
+            if short is not None and (short > short_eps).any():
+                del recent[: last - rule.short]
                 return True
             if long is not None:
                 fired = long > long_eps
-                if np.any(fired):
+                if fired.any():
                     start = last - rule.long
-                    del self.recent[: start + _long_onset(values[start:], fired)]
+                    onset = _long_onset(np.asarray(recent[start:]), fired)
+                    del recent[: start + onset]
                     return True
         if learn:
-            self._learn(short, long)
+            self._learn(short, long, eps)
         return False
 
 

@@ -110,6 +110,10 @@ class RobotPipeline:
         self.stream.restart()
         self.motion.reset()
 
+    def new_handover(self) -> None:
+        """The gripper grasped an object: the last act (on the last object) is over."""
+        self.stream.forget_act()
+
     def push(
         self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, effort: np.ndarray
     ) -> list[Estimate]:

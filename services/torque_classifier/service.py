@@ -12,6 +12,7 @@ from common import keys, schemas
 from common.motion import MotionRule
 from common.service import RollingStats, Service
 from common.session import ZenohSettings
+from common.vocabulary import HOLDING_GRASPS
 from services.torque_classifier.model import Classifier
 from services.torque_classifier.pipeline import Estimate, RobotPipeline, model_rule
 
@@ -61,6 +62,8 @@ class TorqueClassifier(Service):
         self.locks = {robot: threading.Lock() for robot in robots}
         self.windows = 0
         self.early_decisions = 0
+        self.holding = dict.fromkeys(robots, False)
+        self.handovers = 0  # grasps that began a handover (each forgets the last act)
         self.inference_ms = RollingStats()
 
     def setup(self) -> None:
@@ -76,6 +79,18 @@ class TorqueClassifier(Service):
                 self.subscribe(
                     keys.topic_key(robot, "wrench"), functools.partial(self._on_wrench, robot)
                 )
+            self.subscribe(
+                keys.topic_key(robot, "gripper/state"), functools.partial(self._on_gripper, robot)
+            )
+
+    def _on_gripper(self, robot: str, key: str, state: schemas.GripperState) -> None:
+        """A grasp that begins to hold is a new handover: the stream forgets the last act."""
+        holding = state.holding and state.grasp in HOLDING_GRASPS
+        with self.locks[robot]:
+            if holding and not self.holding[robot]:
+                self.pipelines[robot].new_handover()
+                self.handovers += 1
+            self.holding[robot] = holding
 
     def _on_wrench(self, robot: str, key: str, wrench: schemas.Wrench) -> None:
         with self.locks[robot]:
@@ -147,6 +162,7 @@ class TorqueClassifier(Service):
             "onset_rule": self.onset_rule.to_dict(),
             "windows": self.windows,
             "early_decisions": self.early_decisions,
+            "handovers": self.handovers,
             "early_model": self.early is not None,
             "restarts": {r: p.stream.restarts for r, p in pipelines.items()},
             # changes back towards the last act's baseline, not taken as onsets (stream.py)

@@ -32,6 +32,11 @@ that start at rest. For ``ACT_S`` after a window ends:
   the baseline on the far side of it (against the act's own direction) is no continuation:
   it is that pull.
 
+A new handover ends the act at once too (:meth:`RobotStream.forget_act`, called when the
+gripper grasps an object again): the last act's baseline belonged to the object handed over,
+and a baseline cut in mid-act would otherwise mask every act of the next handover for
+``ACT_S`` as its "continuation" (the adversarial scenarios found single pulls missed so).
+
 Distances are per joint in units of the change one short span flags (the onset rule's
 short threshold times the span), so each joint counts by its own noise. After ``ACT_S``
 (8 s: a push may be held 6 s before it lets go) anything goes again: a load that changed for
@@ -102,6 +107,7 @@ class RobotStream:
     continuations: int = 0  # changes while the last act's torque is still on, likewise
     tails: int = 0  # changes that end near the last act's baseline (a let-go's overshoot)
     unstill_samples: int = 0  # grid samples at which no onset was taken: the arm not still
+    forgotten: int = 0  # acts forgotten at a new handover
 
     def __post_init__(self) -> None:
         self.onset = (
@@ -135,6 +141,15 @@ class RobotStream:
         else:
             self.onset.reset()
         self.restarts += 1
+
+    def forget_act(self) -> None:
+        """A new handover: no change from here on is the last act's (its window, if one is
+        being collected, goes on)."""
+        self.act_baseline = None
+        self.act_peak = None
+        self.act_end_ns = 0
+        self.returned_ns = None
+        self.forgotten += 1
 
     def push(
         self,
