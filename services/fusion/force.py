@@ -42,6 +42,46 @@ class ForceTrigger:
     toward_n: float  # its component toward the receiver
 
 
+class QuietBaseline:
+    """τ₀: the mean of the quiet samples stamped within [r − gap − length, r − gap], r the
+    reference (never going back), kept as a running sum: fusion asks for it at every joint
+    state of every robot it serves."""
+
+    def __init__(self, length_ms: float, gap_ms: float) -> None:
+        self.gap_ns = round(gap_ms * 1e6)
+        self.length_ns = round(length_ms * 1e6)
+        self._window: deque[tuple[int, np.ndarray]] = deque()
+        self._pending: deque[tuple[int, np.ndarray]] = deque()  # not yet ``gap`` old
+        self._sum = np.zeros(0)
+        self._slides = 0
+
+    def clear(self) -> None:
+        self._window.clear()
+        self._pending.clear()
+        self._sum = np.zeros(0)
+
+    def add(self, stamp_ns: int, tau: np.ndarray) -> None:
+        """A quiet sample (stamps increasing)."""
+        self._pending.append((stamp_ns, tau))
+
+    def at(self, reference_ns: int) -> np.ndarray | None:
+        """The baseline for ``reference_ns``; None while fewer than two samples make it."""
+        end = reference_ns - self.gap_ns
+        start = end - self.length_ns
+        while self._pending and self._pending[0][0] <= end:
+            stamp, tau = self._pending.popleft()
+            self._sum = tau.copy() if not self._window else self._sum + tau
+            self._window.append((stamp, tau))
+        while self._window and self._window[0][0] < start:
+            self._sum = self._sum - self._window.popleft()[1]
+        self._slides += 1
+        if self._window and self._slides % 1000 == 0:  # rounding never accumulates
+            self._sum = np.sum([tau for _, tau in self._window], axis=0)
+        if len(self._window) < 2:
+            return None
+        return self._sum / len(self._window)
+
+
 class ForceMonitor:
     """Feed joint states in stamp order; :meth:`push` returns a trigger once per excursion."""
 
@@ -49,13 +89,7 @@ class ForceMonitor:
         self.config = config
         self.kinematics = kinematics  # by grasp: the bottle sits deeper in a pinch
         self.grasp = next(iter(kinematics))
-        # The quiet samples: those the baseline's window holds, with their running sum, and
-        # the newer ones, not yet ``baseline_gap_ms`` old. Fusion asks for the baseline at
-        # every joint state of every robot it serves, so it is kept, not recomputed.
-        self._window: deque[tuple[int, np.ndarray]] = deque()
-        self._pending: deque[tuple[int, np.ndarray]] = deque()
-        self._sum = np.zeros(0)
-        self._slides = 0
+        self._quiet = QuietBaseline(config.baseline_ms, config.baseline_gap_ms)
         self.active_since: int | None = None  # first sample of the current force, any way
         self.above_since: int | None = None  # first sample above the threshold toward them
         self.fired = False
@@ -72,33 +106,13 @@ class ForceMonitor:
 
     def reset(self) -> None:
         """Start afresh (a new handover, a stream gap): the baseline is rebuilt."""
-        self._window.clear()
-        self._pending.clear()
-        self._sum = np.zeros(0)
+        self._quiet.clear()
         self.active_since = self.above_since = None
         self.fired = False
         self.last_force = None
 
-    def _slide(self, stamp_ns: int) -> None:
-        """The window to [stamp − gap − length, stamp − gap] (stamps never go back)."""
-        gap_ns = round(self.config.baseline_gap_ms * 1e6)
-        start = stamp_ns - gap_ns - round(self.config.baseline_ms * 1e6)
-        end = stamp_ns - gap_ns
-        while self._pending and self._pending[0][0] <= end:
-            stamp, tau = self._pending.popleft()
-            self._sum = tau.copy() if not self._window else self._sum + tau
-            self._window.append((stamp, tau))
-        while self._window and self._window[0][0] < start:
-            self._sum = self._sum - self._window.popleft()[1]
-        self._slides += 1
-        if self._window and self._slides % 1000 == 0:  # rounding never accumulates
-            self._sum = np.sum([tau for _, tau in self._window], axis=0)
-
     def baseline(self, stamp_ns: int) -> np.ndarray | None:
-        self._slide(stamp_ns)
-        if len(self._window) < 2:
-            return None
-        return self._sum / len(self._window)
+        return self._quiet.at(stamp_ns)
 
     def push(
         self,
@@ -112,7 +126,7 @@ class ForceMonitor:
         reference = stamp_ns if self.active_since is None else self.active_since
         baseline = self.baseline(reference)
         if baseline is None:
-            self._pending.append((stamp_ns, effort))
+            self._quiet.add(stamp_ns, effort)
             return None
         force = self.kinematics[self.grasp].estimate_force(np.asarray(position), effort, baseline)
         self.last_force = force
@@ -120,7 +134,7 @@ class ForceMonitor:
         if float(np.linalg.norm(force)) < self.config.quiet_n:
             self.active_since = self.above_since = None
             self.fired = False
-            self._pending.append((stamp_ns, effort))
+            self._quiet.add(stamp_ns, effort)
             return None
         if self.active_since is None:
             self.active_since = stamp_ns

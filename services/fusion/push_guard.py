@@ -6,7 +6,8 @@ there and can read as anything, a pull or a hold among them. The adversarial sce
 (sim/scenarios.py) found it so: a bump followed by a push, and a push let go and pushed
 again, were released as pull-ups and holds. Whatever a window says, the force at the object
 says whether the receiver pushes now: estimated from the joint torques against their quiet
-baseline (:class:`services.fusion.force.ForceMonitor`, LAB.md §1), averaged over
+baseline (the force policy's rule, :class:`services.fusion.force.ForceMonitor`, on the same
+:class:`~services.fusion.force.QuietBaseline`; LAB.md §1), averaged over
 ``span_ms`` (tremor is 8–12 Hz), and turned into the handover frame (LAB.md §7: x toward
 the receiver, z up). LAB.md §5's push goes back (−x) and/or down at 5–20 N; every
 receiving act pulls toward the receiver (+x, a pull ±30° in elevation: at least 4.3 N of
@@ -16,8 +17,9 @@ goes down by more than ``threshold_n`` without pulling by as much, or while no e
 exists yet (the baseline is still being learnt: the first ~0.15 s of a handover).
 
 The estimate needs the arm's kinematics (the Gen3's, common/gen3.py); the force map
-(−(Jᵀ)⁺) is computed again only when a joint moves by more than ``REMAP_RAD``, so a still
-arm costs a 3 × 7 product per sample.
+(−(Jᵀ)⁺, turned into the handover frame) is computed again only when a joint moves by more
+than ``REMAP_RAD``, so a still arm costs a 3 × 7 product per sample: about 7 µs a joint
+state on this machine, against 15 µs for the rest of the state machine.
 """
 
 from collections import deque
@@ -27,14 +29,15 @@ import numpy as np
 
 from common.gen3 import Gen3Kinematics
 from common.vocabulary import HOLDING_GRASPS
-from services.fusion.force import ForceConfig, ForceMonitor
+from services.fusion.force import ForceConfig, QuietBaseline
 
 REMAP_RAD = 1e-3
 PULLS = frozenset({"pull", "pull-up"})
 
 
 class CachedForceMap:
-    """``estimate_force`` of a Gen3Kinematics, its map and frame kept while the arm is still."""
+    """The map from Δτ to the force at the object in the handover frame (−Rᵀ (Jᵀ)⁺), kept
+    while the arm is still."""
 
     def __init__(self, kinematics: Gen3Kinematics) -> None:
         self.kinematics = kinematics
@@ -42,6 +45,7 @@ class CachedForceMap:
         self._q_values: list[float] | None = None
         self.force_map = np.zeros((3, 7))
         self.frame = np.eye(3)
+        self._frame_map = np.zeros((3, 7))
 
     def _at(self, q: np.ndarray) -> None:
         # Per sample and robot: a plain loop over seven floats beats numpy's call overhead.
@@ -58,15 +62,12 @@ class CachedForceMap:
             self.frame = self.kinematics.handover_rotation(q)
         except ValueError:  # the tool axis is vertical: the base frame stands in
             self.frame = np.eye(3)
+        self._frame_map = self.frame.T @ self.force_map
 
-    def estimate_force(self, q: np.ndarray, tau: np.ndarray, tau_before: np.ndarray) -> np.ndarray:
-        q = np.asarray(q, dtype=float)
+    def frame_map(self, q: np.ndarray) -> np.ndarray:
+        """Δτ → the force at the object in the handover frame, at pose ``q``."""
         self._at(q)
-        return np.asarray(self.force_map @ (np.asarray(tau) - np.asarray(tau_before)))
-
-    def handover_frame(self, q: np.ndarray) -> np.ndarray:
-        self._at(np.asarray(q, dtype=float))
-        return self.frame
+        return self._frame_map
 
 
 class PushGuard:
@@ -86,7 +87,15 @@ class PushGuard:
         self.pull_n = pull_n
         self.span_ns = round(span_ms * 1e6)
         self.maps = maps
-        self.monitor = ForceMonitor(force, maps)  # type: ignore[arg-type]
+        self.grasp = next(iter(maps))
+        # ForceMonitor's rule, without its trigger: a sample under ``quiet_n`` is the arm
+        # untouched and joins the baseline; while a force is on, the baseline is the one
+        # from before it began.
+        self.quiet_n2 = force.quiet_n**2
+        self.baseline = QuietBaseline(force.baseline_ms, force.baseline_gap_ms)
+        self.active_since: int | None = None
+        self._position: list[float] | None = None
+        self._map = np.zeros((3, 7))
         self.recent: deque[tuple[int, np.ndarray]] = deque()
 
     @classmethod
@@ -97,23 +106,36 @@ class PushGuard:
         return cls(threshold_n, span_ms, force, maps, pull_n)
 
     def set_grasp(self, grasp: str) -> None:
-        if grasp != self.monitor.grasp:
-            self.recent.clear()
-        self.monitor.set_grasp(grasp)
+        if grasp in self.maps and grasp != self.grasp:
+            self.grasp = grasp
+            self.reset()
 
     def reset(self) -> None:
-        self.monitor.reset()
+        self.baseline.clear()
+        self.active_since = None
+        self._position = None
         self.recent.clear()
 
     def push(self, stamp_ns: int, position: Sequence[float], effort: Sequence[float]) -> None:
-        before = self.monitor.last_force
-        self.monitor.push(stamp_ns, position, effort)
-        force = self.monitor.last_force
-        if force is None or force is before:
-            return  # no baseline yet
-        frame = self.maps[self.monitor.grasp].handover_frame(np.asarray(position, dtype=float))
-        self.recent.append((stamp_ns, frame.T @ force))
-        while self.recent and self.recent[0][0] < stamp_ns - self.span_ns:
+        # Per joint state and robot: as few numpy calls as the rule allows.
+        if self._position is None or list(position) != self._position:
+            self._position = list(position)
+            self._map = self.maps[self.grasp].frame_map(np.asarray(position, dtype=float))
+        tau = np.asarray(effort, dtype=float)
+        reference = stamp_ns if self.active_since is None else self.active_since
+        baseline = self.baseline.at(reference)
+        if baseline is None:
+            self.baseline.add(stamp_ns, tau)
+            return
+        force = self._map @ (tau - baseline)
+        x, y, z = force.tolist()
+        if x * x + y * y + z * z < self.quiet_n2:
+            self.active_since = None
+            self.baseline.add(stamp_ns, tau)
+        elif self.active_since is None:
+            self.active_since = stamp_ns
+        self.recent.append((stamp_ns, force))
+        while self.recent[0][0] < stamp_ns - self.span_ns:
             self.recent.popleft()
 
     def mean_force(self, now_ns: int) -> np.ndarray | None:
