@@ -6,10 +6,15 @@ a real torque_classifier and fusion, the detector played as seeing a wrapped han
 (sz01–sz30, never used before) runs once per commit, on a committed tree only, its report
 written to ``docs/study/scenarios-sealed-<commit>/``.
 
+``--detector real`` runs them in the simulated world instead, through the whole pipeline
+with the real fingertip detector on the rendered frames, one robot in real time: 26 runs
+(2 of each scenario) by default, the sealed report in
+``docs/study/scenarios-real-sealed-<commit>/``.
+
 Targets (issue 18): no false release in ≥ 500 runs; ≥ 99 % of receiving acts released.
 
 Run: .venv/bin/python -m bench.bench_scenarios --population dev|sealed [--runs 520]
-     [--robots 16] [--out DIR]
+     [--robots 16] [--detector played|real] [--out DIR]
 """
 
 import argparse
@@ -24,17 +29,24 @@ from tools import scenarios
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--population", choices=("dev", "sealed"), default="dev")
-    parser.add_argument("--runs", type=int, default=520)
+    parser.add_argument("--runs", type=int)
     parser.add_argument("--robots", type=int, default=16)
+    parser.add_argument("--detector", choices=("played", "real"), default="played")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
-    out = args.out or ROOT / "build/scenarios-dev"
+    real = args.detector == "real"
+    runs = args.runs or (26 if real else 520)
+    kind = "scenarios-real" if real else "scenarios"
+    out = args.out or ROOT / f"build/{kind}-dev"
     if args.population == "sealed":
-        if args.runs < 500:
-            parser.error("the sealed run is the whole suite: --runs 500 or more")
-        _, out = sealed_commit("scenarios")
+        if runs < (26 if real else 500):
+            parser.error(
+                "the sealed run is the whole suite: --runs 500 (26 with the real detector)"
+            )
+        _, out = sealed_commit(kind)
     command = [
-        "--runs", str(args.runs), "--robots", str(args.robots), "--out", str(out),
+        "--runs", str(runs), "--robots", str(args.robots), "--detector", args.detector,
+        "--out", str(out),
     ]  # fmt: skip
     status = scenarios.run_population(command, args.population)
     if status != 0:
@@ -43,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     false, received = summary["false_release_rate"], summary["receiving_released"]
     result(
         population=args.population,
+        detector=args.detector,
         runs=summary["runs"],
         false_releases=false["count"],
         false_release_wilson_high=false["wilson95"][1],
