@@ -47,9 +47,11 @@ RUN if [ "${WITH_MEDIAPIPE}" = 1 ]; then \
 FROM ${BASE_IMAGE}
 ENV DEBIAN_FRONTEND=noninteractive
 # Mesa's EGL with its software rasteriser: MuJoCo renders the simulated camera on the CPU.
+# libgomp1: pinocchio's OpenMP (fusion's force estimates; torch brings its own copy, so the
+# classifier never needed it, but fusion, which loads no torch, does).
 RUN apt-get update \
     && apt-get install -y --no-install-recommends python3 libegl1 libegl-mesa0 libgl1 libopengl0 \
-       libgl1-mesa-dri libgles2 libglib2.0-0 \
+       libgl1-mesa-dri libgles2 libglib2.0-0 libgomp1 \
     && rm -rf /var/lib/apt/lists/*
 COPY --from=build /opt/handover /opt/handover
 ENV PATH=/opt/handover/bin:$PATH MUJOCO_GL=egl PYTHONUNBUFFERED=1
