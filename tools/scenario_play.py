@@ -18,6 +18,7 @@ release no earlier than the first sample of the receiving act's force, within
 
 import threading
 import time
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,8 +65,40 @@ def _simulate_job(job: tuple[list[Scenario], int]) -> list[np.ndarray]:
     return simulate_torques(*job)
 
 
+class Scored(ABC):
+    """A run's score from its scenario, its first release and its receiving act's onset (on
+    one clock): the played runs' wall clock, the world's runs' stamps."""
+
+    scenario: Scenario
+
+    @abstractmethod
+    def times_ns(self) -> tuple[int | None, int | None]:
+        """(first release, receiving onset)."""
+
+    @property
+    def outcome(self) -> str:
+        """``kept``, ``released``, ``false release``, ``early release`` or ``missed``."""
+        release, onset = self.times_ns()
+        if self.scenario.expect == KEEP:
+            return "false release" if release is not None else "kept"
+        if release is None:
+            return "missed"
+        return "early release" if onset is None or release < onset else "released"
+
+    @property
+    def correct(self) -> bool:
+        return self.outcome in ("kept", "released")
+
+    @property
+    def latency_ms(self) -> float | None:
+        release, onset = self.times_ns()
+        if self.outcome != "released" or release is None or onset is None:
+            return None
+        return (release - onset) / 1e6
+
+
 @dataclass
-class Run:
+class Run(Scored):
     robot: str
     scenario: Scenario
     torques: np.ndarray
@@ -78,29 +111,8 @@ class Run:
     started_wall_ns: int = 0  # its first sample went out
     estimates: list[str] = field(default_factory=list)  # the classifier's, as "t label p"
 
-    @property
-    def outcome(self) -> str:
-        """``kept``, ``released``, ``false release``, ``early release`` or ``missed``."""
-        released = self.release_wall_ns is not None
-        if self.scenario.expect == KEEP:
-            return "false release" if released else "kept"
-        if not released:
-            return "missed"
-        assert self.release_wall_ns is not None
-        if self.onset_wall_ns is None or self.release_wall_ns < self.onset_wall_ns:
-            return "early release"
-        return "released"
-
-    @property
-    def correct(self) -> bool:
-        return self.outcome in ("kept", "released")
-
-    @property
-    def latency_ms(self) -> float | None:
-        if self.outcome != "released":
-            return None
-        assert self.release_wall_ns is not None and self.onset_wall_ns is not None
-        return (self.release_wall_ns - self.onset_wall_ns) / 1e6
+    def times_ns(self) -> tuple[int | None, int | None]:
+        return self.release_wall_ns, self.onset_wall_ns
 
 
 @dataclass

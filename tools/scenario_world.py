@@ -20,16 +20,17 @@ from typing import Any
 
 from common import schemas
 from common.session import ZenohSettings, open_session
-from sim.scenarios import KEEP, Scenario
+from sim.scenarios import Scenario
 from tools.experiment import PIPELINE, Lab, wait_for_pipeline
 from tools.launcher import Supervisor, plan_children
+from tools.scenario_play import Scored
 
 log = logging.getLogger("handover.scenarios")
 ROBOT = "gen3"
 AFTER_S = 1.0  # after the scenario's end: the last window's decision comes in
 
 
-class WorldRun:
+class WorldRun(Scored):
     """One scenario's outcome in the world, with the attributes the report reads."""
 
     def __init__(self, scenario: Scenario, info: dict[str, Any], decisions: list) -> None:
@@ -43,28 +44,8 @@ class WorldRun:
         self.release_reason = first.reason if first else ""
         self.release_stamp_ns = first.stamp_ns if first else None
 
-    @property
-    def outcome(self) -> str:
-        released = self.release_stamp_ns is not None
-        if self.scenario.expect == KEEP:
-            return "false release" if released else "kept"
-        if not released:
-            return "missed"
-        assert self.release_stamp_ns is not None
-        if self.onset_ns is None or self.release_stamp_ns < self.onset_ns:
-            return "early release"
-        return "released"
-
-    @property
-    def correct(self) -> bool:
-        return self.outcome in ("kept", "released")
-
-    @property
-    def latency_ms(self) -> float | None:
-        if self.outcome != "released":
-            return None
-        assert self.release_stamp_ns is not None and self.onset_ns is not None
-        return (self.release_stamp_ns - self.onset_ns) / 1e6
+    def times_ns(self) -> tuple[int | None, int | None]:
+        return self.release_stamp_ns, self.onset_ns
 
 
 def run_one(lab: Lab, scenario: Scenario, grasp: str = "pinch") -> WorldRun:
