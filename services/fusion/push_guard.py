@@ -37,37 +37,30 @@ PULLS = frozenset({"pull", "pull-up"})
 
 class CachedForceMap:
     """The map from Δτ to the force at the object in the handover frame (−Rᵀ (Jᵀ)⁺), kept
-    while the arm is still."""
+    while no joint has moved by more than ``REMAP_RAD``."""
 
     def __init__(self, kinematics: Gen3Kinematics) -> None:
         self.kinematics = kinematics
-        self.q: np.ndarray | None = None
-        self._q_values: list[float] | None = None
-        self.force_map = np.zeros((3, 7))
-        self.frame = np.eye(3)
-        self._frame_map = np.zeros((3, 7))
+        self._q: list[float] | None = None
+        self._map = np.zeros((3, 7))
 
-    def _at(self, q: np.ndarray) -> None:
-        # Per sample and robot: a plain loop over seven floats beats numpy's call overhead.
-        values = q.tolist()
-        cached = self._q_values
-        if cached is not None and all(
-            abs(a - b) <= REMAP_RAD for a, b in zip(values, cached, strict=True)
+    def frame_map(self, position: Sequence[float]) -> np.ndarray:
+        # Per joint state and robot: a plain loop over seven floats beats numpy's overhead.
+        values = position if isinstance(position, list) else [float(v) for v in position]
+        cached = self._q
+        if cached is not None and (
+            values == cached
+            or all(abs(a - b) <= REMAP_RAD for a, b in zip(values, cached, strict=True))
         ):
-            return
-        self._q_values = values
-        self.q = q.copy()
-        self.force_map = -np.linalg.pinv(self.kinematics.linear_jacobian(q).T)
+            return self._map
+        q = np.asarray(values)
+        force_map = -np.linalg.pinv(self.kinematics.linear_jacobian(q).T)
         try:
-            self.frame = self.kinematics.handover_rotation(q)
+            frame = self.kinematics.handover_rotation(q)
         except ValueError:  # the tool axis is vertical: the base frame stands in
-            self.frame = np.eye(3)
-        self._frame_map = self.frame.T @ self.force_map
-
-    def frame_map(self, q: np.ndarray) -> np.ndarray:
-        """Δτ → the force at the object in the handover frame, at pose ``q``."""
-        self._at(q)
-        return self._frame_map
+            frame = np.eye(3)
+        self._q, self._map = list(values), frame.T @ force_map
+        return self._map
 
 
 class PushGuard:
@@ -94,8 +87,6 @@ class PushGuard:
         self.quiet_n2 = force.quiet_n**2
         self.baseline = QuietBaseline(force.baseline_ms, force.baseline_gap_ms)
         self.active_since: int | None = None
-        self._position: list[float] | None = None
-        self._map = np.zeros((3, 7))
         self.recent: deque[tuple[int, np.ndarray]] = deque()
 
     @classmethod
@@ -113,21 +104,18 @@ class PushGuard:
     def reset(self) -> None:
         self.baseline.clear()
         self.active_since = None
-        self._position = None
         self.recent.clear()
 
     def push(self, stamp_ns: int, position: Sequence[float], effort: Sequence[float]) -> None:
         # Per joint state and robot: as few numpy calls as the rule allows.
-        if self._position is None or list(position) != self._position:
-            self._position = list(position)
-            self._map = self.maps[self.grasp].frame_map(np.asarray(position, dtype=float))
+        force_map = self.maps[self.grasp].frame_map(position)
         tau = np.asarray(effort, dtype=float)
         reference = stamp_ns if self.active_since is None else self.active_since
         baseline = self.baseline.at(reference)
         if baseline is None:
             self.baseline.add(stamp_ns, tau)
             return
-        force = self._map @ (tau - baseline)
+        force = force_map @ (tau - baseline)
         x, y, z = force.tolist()
         if x * x + y * y + z * z < self.quiet_n2:
             self.active_since = None
