@@ -103,7 +103,6 @@ class Trial:
 @dataclass
 class RobotPlay:
     robot: str
-    index: int  # its place in the fleet
     trial: Trial | None = None
     started: float = 0.0  # monotonic, of the current phase
     phase: str = "gap"
@@ -131,7 +130,7 @@ class Fleet:
         # 1 s after the true onset), so that fusion can be measured on its own.
         self.classify = classify
         self.tick_s = tick_s
-        self.plays = {r: RobotPlay(r, i) for i, r in enumerate(robots)}
+        self.plays = {r: RobotPlay(r) for r in robots}
         self.next_act = 0  # the pool's next act, for whichever robot begins a trial
         self.replayed = 0  # trials that had to play an act again: the pool ran out
         self.lock = threading.Lock()

@@ -15,14 +15,9 @@ import pytest
 import zenoh
 
 from common.session import ZenohSettings, open_session
+from tools.launcher import free_port as free_port  # the tests import it from here
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float = 10.0, every: float = 0.05) -> Any:

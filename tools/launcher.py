@@ -10,6 +10,7 @@ import argparse
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -40,6 +41,13 @@ class Child:
         self.process = subprocess.Popen(self.argv, env={**os.environ, **self.env})
         self.started_at = time.monotonic()
         log.info("started %-18s pid %d: %s", self.name, self.process.pid, " ".join(self.argv))
+
+
+def free_port() -> int:
+    """A TCP port free on loopback now (for a router this process starts)."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
 
 
 def handover_command(*args: str) -> list[str]:

@@ -30,7 +30,6 @@ import csv
 import json
 import logging
 import multiprocessing
-import socket
 import threading
 import time
 from pathlib import Path
@@ -45,7 +44,7 @@ from common.session import ZenohSettings, open_session
 from common.vocabulary import POLICIES
 from sim.scenarios import CATALOGUE, KEEP, NAMES, Scenario, plan_scenario
 from tools.action_trials import wilson
-from tools.launcher import Supervisor, plan_children
+from tools.launcher import Supervisor, free_port, plan_children
 from tools.scenario_play import Player, RobotPlay, Run, _simulate_job
 from tools.scenario_world import run_in_world
 
@@ -64,12 +63,6 @@ def plan(runs: int, population: str, names: tuple[str, ...] = NAMES) -> list[Sce
         plan_scenario(names[k % len(names)], subjects[k % len(subjects)], k // len(names))
         for k in range(runs)
     ]
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def _wait_up(session: zenoh.Session, robots: list[str], timeout_s: float) -> list[str]:
@@ -275,14 +268,14 @@ def commit() -> str:
 
 def run_suite(args: argparse.Namespace, scenarios: list[Scenario]) -> tuple[list[Any], dict]:
     if args.detector == "real":
-        endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
         runs = run_in_world(scenarios, args.policy, args.fusion_arg, endpoint)
         return runs, {"late_samples": None}
     robots = [f"sc{i:03d}" for i in range(1, args.robots + 1)]
     started = time.monotonic()
     plays = simulate(scenarios, robots, args.workers)
     log.info("simulated %d scenario runs in %.0f s", len(scenarios), time.monotonic() - started)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     extra = {"fusion": ["--policy", args.policy, *args.fusion_arg]}
     children = plan_children(
         ",".join(robots), endpoint, endpoint, services=list(SERVICES), extra=extra
