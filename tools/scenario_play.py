@@ -20,6 +20,7 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 import zenoh
@@ -34,6 +35,7 @@ GAP_S = 0.5  # the hand is open between handovers (fusion is idle)
 PRE_S = 2.0  # rest before each scenario's own timeline: the gap, then the grasp settles
 AFTER_RELEASE_S = 0.3  # a run goes on this long after its release, the hand opening
 PLAYED_SERVICES = ("robot_bridge", "gripper", "fingertip_detector")
+M = TypeVar("M", schemas.ActionEstimate, schemas.ReleaseDecision)
 
 
 def simulate_torques(scenarios: list[Scenario], seed: int) -> list[np.ndarray]:
@@ -149,15 +151,22 @@ class Player:
         self.subscriber = session.declare_subscriber(f"{keys.ROOT}/*/decision", self._on_decision)
         self.estimates = session.declare_subscriber(f"{keys.ROOT}/*/action", self._on_estimate)
 
+    def _received(self, sample: zenoh.Sample, kind: type[M]) -> tuple[M, RobotPlay] | None:
+        """The message and the robot it names, if it decodes and the robot is played."""
+        try:
+            message = schemas.decode(sample.payload.to_bytes(), kind)
+        except schemas.SchemaError:
+            return None
+        play = self.plays.get(message.robot)
+        return None if play is None else (message, play)
+
     def _on_estimate(self, sample: zenoh.Sample) -> None:
         """Kept for the report: what the classifier said, on the run's own timeline."""
-        try:
-            estimate = schemas.decode(sample.payload.to_bytes(), schemas.ActionEstimate)
-        except schemas.SchemaError:
+        if (received := self._received(sample, schemas.ActionEstimate)) is None:
             return
+        estimate, play = received
         with self.lock:
-            play = self.plays.get(estimate.robot)
-            run = play.run if play else None
+            run = play.run
             if run is None or not run.started_wall_ns:
                 return
             onset = (estimate.onset_ns - run.started_wall_ns) / 1e9 - PRE_S
@@ -167,14 +176,12 @@ class Player:
 
     def _on_decision(self, sample: zenoh.Sample) -> None:
         arrived = time.time_ns()
-        try:
-            decision = schemas.decode(sample.payload.to_bytes(), schemas.ReleaseDecision)
-        except schemas.SchemaError:
+        if (received := self._received(sample, schemas.ReleaseDecision)) is None:
             return
+        decision, play = received
         with self.lock:
-            play = self.plays.get(decision.robot)
-            run = play.run if play else None
-            if play is None or run is None or run.handover_wall_ns is None:
+            run = play.run
+            if run is None or run.handover_wall_ns is None:
                 return
             if not decision.release:
                 if decision.action is not None:
