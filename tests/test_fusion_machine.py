@@ -569,14 +569,20 @@ def _pushed_torques(force: tuple[float, float, float]) -> list[float]:
 
 
 @pytest.mark.parametrize("policy", ["fusion", "torque"])
-def test_a_pull_estimate_while_the_receiver_pushes_is_kept_and_the_reason_says_so(policy) -> None:
+def test_a_pull_estimate_while_the_receiver_pushes_or_has_let_go_is_kept_and_says_why(
+    policy,
+) -> None:
     rig = Rig(policy).holding()
     rig.advance(300, effort=_pushed_torques((-8.0, 0.0, -2.0)))  # a push, held
     rig.frame(True)
     [decision] = [d for d in rig.action("pull-up", onset_ms=rig_onset(rig)) if d.action]
     assert not decision.release and rig.machine.state == "holding"
     assert "pushed: the force at the object" in decision.reason and "goes back" in decision.reason
-    rig.advance(300)  # the push let go: the next estimate may release
+    rig.advance(300)  # the push let go: a pull read in its let-go is not borne out
+    rig.frame(True)
+    [decision] = [d for d in rig.action("pull", onset_ms=rig_onset(rig)) if d.action]
+    assert not decision.release and "not pulled: the force at the object" in decision.reason
+    rig.advance(300, effort=_pushed_torques((6.0, 0.0, 1.0)))  # then a pull
     rig.frame(True)
     [decision] = [d for d in rig.action("pull", onset_ms=rig_onset(rig)) if d.action]
     assert decision.release

@@ -21,51 +21,57 @@ def torques_for(force: np.ndarray, grasp: str = "pinch") -> np.ndarray:
 
 
 def fed(
-    force: tuple[float, float, float], pull_n: float = 0.0, quiet_ms: int = 800
+    force: tuple[float, float, float],
+    pull_n: float = 1.0,
+    hold_n: float = 0.3,
+    quiet_ms: int = 800,
+    load_ms: int = 300,
 ) -> tuple[PushGuard, int]:
-    """A guard that saw the arm untouched for ``quiet_ms``, then ``force`` for 300 ms; and
-    the stamp of its newest sample."""
-    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), pull_n)
+    """A guard that saw the arm untouched for ``quiet_ms``, then ``force`` for ``load_ms``;
+    and the stamp of its newest sample. The load began at ``quiet_ms``."""
+    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), pull_n, hold_n)
     guard.set_grasp("pinch")
     t = 0
     for _ in range(quiet_ms // 25):
         guard.push(t, Q, TAU0)
         t += 25 * MS
     loaded = torques_for(np.asarray(force, dtype=float))
-    for _ in range(12):
+    for _ in range(load_ms // 25):
         guard.push(t, Q, loaded)
         t += 25 * MS
     return guard, t - 25 * MS
 
 
+ONSET = 800 * MS  # fed()'s load begins here
+
+
 def test_a_push_back_toward_the_robot_blocks_a_release() -> None:
     guard, now = fed((-6.0, 0.5, -1.0))
-    problem = guard.problem(now, "pull-up")
+    problem = guard.problem(now, "pull-up", ONSET)
     assert problem is not None and problem.startswith("pushed") and "back" in problem
 
 
 def test_a_push_straight_down_blocks_a_release() -> None:
     guard, now = fed((0.0, 0.0, -5.0))
-    problem = guard.problem(now, "hold")
+    problem = guard.problem(now, "hold", ONSET)
     assert problem is not None and "down" in problem
 
 
 @pytest.mark.parametrize(
-    "force",
+    ("force", "label"),
     [
-        (
-            5.0 * math.cos(math.radians(30)),
-            0.0,
-            -5.0 * math.sin(math.radians(30)),
-        ),  # a pull 30° down
-        (8.0, 2.0, 4.0),  # a pull-up
-        (0.2, -0.3, 1.5),  # a hold carrying part of the weight
-        (0.0, 0.0, 0.0),  # flat torques, as a client that plays the arm may send
+        ((5.0 * math.cos(math.radians(30)), 0.0, -5.0 * math.sin(math.radians(30))), "pull"),
+        ((8.0, 2.0, 4.0), "pull-up"),
+        ((0.2, -0.3, 1.5), "hold"),  # carrying part of the weight
+        ((0.0, 0.0, 0.0), "pull"),  # flat torques, as a client that plays the arm may send
+        ((0.0, 0.0, 0.0), "hold"),
     ],
 )
-def test_receiving_forces_and_flat_torques_do_not_block(force: tuple[float, float, float]) -> None:
+def test_receiving_forces_and_flat_torques_do_not_block(
+    force: tuple[float, float, float], label: str
+) -> None:
     guard, now = fed(force)
-    assert guard.problem(now, "pull") is None
+    assert guard.problem(now, label, ONSET) is None
 
 
 def test_the_estimate_is_the_force_applied_in_the_handover_frame() -> None:
@@ -82,15 +88,44 @@ def test_without_a_baseline_a_release_waits() -> None:
     assert problem is not None and problem.startswith("missing")
 
 
-def test_the_pull_check_is_off_by_default_and_refuses_an_unborne_pull_when_on() -> None:
-    flat, now = fed((0.0, 0.0, 0.0))
-    assert flat.problem(now, "pull") is None
-    strict, now = fed((0.3, 0.0, 0.0), pull_n=1.0)
-    problem = strict.problem(now, "pull")
-    assert problem is not None and problem.startswith("not pulled")
-    assert strict.problem(now, "hold") is None
-    pulled, later = fed((4.0, 0.0, 0.5), pull_n=1.0)
-    assert pulled.problem(later, "pull-up") is None
+def test_a_pull_estimate_must_be_borne_out_by_a_pull_since_its_onset() -> None:
+    weak, now = fed((0.4, 0.0, 0.0))
+    problem = weak.problem(now, "pull", ONSET)
+    assert problem is not None and problem.startswith("not pulled"), problem
+    assert weak.problem(now, "hold", ONSET) is None  # 0.4 N carried: over a hold's 0.3 N
+    pulled, later = fed((4.0, 0.0, 0.5))
+    assert pulled.problem(later, "pull-up", ONSET) is None
+    off, now = fed((0.4, 0.0, 0.0), pull_n=0.0)
+    assert off.problem(now, "pull", ONSET) is None
+
+
+def test_a_hold_estimate_must_carry_what_a_hold_carries() -> None:
+    touch, now = fed((0.1, 0.0, 0.15))
+    problem = touch.problem(now, "hold", ONSET)
+    assert problem is not None and problem.startswith("not held"), problem
+    off, now = fed((0.1, 0.0, 0.15), hold_n=0.0)
+    assert off.problem(now, "hold", ONSET) is None
+
+
+def test_a_gentle_hold_is_borne_out_after_it_joined_the_running_baseline() -> None:
+    # 0.6 N is under the quiet threshold (1 N): the running baseline takes it in within
+    # 0.6 s, and the push rule sees nothing; against the onset's baseline it is still there.
+    gentle, now = fed((0.0, 0.2, 0.6), load_ms=1500)
+    mean = gentle.mean_force(now)
+    assert mean is not None and float(np.linalg.norm(mean)) < 0.1
+    assert gentle.problem(now, "hold", ONSET) is None
+
+
+def test_a_window_cut_at_a_let_go_bears_out_neither_a_pull_nor_a_hold() -> None:
+    guard, t = fed((-8.0, 0.0, -3.0), load_ms=1000)
+    let_go = t + 25 * MS
+    for step in range(12):
+        guard.push(let_go + step * 25 * MS, Q, TAU0)
+    now = let_go + 11 * 25 * MS
+    pulled = guard.problem(now, "pull-up", let_go)
+    held = guard.problem(now, "hold", let_go)
+    assert pulled is not None and pulled.startswith("not pulled"), pulled
+    assert held is not None and held.startswith("not held"), held
 
 
 def test_a_new_handover_forgets_the_force() -> None:
@@ -104,3 +139,5 @@ def test_bad_settings_are_refused() -> None:
         PushGuard.for_gen3(0.0, 100.0, ForceConfig())
     with pytest.raises(ValueError):
         PushGuard.for_gen3(3.0, 100.0, ForceConfig(), pull_n=-1.0)
+    with pytest.raises(ValueError):
+        PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_n=-1.0)

@@ -653,3 +653,35 @@ def test_a_new_handover_ends_the_last_act_so_the_next_handovers_pull_is_seen() -
     pulls = [e for e in estimates if abs(e.ready.onset_ns - onset_ns) < 300_000_000]
     assert pulls and pulls[0].label == "pull", [(e.label, e.ready.onset_ns) for e in estimates]
     assert pipeline.stream.forgotten == 1
+
+
+def test_a_pull_after_a_push_down_is_told_from_the_push_by_the_force_at_the_object() -> None:
+    """A push mostly down, let go, then a pull toward the receiver (dev scenario sc04).
+
+    In the joint torques' own units the push's excursion and the pull's point the same
+    way, so the pull was taken for the push going on (a "continuation") and never got a
+    window. At the object they are opposite, which the stream now goes by.
+    """
+    from common import gen3
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.pipeline import RobotPipeline
+    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+    from sim.scenarios import plan_scenario
+    from tools.scenario_play import JOINT_PERIOD_S, PRE_S, simulate_torques
+
+    scenario = plan_scenario("push-pull", "sc04", 0)
+    [torques] = simulate_torques([scenario], seed=7)
+    pipeline = RobotPipeline(Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL))
+    position, still = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
+    period_ns = round(JOINT_PERIOD_S * 1e9)
+    estimates = []
+    for k, effort in enumerate(torques):
+        if k * period_ns == round(PRE_S * 1e9):
+            pipeline.new_handover()
+        estimates += pipeline.push(k * period_ns, position, still, effort)
+    assert scenario.receiving_onset_s is not None
+    onset_ns = round((PRE_S + scenario.receiving_onset_s) * 1e9)
+    labels = [(e.label, e.ready.onset_ns - onset_ns) for e in estimates]
+    pulls = [e for e in estimates if e.label in ("pull", "pull-up") and e.ready.onset_ns > onset_ns]
+    assert pulls and pulls[0].ready.onset_ns - onset_ns < 300_000_000, labels
+    assert all(e.label == "push" for e in estimates if e.ready.onset_ns < onset_ns), labels

@@ -11,8 +11,9 @@ simulated torques, their grippers, and a detector that sees a wrapped hand throu
 worst case for vision.
 
 ``--runs`` scenario runs go through the catalogue in turn, each by the next subject of the
-population: ``dev`` (sc01–sc30), the one this command runs; ``sealed`` (sz01–sz30) is
-reported once per commit, from a committed tree, by ``bench/bench_scenarios.py``. Targets
+population: ``dev`` (sc01–sc30), the one this command runs; ``sealed`` (the round of
+``SEALED_ROUND``: sy01–sy30; sz01–sz30 were spent at 4cd6aa9) is reported once, from a
+committed tree, by ``bench/bench_scenarios.py``. Targets
 (issue 18): no false release in ≥ 500 runs, and ≥ 99 % of receiving acts released. The
 report (``REPORT.md``, ``runs.csv``, ``summary.json`` in ``--out``) gives each scenario's
 outcomes and the latency of each receiving one, from its act's first force sample to the
@@ -49,9 +50,16 @@ from tools.scenario_play import Player, RobotPlay, Run, _simulate_job
 from tools.scenario_world import run_in_world
 
 log = logging.getLogger("handover.scenarios")
+# Each sealed round is run once (one commit, both detectors), then spent.
+SEALED_ROUNDS = {
+    1: tuple(f"sz{i:02d}" for i in range(1, 31)),  # at 4cd6aa9 (played), 1b493c1 (real)
+    2: tuple(f"sy{i:02d}" for i in range(1, 31)),
+}
+SEALED_ROUND = 2  # the round the next sealed run draws
 POPULATIONS = {
     "dev": tuple(f"sc{i:02d}" for i in range(1, 31)),
-    "sealed": tuple(f"sz{i:02d}" for i in range(1, 31)),
+    "spent": tuple(s for r in range(1, SEALED_ROUND) for s in SEALED_ROUNDS[r]),
+    "sealed": SEALED_ROUNDS[SEALED_ROUND],
 }
 SERVICES = ("torque_classifier", "fusion")
 
@@ -168,7 +176,8 @@ def report(summary: dict[str, Any]) -> str:
     lines = [
         "# Adversarial scenarios",
         "",
-        f"Population **{summary['population']}**, policy **{summary['policy']}**, "
+        f"Population **{summary['population']}** ({summary.get('subjects', '')}), "
+        f"policy **{summary['policy']}**, "
         f"{summary['runs']} runs on {summary['robots']} robot(s), at {summary['commit']}"
         + (f", fusion given `{' '.join(summary['fusion_args'])}`" if summary["fusion_args"] else "")
         + f". {seen}",
@@ -353,6 +362,7 @@ def execute(args: argparse.Namespace, scenarios: list[Scenario]) -> int:
         return 1
     meta.update(
         population=args.population,
+        subjects=f"{POPULATIONS[args.population][0]}–{POPULATIONS[args.population][-1]}",
         policy=args.policy,
         robots=1 if args.detector == "real" else args.robots,
         fusion_args=args.fusion_arg,

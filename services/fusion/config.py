@@ -57,10 +57,15 @@ class FusionConfig:
         "no release on an action estimate while the force at the object goes back or down by "
         "more than this (N; services/fusion/push_guard.py); 0 turns the guard off",
     )
-    # Off by default: it asks an arm's torques to bear a pull out, which a client that plays
-    # the arm with flat torques (PROTOCOL.md asks nothing more) does not do.
+    # Both apply only once the arm's torques have changed in a handover: a client that plays
+    # the arm with constant torques (PROTOCOL.md asks no more) bears nothing out.
     push_guard_pull_n: float = setting(
-        0.0, "…and on a pull or pull-up estimate while it pulls by less than this (N; 0: off)"
+        1.0,
+        "…and on a pull or pull-up estimate while the force since its onset pulls by less "
+        "than this (N; 0: off)",
+    )
+    push_guard_hold_n: float = setting(
+        0.3, "…and on a hold estimate while the force since its onset is under this (N; 0: off)"
     )
     push_guard_span_ms: float = setting(100.0, "the push guard averages the force this long (ms)")
     force: ForceConfig = field(default_factory=ForceConfig)
@@ -72,6 +77,8 @@ class FusionConfig:
         if self.vision_frames < 1 or self.queue_size < 1 or self.skew_frames < 1:
             raise ValueError("vision_frames, queue_size and skew_frames must be at least 1")
         self.motion_rule()  # checks the motion settings
+        if self.push_guard_pull_n < 0 or self.push_guard_hold_n < 0:
+            raise ValueError("push_guard_pull_n and push_guard_hold_n must be at least 0")
         if self.push_guard_n < 0 or self.push_guard_span_ms <= 0:
             raise ValueError("push_guard_n must be at least 0 and push_guard_span_ms positive")
         if not 0 <= self.clock_drift <= 1 or self.stall_gap_ms < 0:

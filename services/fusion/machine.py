@@ -82,6 +82,7 @@ class ReleaseMachine:
                 config.push_guard_span_ms,
                 config.force,
                 config.push_guard_pull_n,
+                config.push_guard_hold_n,
             )
             if self.row.trigger == "action" and config.push_guard_n > 0
             else None
@@ -318,7 +319,7 @@ class ReleaseMachine:
         verdict = bool(verdicts) and all(verdicts)
         if verdict and self.push_guard is not None and trigger.kind == TriggerKind.ACTION:
             label = trigger.action.label if trigger.action is not None else None
-            pushed = self.push_guard.problem(now, label)
+            pushed = self.push_guard.problem(now, label, trigger.onset_ns)
             if pushed is not None:
                 problems.append(pushed)
         release = verdict and not problems

@@ -16,6 +16,17 @@ action estimate is refused while the mean force goes back by more than ``thresho
 goes down by more than ``threshold_n`` without pulling by as much, or while no estimate
 exists yet (the baseline is still being learnt: the first ~0.15 s of a handover).
 
+**Borne out.** A window cut at a push's let-go, or a hand that grasps and lets go without
+carrying anything, reads as a pull or a hold while no force pushes: the adversarial
+scenarios released those. So a receiving estimate must also be borne out by the force now,
+taken against the baseline from before the act's onset (a gentle hold under ``quiet_n``
+would otherwise join the running baseline and vanish from it): a pull or pull-up must pull
+toward the receiver by ``pull_n`` (1 N; §5's pull is at least 4.3 N of it once risen), a
+hold must carry ``hold_n`` (0.3 N: §5's hold is 0.5–3 N, less the 100 ms mean's noise).
+Those two checks apply only once the handover's joint torques have changed at all: a
+client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
+that is not a real arm) bears nothing out, and must not be refused for it.
+
 The estimate needs the arm's kinematics (the Gen3's, common/gen3.py); the force map
 (−(Jᵀ)⁺, turned into the handover frame) is computed again only when a joint moves by more
 than ``REMAP_RAD``, so a still arm costs a 3 × 7 product per sample: about 7 µs a joint
@@ -33,6 +44,8 @@ from services.fusion.force import ForceConfig, QuietBaseline
 
 REMAP_RAD = 1e-3
 PULLS = frozenset({"pull", "pull-up"})
+SNAPSHOT_NS = 100_000_000  # the baseline is kept this often, to be had as of an act's onset
+SNAPSHOTS_NS = 3_000_000_000  # for this long (an estimate comes within 1 s of its onset)
 
 
 class CachedForceMap:
@@ -73,11 +86,15 @@ class PushGuard:
         force: ForceConfig,
         maps: dict[str, CachedForceMap],
         pull_n: float = 0.0,
+        hold_n: float = 0.0,
     ) -> None:
-        if threshold_n <= 0 or span_ms <= 0 or pull_n < 0:
-            raise ValueError("the push guard's threshold and span must be positive, pull_n ≥ 0")
+        if threshold_n <= 0 or span_ms <= 0 or pull_n < 0 or hold_n < 0:
+            raise ValueError(
+                "the push guard's threshold and span must be positive, pull_n and hold_n ≥ 0"
+            )
         self.threshold_n = threshold_n
         self.pull_n = pull_n
+        self.hold_n = hold_n
         self.span_ns = round(span_ms * 1e6)
         self.maps = maps
         self.grasp = next(iter(maps))
@@ -87,14 +104,23 @@ class PushGuard:
         self.quiet_n2 = force.quiet_n**2
         self.baseline = QuietBaseline(force.baseline_ms, force.baseline_gap_ms)
         self.active_since: int | None = None
-        self.recent: deque[tuple[int, np.ndarray]] = deque()
+        self.recent: deque[tuple[int, np.ndarray, np.ndarray]] = deque()  # stamp, force, τ
+        self.snapshots: deque[tuple[int, np.ndarray]] = deque()  # stamp, baseline then
+        self.live = False  # the joint torques changed since the handover began
+        self._last_effort: Sequence[float] | None = None
+        self._last_position: Sequence[float] = ()
 
     @classmethod
     def for_gen3(
-        cls, threshold_n: float, span_ms: float, force: ForceConfig, pull_n: float = 0.0
+        cls,
+        threshold_n: float,
+        span_ms: float,
+        force: ForceConfig,
+        pull_n: float = 0.0,
+        hold_n: float = 0.0,
     ) -> "PushGuard":
         maps = {str(g): CachedForceMap(Gen3Kinematics(grasp=g)) for g in HOLDING_GRASPS}
-        return cls(threshold_n, span_ms, force, maps, pull_n)
+        return cls(threshold_n, span_ms, force, maps, pull_n, hold_n)
 
     def set_grasp(self, grasp: str) -> None:
         if grasp in self.maps and grasp != self.grasp:
@@ -105,16 +131,27 @@ class PushGuard:
         self.baseline.clear()
         self.active_since = None
         self.recent.clear()
+        self.snapshots.clear()
+        self.live = False
+        self._last_effort = None
 
     def push(self, stamp_ns: int, position: Sequence[float], effort: Sequence[float]) -> None:
         # Per joint state and robot: as few numpy calls as the rule allows.
+        self._last_position = position
         force_map = self.maps[self.grasp].frame_map(position)
+        if not self.live:
+            self.live = self._last_effort is not None and list(effort) != list(self._last_effort)
+            self._last_effort = effort
         tau = np.asarray(effort, dtype=float)
         reference = stamp_ns if self.active_since is None else self.active_since
         baseline = self.baseline.at(reference)
         if baseline is None:
             self.baseline.add(stamp_ns, tau)
             return
+        if not self.snapshots or stamp_ns - self.snapshots[-1][0] >= SNAPSHOT_NS:
+            self.snapshots.append((stamp_ns, baseline))
+            while stamp_ns - self.snapshots[0][0] > SNAPSHOTS_NS:
+                self.snapshots.popleft()
         force = force_map @ (tau - baseline)
         x, y, z = force.tolist()
         if x * x + y * y + z * z < self.quiet_n2:
@@ -122,17 +159,34 @@ class PushGuard:
             self.baseline.add(stamp_ns, tau)
         elif self.active_since is None:
             self.active_since = stamp_ns
-        self.recent.append((stamp_ns, force))
+        self.recent.append((stamp_ns, force, tau))
         while self.recent[0][0] < stamp_ns - self.span_ns:
             self.recent.popleft()
 
     def mean_force(self, now_ns: int) -> np.ndarray | None:
         """The mean force over the span that ends at ``now_ns`` (handover frame, N)."""
-        forces = [f for t, f in self.recent if now_ns - self.span_ns <= t <= now_ns]
+        forces = [f for t, f, _ in self.recent if now_ns - self.span_ns <= t <= now_ns]
         return np.mean(forces, axis=0) if forces else None
 
-    def problem(self, now_ns: int, label: str | None = None) -> str | None:
-        """Why a release on an estimate of ``label`` must wait now, or None."""
+    def force_since(self, now_ns: int, onset_ns: int) -> np.ndarray | None:
+        """The mean force over the span that ends at ``now_ns``, against the baseline as it
+        was at ``onset_ns`` (the last one kept before it; the oldest kept, if none is)."""
+        taus = [tau for t, _, tau in self.recent if now_ns - self.span_ns <= t <= now_ns]
+        if not taus or not self.snapshots:
+            return None
+        baseline = self.snapshots[0][1]
+        for stamp, kept in self.snapshots:
+            if stamp > onset_ns:
+                break
+            baseline = kept
+        force_map = self.maps[self.grasp].frame_map(self._last_position)
+        return force_map @ (np.mean(taus, axis=0) - baseline)
+
+    def problem(
+        self, now_ns: int, label: str | None = None, onset_ns: int | None = None
+    ) -> str | None:
+        """Why a release on an estimate of ``label`` (its act's onset ``onset_ns``) must wait
+        now, or None."""
         force = self.mean_force(now_ns)
         if force is None:
             return (
@@ -144,9 +198,21 @@ class PushGuard:
             return f"pushed: the force at the object {shown} goes back by more than {threshold:g} N"
         if down > threshold and -back < threshold:
             return f"pushed: the force at the object {shown} goes down by more than {threshold:g} N"
-        if self.pull_n > 0 and label in PULLS and float(force[0]) < self.pull_n:
+        if not self.live or onset_ns is None:
+            return None
+        pulls, holds = label in PULLS and self.pull_n > 0, label == "hold" and self.hold_n > 0
+        borne = self.force_since(now_ns, onset_ns) if pulls or holds else None
+        if borne is None:
+            return None
+        since = f"({borne[0]:+.1f}, {borne[1]:+.1f}, {borne[2]:+.1f}) N since the onset"
+        if pulls and float(borne[0]) < self.pull_n:
             return (
-                f"not pulled: the force at the object {shown} pulls by less than "
+                f"not pulled: the force at the object {since} pulls by less than "
                 f"{self.pull_n:g} N, which a {label} does"
+            )
+        if holds and float(np.linalg.norm(borne)) < self.hold_n:
+            return (
+                f"not held: the force at the object {since} is under {self.hold_n:g} N, "
+                "less than a hold carries"
             )
         return None

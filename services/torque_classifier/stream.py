@@ -18,7 +18,12 @@ that start at rest. For ``ACT_S`` after a window ends:
   ``AT_REST`` of the changes one short span flags) on the act's side of it is the act going
   on, no onset either.
   A push held against the arm drifts as the arm yields, and a window cut in mid-push,
-  baselined there, looks like a pull-up.
+  baselined there, looks like a pull-up. Which side is the act's is told by the force at
+  the object where the stream has it (``features``: the wrench model, the default): there
+  a push and a pull are opposite. In the joint torques' own units they need not be: a push
+  mostly down and a pull toward the receiver pointed the same way there, and the pull
+  after such a push was its "continuation" with no window of its own (issue 18's
+  ``push-pull``: 13 of 40 released in development, 28 of 40 by the force).
 - A change within ``TAIL_S`` of a return that ends near the baseline, within ``PAST`` of
   those changes, is the act's tail: a let-go that rings or drifts a little past where it
   began. Four pushes of the first sealed evaluation let go in three or four steps that way,
@@ -74,6 +79,7 @@ ACT_S = 8.0  # a push may be held 6 s before it lets go (LAB.md §7's acts)
 AT_REST = 2.0
 PAST = 4.0
 TAIL_S = 0.25
+FORCE = 3  # the force's channels lead the wrench features (wrench.py's CHANNELS)
 
 
 @dataclass
@@ -133,6 +139,10 @@ class RobotStream:
         self.collect_start: int | None = None
         self.act_baseline: np.ndarray | None = None  # the torque before the last act
         self.act_peak: np.ndarray | None = None  # its farthest excursion from that baseline
+        # With features (the wrench at the object): the force before the last act, and the
+        # force at its peak less that, the sides of which the same-act rule goes by.
+        self.act_force_baseline: np.ndarray | None = None
+        self.act_force_peak: np.ndarray | None = None
         self.act_end_ns = 0
         self.returned_ns: int | None = None  # the last change back towards that baseline
         self.collect_moved = False
@@ -147,6 +157,8 @@ class RobotStream:
         being collected, goes on)."""
         self.act_baseline = None
         self.act_peak = None
+        self.act_force_baseline = None
+        self.act_force_peak = None
         self.act_end_ns = 0
         self.returned_ns = None
         self.forgotten += 1
@@ -236,6 +248,7 @@ class RobotStream:
             self.collect_start = stamp_ns - (len(self.collecting) - 1) * self.period_ns
             self.collect_moved = False
             self.act_baseline = self.onset.recent[0]
+            self.act_force_baseline = self.collecting[0][:FORCE] if self.features else None
         else:
             self.collecting.append(channels)
             self.collecting_torques.append(detected)
@@ -259,7 +272,15 @@ class RobotStream:
             return None
         start, self.collect_start, self.collecting = self.collect_start, None, []
         self.act_end_ns = stamp_ns
-        self.act_peak = self._peak(np.asarray(self.collecting_torques))
+        peak_at = self._peak_index(np.asarray(self.collecting_torques))
+        self.act_peak = (
+            None if peak_at is None else self.collecting_torques[peak_at] - self.act_baseline
+        )
+        self.act_force_peak = (
+            values[peak_at, :FORCE] - values[0, :FORCE]
+            if self.features is not None and peak_at is not None
+            else None
+        )
         self.history = []
         self.onset.reset()  # the act in progress must not fire again at once
         window = (values - values[0]).T.copy()
@@ -274,7 +295,7 @@ class RobotStream:
         start = (self.onset.recent[0] - self.act_baseline) / scale
         before = np.linalg.norm(start)
         after = np.linalg.norm((self.onset.recent[-1] - self.act_baseline) / scale)
-        act_side = self.act_peak is None or float(start @ (self.act_peak / scale)) > 0
+        act_side = self._on_act_side(start, scale)
         if after < before:
             self.returns += 1
             self.returned_ns = stamp_ns
@@ -293,12 +314,21 @@ class RobotStream:
         """The change one short span flags, per channel: the unit of the same-act rule."""
         return np.asarray(self.onset_short_eps()) * self.rule.short / self.rate_hz
 
-    def _peak(self, torques: np.ndarray) -> np.ndarray | None:
-        """The window's sample farthest from its baseline (in same-act units), less it."""
+    def _on_act_side(self, start: np.ndarray, scale: np.ndarray) -> bool:
+        """Whether the change starts on the last act's side of its baseline: by the force
+        at the object where the stream has it (push and pull are opposite there), else by
+        the joint torques in same-act units."""
+        if self.act_force_peak is not None and self.act_force_baseline is not None:
+            force = self.history[-len(self.onset.recent)][:FORCE] - self.act_force_baseline
+            return float(force @ self.act_force_peak) > 0
+        return self.act_peak is None or float(start @ (self.act_peak / scale)) > 0
+
+    def _peak_index(self, torques: np.ndarray) -> int | None:
+        """The window's sample farthest from its baseline, in same-act units."""
         if self.act_baseline is None or len(torques) == 0:
             return None
-        excursions = torques - self.act_baseline
-        return excursions[int(np.argmax(np.linalg.norm(excursions / self._scale(), axis=1)))]
+        excursions = (torques - self.act_baseline) / self._scale()
+        return int(np.argmax(np.linalg.norm(excursions, axis=1)))
 
     def onset_short_eps(self) -> np.ndarray:
         """The short slope's thresholds now (fixed, or the adaptive rule's present ones)."""
