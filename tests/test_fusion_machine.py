@@ -102,10 +102,10 @@ class Rig:
         self.decisions += out
         return out
 
-    def holding(self) -> "Rig":
-        self.advance(100)
+    def holding(self, effort: list[float] | None = None) -> "Rig":
+        self.advance(100, effort)
         self.gripper("pinch", True)
-        self.advance(600)  # the force baseline fills
+        self.advance(600, effort)  # the force baseline fills
         assert self.machine.state == "holding"
         return self
 
@@ -586,6 +586,30 @@ def test_a_pull_estimate_while_the_receiver_pushes_or_has_let_go_is_kept_and_say
     rig.frame(True)
     [decision] = [d for d in rig.action("pull", onset_ms=rig_onset(rig)) if d.action]
     assert decision.release
+
+
+@pytest.mark.parametrize("label", ["hold", "pull", "pull-up"])
+def test_a_client_that_plays_the_arm_with_constant_torques_is_not_refused_for_them(label) -> None:
+    """PROTOCOL.md asks a client for the measured torques, not that they change: constant
+    torques bear nothing out, and the borne-out checks must not stand in the way."""
+    constant = [1.5, -2.0, 0.3, 4.0, 0.1, 0.2, 0.0]
+    rig = Rig("fusion").holding(constant)
+    rig.advance(600, effort=constant)
+    rig.frame(True)
+    [decision] = [d for d in rig.action(label, onset_ms=rig_onset(rig)) if d.action]
+    assert decision.release, decision.reason
+
+
+def test_a_hold_estimate_without_a_hold_carried_is_kept_and_says_why() -> None:
+    rig = Rig("fusion").holding()
+    rig.advance(300, effort=_pushed_torques((0.05, 0.0, 0.1)))  # a touch, nothing carried
+    rig.frame(True)
+    [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig)) if d.action]
+    assert not decision.release and "not held: the force at the object" in decision.reason
+    rig.advance(300, effort=_pushed_torques((0.2, 0.3, 1.2)))  # a hold carrying the bottle
+    rig.frame(True)
+    [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig)) if d.action]
+    assert decision.release, decision.reason
 
 
 def test_the_push_guard_can_be_turned_off_and_never_guards_the_force_or_vision_policies() -> None:
