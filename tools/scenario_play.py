@@ -222,11 +222,14 @@ class Player:
                 run.handover_wall_ns = time.time_ns()
 
     def _frame(self, play: RobotPlay) -> None:
-        stamp = time.time_ns() - 20_000_000  # the detector's output, 20 ms after its frame
+        # The detector's output, 20 ms after its frame: stamped, as PROTOCOL.md asks, with
+        # the frame's acquisition time, not the time it is published.
+        stamp = time.time_ns() - 20_000_000
         self._put(
             play,
             "fingertips",
             schemas.FingertipDetections,
+            stamp_ns=stamp,
             frame_stamp_ns=stamp,
             boxes=[[5.0, 5.0, 9.0, 9.0, 0.9, float(j == 0)] for j in range(4)],
             points=[[0.0, 0.0, 0.3]] * 4,
