@@ -3,8 +3,8 @@
 ``handover scenarios`` (tools/scenarios.py) plays the scenarios of sim/scenarios.py through
 a real torque_classifier and fusion, the detector played as seeing a wrapped hand throughout.
 ``--population dev`` (subjects sc01–sc30) is the one to develop on; ``--population sealed``
-(tools/scenarios.py's ``SEALED_ROUND``: sy01–sy30 now, never used before; sz01–sz30 were
-spent at 4cd6aa9) runs once, on a committed tree only, its report written to
+(tools/scenarios.py's ``SEALED_ROUND``: sx01–sx30 next, never used; sz01–sz30 were spent at
+4cd6aa9, sy01–sy30 at 59aa8c0) runs once, on a committed tree only, its report written to
 ``docs/study/scenarios-sealed-<commit>/``.
 
 ``--detector real`` runs them in the simulated world instead, through the whole pipeline
