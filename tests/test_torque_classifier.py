@@ -622,6 +622,26 @@ def test_the_studys_held_push_that_drifted_is_one_act_and_a_push() -> None:
     assert model.config.labels[int(np.argmax(probabilities[0]))] == "push"
 
 
+def _played_through_the_pipeline(torques: np.ndarray, handovers_ns: set[int]) -> tuple:
+    """The committed models' estimates of ``torques`` (40 Hz, a still arm at the handover
+    pose), a new handover begun at each of ``handovers_ns``; and the pipeline."""
+    from common import gen3
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.pipeline import RobotPipeline
+    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+    from tools.scenario_play import JOINT_PERIOD_S
+
+    pipeline = RobotPipeline(Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL))
+    position, still = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
+    period_ns = round(JOINT_PERIOD_S * 1e9)
+    estimates = []
+    for k, effort in enumerate(torques):
+        if k * period_ns in handovers_ns:
+            pipeline.new_handover()  # what the service does on the gripper's new grasp
+        estimates += pipeline.push(k * period_ns, position, still, effort)
+    return estimates, pipeline
+
+
 def test_a_new_handover_ends_the_last_act_so_the_next_handovers_pull_is_seen() -> None:
     """Two handovers back to back on a still arm that never stops streaming (issue 18).
 
@@ -629,25 +649,15 @@ def test_a_new_handover_ends_the_last_act_so_the_next_handovers_pull_is_seen() -
     The grasp that begins the second handover ends the first act, so the pull is an act of
     its own, not the "continuation" of a baseline cut in mid-act a few seconds before.
     """
-    from common import gen3
-    from services.torque_classifier.model import Classifier
-    from services.torque_classifier.pipeline import RobotPipeline
-    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
     from sim.scenarios import plan_scenario
     from tools.scenario_play import GAP_S, JOINT_PERIOD_S, PRE_S, simulate_torques
 
     first, second = plan_scenario("push-pull", "sc04", 2), plan_scenario("pull", "sc20", 3)
     torques = simulate_torques([first, second], seed=7919 * 2)
-    pipeline = RobotPipeline(Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL))
-    position, still = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
-    period_ns = round(JOINT_PERIOD_S * 1e9)
-    second_start_ns = len(torques[0]) * period_ns
-    estimates = []
-    for k, effort in enumerate(np.concatenate(torques)):
-        stamp = k * period_ns
-        if stamp == second_start_ns + round(GAP_S * 1e9):
-            pipeline.new_handover()  # what the service does on the gripper's new grasp
-        estimates += pipeline.push(stamp, position, still, effort)
+    second_start_ns = len(torques[0]) * round(JOINT_PERIOD_S * 1e9)
+    estimates, pipeline = _played_through_the_pipeline(
+        np.concatenate(torques), {second_start_ns + round(GAP_S * 1e9)}
+    )
     assert second.receiving_onset_s is not None
     onset_ns = second_start_ns + round((PRE_S + second.receiving_onset_s) * 1e9)
     pulls = [e for e in estimates if abs(e.ready.onset_ns - onset_ns) < 300_000_000]
@@ -662,23 +672,12 @@ def test_a_pull_after_a_push_down_is_told_from_the_push_by_the_force_at_the_obje
     way, so the pull was taken for the push going on (a "continuation") and never got a
     window. At the object they are opposite, which the stream now goes by.
     """
-    from common import gen3
-    from services.torque_classifier.model import Classifier
-    from services.torque_classifier.pipeline import RobotPipeline
-    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
     from sim.scenarios import plan_scenario
-    from tools.scenario_play import JOINT_PERIOD_S, PRE_S, simulate_torques
+    from tools.scenario_play import PRE_S, simulate_torques
 
     scenario = plan_scenario("push-pull", "sc04", 0)
     [torques] = simulate_torques([scenario], seed=7)
-    pipeline = RobotPipeline(Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL))
-    position, still = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
-    period_ns = round(JOINT_PERIOD_S * 1e9)
-    estimates = []
-    for k, effort in enumerate(torques):
-        if k * period_ns == round(PRE_S * 1e9):
-            pipeline.new_handover()
-        estimates += pipeline.push(k * period_ns, position, still, effort)
+    estimates, _ = _played_through_the_pipeline(torques, {round(PRE_S * 1e9)})
     assert scenario.receiving_onset_s is not None
     onset_ns = round((PRE_S + scenario.receiving_onset_s) * 1e9)
     labels = [(e.label, e.ready.onset_ns - onset_ns) for e in estimates]

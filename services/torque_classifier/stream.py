@@ -248,7 +248,9 @@ class RobotStream:
             self.collect_start = stamp_ns - (len(self.collecting) - 1) * self.period_ns
             self.collect_moved = False
             self.act_baseline = self.onset.recent[0]
-            self.act_force_baseline = self.collecting[0][:FORCE] if self.features else None
+            self.act_force_baseline = (
+                self.collecting[0][:FORCE] if self.features is not None else None
+            )
         else:
             self.collecting.append(channels)
             self.collecting_torques.append(detected)
