@@ -4,7 +4,8 @@
 robots, the fleet (``bench/fleet.py``) playing their arms at 40 Hz, grippers and detectors,
 continuous trials of all six actions. Per N: the decision overhead (a release decision's
 arrival − the newest evidence stamp it names: classification, transport and fusion), the
-receiving acts missed and the false releases. Target (issue 8): ≥ 50 robots with the
+receiving acts missed, the false releases, and each process's share of a core (``cores``:
+where the machine's two go). Target (issue 8): ≥ 50 robots with the
 overhead p99 ≤ 10 ms.
 
 ``--part fusion``: the same without the classifier; the fleet also plays it (an early
@@ -24,6 +25,7 @@ Run: .venv/bin/python -m bench.bench_scale [--part classifier|fusion|both]
 
 import argparse
 import json
+import os
 import signal
 import socket
 import tempfile
@@ -32,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from bench._harness import free_port, handover, percentile, result
-from bench.fleet import RECEIVE, Fleet, rss_mb, simulate_acts
+from bench.fleet import RECEIVE, Fleet, cpu_s, rss_mb, simulate_acts
 from common import keys
 from common.session import ZenohSettings, open_session
 
@@ -74,7 +76,13 @@ def run_step(
                 break
             time.sleep(0.5)
         fleet = Fleet(session, names, pool, classify=part == "fusion", tick_s=0.005)
+        cpu_before = {name: cpu_s(proc.pid) for name, proc in procs.items()}
+        cpu_before["fleet"] = cpu_s(os.getpid())
+        started = time.monotonic()
         fleet.run(seconds)
+        elapsed = time.monotonic() - started
+        cpu_after = {name: cpu_s(proc.pid) for name, proc in procs.items()}
+        cpu_after["fleet"] = cpu_s(os.getpid())
         time.sleep(1.0)
         statuses = {s: _status(session, names[0], s) or {} for s in services}
         memory = {name: rss_mb(proc.pid) for name, proc in procs.items()}
@@ -101,6 +109,12 @@ def run_step(
         ),
         "fleet_late_ticks": fleet.late_ticks,
         "rss_mb": {k: round(v, 1) for k, v in memory.items() if v is not None},
+        # Each process's share of one core while the fleet ran (the fleet is this one).
+        "cores": {
+            name: round((after - before) / elapsed, 3)
+            for name, before in cpu_before.items()
+            if before is not None and (after := cpu_after[name]) is not None
+        },
     }
 
 

@@ -16,6 +16,7 @@ One process plays every robot so that a benchmark's figures are the services', n
 fleet of drivers competing for the same cores.
 """
 
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -300,3 +301,12 @@ def rss_mb(pid: int) -> float | None:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
     return None
+
+
+def cpu_s(pid: int) -> float | None:
+    """CPU time a process has used so far, user and system, s (from /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")

@@ -197,6 +197,51 @@ class TestRobotStream:
         assert len(ready) == 2 and 96 <= ready[1].onset_ns // 25_000_000 <= 100
         assert ready[1].window[3, -1] > 3.5
 
+    @staticmethod
+    def _at_the_object(position: np.ndarray, effort: np.ndarray) -> np.ndarray:
+        """Features whose force at the object is the first three joints' torques (N)."""
+        return np.concatenate([effort[:3], np.zeros(3)])
+
+    def _feed_at_the_object(self, stream: RobotStream, effort: np.ndarray) -> list:
+        position = np.zeros(7)
+        return [
+            r
+            for k, sample in enumerate(effort)
+            for r in stream.push(k * 25_000_000, sample, position)
+            if r.complete
+        ]
+
+    def test_a_pull_that_begins_while_a_bump_rings_gets_a_window_from_its_onset(self) -> None:
+        # Issue 18's bump-ringing-pull: the pull begins inside the bump's window, so no onset
+        # of its own ever fires; the bump's window ends with the pull held, and the stream
+        # goes on with a window from where the pull began.
+        effort = _quiet(240, seed=11)
+        effort[40:44, 0] += np.array([6.0, 12.0, 6.0, -2.0])  # a 100 ms knock, sprung back
+        effort[50:, 0] += np.minimum(np.arange(190) * 1.0, 8.0)  # a pull 0.15 s after it
+        stream = RobotStream(features=self._at_the_object)
+        ready = self._feed_at_the_object(stream, effort)
+        assert len(ready) == 2 and stream.outlasting == 1
+        assert 37 <= ready[0].onset_ns // 25_000_000 <= 40
+        assert 49 <= ready[1].onset_ns // 25_000_000 <= 51
+        assert ready[1].window[0, -1] > 6.0  # baselined where the pull begins
+
+    @pytest.mark.parametrize("held", [8.0, -8.0])
+    def test_an_act_held_from_its_windows_start_gets_no_second_window(self, held: float) -> None:
+        # A pull held on (or a push), rising from the window's start: the window's own act.
+        effort = _quiet(240, seed=12)
+        effort[40:, 0] += np.sign(held) * np.minimum(np.arange(200) * 1.0, abs(held))
+        stream = RobotStream(features=self._at_the_object)
+        assert len(self._feed_at_the_object(stream, effort)) == 1
+        assert stream.outlasting == 0
+
+    def test_a_bump_that_rings_out_gets_no_second_window(self) -> None:
+        effort = _quiet(240, seed=13)
+        ring = 6.0 * np.exp(-np.arange(40) / 6.0) * np.cos(np.arange(40) * 1.3)
+        effort[40:80, 0] += ring
+        stream = RobotStream(features=self._at_the_object)
+        assert len(self._feed_at_the_object(stream, effort)) == 1
+        assert stream.outlasting == 0
+
     def test_the_last_act_is_forgotten_after_act_s(self) -> None:
         # A load that changed for good (the object taken): +3 N·m from 1.0 s on. A change
         # from that level, once ACT_S has passed since its window, is an act again.

@@ -37,6 +37,16 @@ that start at rest. For ``ACT_S`` after a window ends:
   the baseline on the far side of it (against the act's own direction) is no continuation:
   it is that pull.
 
+An act can also begin inside another's window and outlast it: a pull that starts while a
+bump still rings (issue 18's ``bump-ringing-pull``: 8 of 40 released in development) fires
+no onset of its own, since the stream is collecting when it rises and the force is steady
+once the window ends. So where the stream has the force at the object, a window that ends
+with a force of ``OUTLAST_N`` or more held over its last ``OUTLAST_HELD`` samples, which
+began ``OUTLAST_LATE`` or more samples in after an act that came and went (a force of
+``OUTLAST_N`` that fell back by half: a bump sprung back), is followed by a window from
+where that force began, as if an onset had fired there. An act that rises slowly or
+wanders from the window's start is its own, and gets no second window.
+
 A new handover ends the act at once too (:meth:`RobotStream.forget_act`, called when the
 gripper grasps an object again): the last act's baseline belonged to the object handed over,
 and a baseline cut in mid-act would otherwise mask every act of the next handover for
@@ -80,6 +90,11 @@ AT_REST = 2.0
 PAST = 4.0
 TAIL_S = 0.25
 FORCE = 3  # the force's channels lead the wrench features (wrench.py's CHANNELS)
+# An act that outlasts its window: a force held at its end, begun this late in it.
+OUTLAST_N = 3.0  # the force policy's threshold: above a hold's 3 N (LAB.md §5)
+OUTLAST_HELD = 10  # the last 250 ms
+OUTLAST_NEAR = 0.2  # "not yet begun": under this share of the held force, along it
+OUTLAST_LATE = 6  # 150 ms, LAB.md's longest bump: an act's own rise begins sooner
 
 
 @dataclass
@@ -114,6 +129,7 @@ class RobotStream:
     tails: int = 0  # changes that end near the last act's baseline (a let-go's overshoot)
     unstill_samples: int = 0  # grid samples at which no onset was taken: the arm not still
     forgotten: int = 0  # acts forgotten at a new handover
+    outlasting: int = 0  # windows followed by one from an act that began inside them
 
     def __post_init__(self) -> None:
         self.onset = (
@@ -286,7 +302,41 @@ class RobotStream:
         self.history = []
         self.onset.reset()  # the act in progress must not fire again at once
         window = (values - values[0]).T.copy()
-        return WindowReady(start, stamp_ns, window, moved=self.collect_moved, torques=torques)
+        done = WindowReady(start, stamp_ns, window, moved=self.collect_moved, torques=torques)
+        late = self._outlasting_onset(values) if self.features is not None else None
+        if late is not None:
+            # The window goes on from that act's onset, as if it had fired there.
+            self.outlasting += 1
+            self.collect_start = start + late * self.period_ns
+            self.collecting = list(values[late:])
+            self.collecting_torques = self.collecting_torques[late:]
+            self.act_baseline = self.collecting_torques[0]
+            self.act_force_baseline = values[late, :FORCE]
+        return done
+
+    def _outlasting_onset(self, values: np.ndarray) -> int | None:
+        """Where, in a finished window, an act began that is still on at its end (a pull
+        that started while a bump rang), or None: the last sample before a force of
+        ``OUTLAST_N`` or more held over the window's last ``OUTLAST_HELD`` samples, if that
+        lies ``OUTLAST_LATE`` or more samples in and an act of its own came and went before
+        it (a force of ``OUTLAST_N`` or more, then down by half: a bump sprung back)."""
+        force = values[:, :FORCE] - values[0, :FORCE]
+        held = force[-OUTLAST_HELD:].mean(axis=0)
+        size = float(np.linalg.norm(held))
+        if size < OUTLAST_N:
+            return None
+        along = force @ (held / size)
+        if np.any(along[-OUTLAST_HELD:] < size / 2):
+            return None  # not held: it rings, rises or lets go
+        near = np.flatnonzero(along < OUTLAST_NEAR * size)
+        if len(near) == 0 or near[-1] < OUTLAST_LATE:
+            return None  # the window's own act: it rose from the window's start
+        begun = int(near[-1])
+        before = np.linalg.norm(force[: begun + 1], axis=1)
+        peak = int(np.argmax(before))
+        if before[peak] < OUTLAST_N or float(np.min(before[peak:])) > before[peak] / 2:
+            return None  # no act came and went before it: the same act, slow or wandering
+        return begun
 
     def _same_act(self, stamp_ns: int) -> str | None:
         """Whether the change just detected is the last act's: how (``return``,
