@@ -18,6 +18,7 @@ from services.torque_classifier.onset import (
     resample,
     window_at,
 )
+from services.torque_classifier.outlast import outlasting_onset
 from services.torque_classifier.stream import ACT_S, MAX_GAP_S, RobotStream
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -224,6 +225,66 @@ class TestRobotStream:
         assert 37 <= ready[0].onset_ns // 25_000_000 <= 40
         assert 49 <= ready[1].onset_ns // 25_000_000 <= 51
         assert ready[1].window[0, -1] > 6.0  # baselined where the pull begins
+
+    def test_a_hold_rising_as_a_bumps_window_ends_gets_a_window_once_it_is_held(self) -> None:
+        # Issue 18's bump-hold: a gentle hold (1.5 N) begins 0.7 s into the bump's window
+        # and is still rising when it ends; its window comes once the hold is steady.
+        # The object is 0.1 m from the joints here: a hold too gentle for the onset rule.
+        effort = _quiet(240, seed=14) / 10
+        effort[40:44, 1] += np.array([0.6, 1.2, 0.6, -0.2])
+        effort[68:, 2] += np.minimum(np.arange(172) * 0.0125, 0.15)
+        stream = RobotStream(features=lambda q, tau: 10 * self._at_the_object(q, tau))
+        ready = self._feed_at_the_object(stream, effort)
+        assert len(ready) == 2 and stream.outlasting == 1
+        assert 67 <= ready[1].onset_ns // 25_000_000 <= 71
+        assert ready[1].window[2, -1] > 1.0
+
+    def test_a_new_handover_ends_the_search_for_an_act_that_outlasts_a_window(self) -> None:
+        # The same bump and pull, with a new grasp as the bump's window ends: the pull's
+        # force belongs to the last object, and no window is cut from inside the old one.
+        effort = _quiet(240, seed=11)
+        effort[40:44, 0] += np.array([6.0, 12.0, 6.0, -2.0])
+        effort[50:, 0] += np.minimum(np.arange(190) * 1.0, 8.0)
+        stream = RobotStream(features=self._at_the_object)
+        ready = []
+        for k, sample in enumerate(effort):
+            if k == 77:  # the bump's window ended at the sample before
+                stream.forget_act()
+            ready += [r for r in stream.push(k * 25_000_000, sample, np.zeros(7)) if r.complete]
+        assert len(ready) == 1 and stream.outlasting == 0
+
+    @pytest.mark.parametrize(
+        ("after", "found"),
+        [
+            (8.0, True),  # a pull held after the push let go: an act of its own
+            (0.4, False),  # what a let-go leaves, under a hold's 0.5 N: nothing
+            (-8.0, False),  # the push never let go: the window's own act
+        ],
+    )
+    def test_an_act_outlasts_a_window_only_after_one_came_and_went(
+        self, after: float, found: bool
+    ) -> None:
+        force = np.zeros((40, 3))
+        force[2:14, 0] = -8.0  # a push, toward the robot
+        force[14:20, 0] = -8.0 if after < 0 else 0.0  # let go (or not)
+        force[20:, 0] = np.minimum(np.arange(20) * 2.0, after) if after > 0 else after
+        begun = outlasting_onset(force, earliest=0)
+        assert (begun is not None) == found
+        if found:
+            assert begun == 20
+
+    def test_a_window_cut_at_a_let_go_has_no_act_that_outlasts_it(self) -> None:
+        # Development's push-again: a window opened as a push down (−25 N) let go, with a
+        # knock; held against the window's start, the let-go looks like a hold (+25 N up).
+        force = np.zeros((40, 3))
+        force[:, 2] = 25.0
+        force[0, 2] = 0.0
+        force[1:5, 2] = [63.0, 66.0, 48.0, 69.0]
+        force[5:8, 2] = [0.3, -5.0, 12.0]
+        force -= [0.0, 0.0, 25.0]  # as measured: from −25 N, back to the rest at 0
+        rest = np.zeros(3)
+        assert outlasting_onset(force, earliest=0) == 6  # by the window alone, an act
+        assert outlasting_onset(force, earliest=0, rest=rest) is None
 
     @pytest.mark.parametrize("held", [8.0, -8.0])
     def test_an_act_held_from_its_windows_start_gets_no_second_window(self, held: float) -> None:

@@ -37,15 +37,9 @@ that start at rest. For ``ACT_S`` after a window ends:
   the baseline on the far side of it (against the act's own direction) is no continuation:
   it is that pull.
 
-An act can also begin inside another's window and outlast it: a pull that starts while a
-bump still rings (issue 18's ``bump-ringing-pull``: 8 of 40 released in development) fires
-no onset of its own, since the stream is collecting when it rises and the force is steady
-once the window ends. So where the stream has the force at the object, a window that ends
-with a force of ``OUTLAST_N`` or more held over its last ``OUTLAST_HELD`` samples, which
-began ``OUTLAST_LATE`` or more samples in after an act that came and went (a force of
-``OUTLAST_N`` that fell back by half: a bump sprung back), is followed by a window from
-where that force began, as if an onset had fired there. An act that rises slowly or
-wanders from the window's start is its own, and gets no second window.
+An act can also begin inside another's window and outlast it (a pull that starts while
+a bump still rings): it fires no onset of its own, and gets its window from the force at
+the object where the stream has it (outlast.py).
 
 A new handover ends the act at once too (:meth:`RobotStream.forget_act`, called when the
 gripper grasps an object again): the last act's baseline belonged to the object handed over,
@@ -83,6 +77,7 @@ from services.torque_classifier.onset import (
     OnsetRule,
     StreamingOnset,
 )
+from services.torque_classifier.outlast import Outlasting
 
 MAX_GAP_S = 0.25
 ACT_S = 8.0  # a push may be held 6 s before it lets go (LAB.md §7's acts)
@@ -90,11 +85,6 @@ AT_REST = 2.0
 PAST = 4.0
 TAIL_S = 0.25
 FORCE = 3  # the force's channels lead the wrench features (wrench.py's CHANNELS)
-# An act that outlasts its window: a force held at its end, begun this late in it.
-OUTLAST_N = 3.0  # the force policy's threshold: above a hold's 3 N (LAB.md §5)
-OUTLAST_HELD = 10  # the last 250 ms
-OUTLAST_NEAR = 0.2  # "not yet begun": under this share of the held force, along it
-OUTLAST_LATE = 6  # 150 ms, LAB.md's longest bump: an act's own rise begins sooner
 
 
 @dataclass
@@ -162,6 +152,10 @@ class RobotStream:
         self.act_end_ns = 0
         self.returned_ns: int | None = None  # the last change back towards that baseline
         self.collect_moved = False
+        # The model's channels and the torques before the acts of the last window (the
+        # rest, not where a window cut in mid-act starts), for outlast.py.
+        self.window_rest: tuple[np.ndarray, np.ndarray] | None = None
+        self.outlast = Outlasting(self.window, self.period_ns)
         if isinstance(self.onset, AdaptiveOnset):
             self.onset.forget()
         else:
@@ -177,6 +171,8 @@ class RobotStream:
         self.act_force_peak = None
         self.act_end_ns = 0
         self.returned_ns = None
+        self.window_rest = None
+        self.outlast.clear()
         self.forgotten += 1
 
     def push(
@@ -246,31 +242,40 @@ class RobotStream:
                 self.unstill_samples += 1
                 self.onset.reset()
                 self.act_baseline = None
+                self.outlast.clear()
                 return None
-            if not self.onset.push(detected):
-                return None
-            same = self._same_act(stamp_ns)
-            if same == "tail":
-                # The span is kept: a change going on past the baseline (a pull after a
-                # push) fires again at the next sample, from near where it turned.
-                return None
-            if same:
-                self.onset.reset()
-                self.onset.push(detected)
-                return None
-            # The onset was a few samples ago: the window starts there.
-            self.collecting = self.history[-len(self.onset.recent) :]
-            self.collecting_torques = list(self.onset.recent)
-            self.collect_start = stamp_ns - (len(self.collecting) - 1) * self.period_ns
-            self.collect_moved = False
-            self.act_baseline = self.onset.recent[0]
-            self.act_force_baseline = (
-                self.collecting[0][:FORCE] if self.features is not None else None
-            )
+            if not self._follow_on(detected, channels):
+                if not self.onset.push(detected):
+                    return None
+                same = self._same_act(stamp_ns)
+                if same == "tail":
+                    # The span is kept: a change going on past the baseline (a pull after
+                    # a push) fires again at the next sample, from near where it turned.
+                    return None
+                if same:
+                    self.onset.reset()
+                    self.onset.push(detected)
+                    return None
+                # The onset was a few samples ago: the window starts there.
+                self.outlast.clear()
+                self.collecting = self.history[-len(self.onset.recent) :]
+                self.collecting_torques = list(self.onset.recent)
+                self.collect_start = stamp_ns - (len(self.collecting) - 1) * self.period_ns
+                self.collect_moved = False
+                ended_ns = stamp_ns - self.act_end_ns
+                if self.act_baseline is None or self.window_rest is None or ended_ns > ACT_S * 1e9:
+                    # Rest before this act; one that follows another goes back to the
+                    # other's (an act cut at a let-go starts in mid-act).
+                    self.window_rest = (self.collecting[0], self.onset.recent[0])
+                self.act_baseline = self.onset.recent[0]
+                self.act_force_baseline = (
+                    self.collecting[0][:FORCE] if self.features is not None else None
+                )
         else:
             self.collecting.append(channels)
             self.collecting_torques.append(detected)
             self.collect_moved = self.collect_moved or not still
+        assert self.collect_start is not None  # set by the onset or the follow-on above
         values = np.asarray(self.collecting)
         torques = None
         if self.features is not None:
@@ -294,49 +299,36 @@ class RobotStream:
         self.act_peak = (
             None if peak_at is None else self.collecting_torques[peak_at] - self.act_baseline
         )
+        # Against the act's baseline: the window's start, or for an act that outlasted the
+        # last window, the rest before that one (outlast.py).
         self.act_force_peak = (
-            values[peak_at, :FORCE] - values[0, :FORCE]
-            if self.features is not None and peak_at is not None
+            values[peak_at, :FORCE] - self.act_force_baseline
+            if self.act_force_baseline is not None and peak_at is not None
             else None
         )
         self.history = []
         self.onset.reset()  # the act in progress must not fire again at once
         window = (values - values[0]).T.copy()
-        done = WindowReady(start, stamp_ns, window, moved=self.collect_moved, torques=torques)
-        late = self._outlasting_onset(values) if self.features is not None else None
-        if late is not None:
-            # The window goes on from that act's onset, as if it had fired there.
-            self.outlasting += 1
-            self.collect_start = start + late * self.period_ns
-            self.collecting = list(values[late:])
-            self.collecting_torques = self.collecting_torques[late:]
-            self.act_baseline = self.collecting_torques[0]
-            self.act_force_baseline = values[late, :FORCE]
-        return done
+        if self.features is not None:
+            self.outlast.finished(start, list(values), self.collecting_torques, self.window_rest)
+        return WindowReady(start, stamp_ns, window, moved=self.collect_moved, torques=torques)
 
-    def _outlasting_onset(self, values: np.ndarray) -> int | None:
-        """Where, in a finished window, an act began that is still on at its end (a pull
-        that started while a bump rang), or None: the last sample before a force of
-        ``OUTLAST_N`` or more held over the window's last ``OUTLAST_HELD`` samples, if that
-        lies ``OUTLAST_LATE`` or more samples in and an act of its own came and went before
-        it (a force of ``OUTLAST_N`` or more, then down by half: a bump sprung back)."""
-        force = values[:, :FORCE] - values[0, :FORCE]
-        held = force[-OUTLAST_HELD:].mean(axis=0)
-        size = float(np.linalg.norm(held))
-        if size < OUTLAST_N:
-            return None
-        along = force @ (held / size)
-        if np.any(along[-OUTLAST_HELD:] < size / 2):
-            return None  # not held: it rings, rises or lets go
-        near = np.flatnonzero(along < OUTLAST_NEAR * size)
-        if len(near) == 0 or near[-1] < OUTLAST_LATE:
-            return None  # the window's own act: it rose from the window's start
-        begun = int(near[-1])
-        before = np.linalg.norm(force[: begun + 1], axis=1)
-        peak = int(np.argmax(before))
-        if before[peak] < OUTLAST_N or float(np.min(before[peak:])) > before[peak] / 2:
-            return None  # no act came and went before it: the same act, slow or wandering
-        return begun
+    def _follow_on(self, detected: np.ndarray, channels: np.ndarray) -> bool:
+        """Whether an act that began inside the last window and outlasts it is found now;
+        if so, its window is being collected from where it began (outlast.py)."""
+        if self.features is None:
+            return False
+        found = self.outlast.push(channels, detected)
+        if found is None:
+            return False
+        self.outlasting += 1
+        self.collecting, self.collecting_torques = found.channels, found.torques
+        self.collect_start = found.onset_ns
+        self.collect_moved = False
+        self.act_baseline = found.rest_torques
+        self.act_force_baseline = found.rest_channels[:FORCE]
+        self.onset.reset()
+        return True
 
     def _same_act(self, stamp_ns: int) -> str | None:
         """Whether the change just detected is the last act's: how (``return``,
