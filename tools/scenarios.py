@@ -12,8 +12,9 @@ worst case for vision.
 
 ``--runs`` scenario runs go through the catalogue in turn, each by the next subject of the
 population: ``dev`` (sc01–sc30), the one this command runs; ``sealed`` (the round of
-``SEALED_ROUND``: sx01–sx30 next; sz01–sz30 were spent at 4cd6aa9, sy01–sy30 at 59aa8c0) is
-reported once, from a committed tree, by ``bench/bench_scenarios.py``. Targets
+``SEALED_ROUND``: sw01–sw30 next; sz01–sz30 were spent at 4cd6aa9, sy01–sy30 at 59aa8c0,
+sx01–sx30 at c7752d0) is reported once, from a committed tree, by
+``bench/bench_scenarios.py``. Targets
 (issue 18): no false release in ≥ 500 runs, and ≥ 99 % of receiving acts released. The
 report (``REPORT.md``, ``runs.csv``, ``summary.json`` in ``--out``) gives each scenario's
 outcomes and the latency of each receiving one, from its act's first force sample to the
@@ -54,9 +55,10 @@ log = logging.getLogger("handover.scenarios")
 SEALED_ROUNDS = {
     1: tuple(f"sz{i:02d}" for i in range(1, 31)),  # at 4cd6aa9 (played), 1b493c1 (real)
     2: tuple(f"sy{i:02d}" for i in range(1, 31)),  # at 59aa8c0 (played), 244dbcb (real)
-    3: tuple(f"sx{i:02d}" for i in range(1, 31)),
+    3: tuple(f"sx{i:02d}" for i in range(1, 31)),  # at c7752d0 (played), f233d36 (real)
+    4: tuple(f"sw{i:02d}" for i in range(1, 31)),
 }
-SEALED_ROUND = 3  # the round the next sealed run draws
+SEALED_ROUND = 4  # the round the next sealed run draws
 POPULATIONS = {
     "dev": tuple(f"sc{i:02d}" for i in range(1, 31)),
     "spent": tuple(s for r in range(1, SEALED_ROUND) for s in SEALED_ROUNDS[r]),
