@@ -15,10 +15,11 @@ import json
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
 import zenoh
@@ -43,6 +44,10 @@ _IMAGE_SCHEMAS = (schemas.CompressedImage, schemas.DepthImage)
 LOG_EVERY_NTH_REJECTION = 1000
 # The main thread's longest uninterrupted wait: how late a stop signal can be acted on.
 STOP_POLL_S = 0.2
+# How long a busy thread keeps the GIL from another that waits for it (Python's default:
+# 5 ms). One subscription per topic keeps its thread busy under load, and each hop of a
+# decision (a window classified, an estimate taken in) waited up to that long for it.
+GIL_SWITCH_S = 0.0005
 
 M = TypeVar("M", bound=schemas.Message)
 D = TypeVar("D")
@@ -89,6 +94,7 @@ class Counters:
         self.received = 0
         self.published = 0
         self.rejected = 0
+        self.foreign = 0  # samples of robots not served, on a shared subscription
         self.rejected_by_reason: Counter[str] = Counter()
         self._rejected_by_key: Counter[tuple[str, str]] = Counter()
         self.last_error: str | None = None
@@ -96,6 +102,10 @@ class Counters:
     def count_received(self) -> None:
         with self._lock:
             self.received += 1
+
+    def count_foreign(self) -> None:
+        with self._lock:
+            self.foreign += 1
 
     def count_published(self) -> None:
         with self._lock:
@@ -120,6 +130,7 @@ class Counters:
                 "received": self.received,
                 "published": self.published,
                 "rejected": self.rejected,
+                "foreign": self.foreign,
                 "rejected_by_reason": dict(self.rejected_by_reason),
                 "last_error": self.last_error,
             }
@@ -238,6 +249,7 @@ class Service:
 
     # ---- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
+        sys.setswitchinterval(GIL_SWITCH_S)
         self.session = open_session(self.settings, self.stop_event)
         for key in self.status_keys():
             self.queryable(key, functools.partial(self._on_status, key=key))
@@ -355,18 +367,63 @@ class Service:
         """
 
         def on_sample(sample: zenoh.Sample) -> None:
-            key = str(sample.key_expr)
-            message = self.accept(key, sample.payload.to_bytes(), expected, check_stamps)
-            if message is None:
-                return
-            try:
-                handler(key, message)
-            except Exception as error:
-                self.counters.note_error(f"{key}: handler failed: {error!r}")
-                self.log.exception("handler for %s failed", key)
+            self._deliver(str(sample.key_expr), sample, handler, expected, check_stamps)
 
         self.raw_subscriber(key_expr, on_sample)
         self.inputs.append(key_expr)
+
+    def subscribe_topic(
+        self,
+        topic: str,
+        handlers: Mapping[str, Handler],
+        expected: type[M] | None = None,
+        check_stamps: bool = True,
+    ) -> None:
+        """Deliver valid messages on ``handover/{robot}/{topic}``, for each robot of
+        ``handlers``, to that robot's ``handler(key, message)``.
+
+        One robot: a subscription on its own key. Several: one on ``handover/*/{topic}``,
+        whose samples of robots not served are dropped by their key, before decoding, and
+        counted in ``foreign``. Zenoh runs each subscription's callbacks on a Python thread
+        of its own: one subscription per robot and topic was 150 threads at 50 robots, each
+        woken and handed the GIL for every sample (bench/bench_scale.py measures both).
+        """
+        if len(handlers) == 1:
+            [(robot, handler)] = handlers.items()
+            self.subscribe(keys.topic_key(robot, topic), handler, expected, check_stamps)
+            return
+        for robot in handlers:
+            keys.topic_key(robot, topic)  # the robot ids and the topic are valid
+        start = len(keys.ROOT) + 1
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            handler = handlers.get(key[start : key.find("/", start)])
+            if handler is None:
+                self.counters.count_foreign()
+                return
+            self._deliver(key, sample, handler, expected, check_stamps)
+
+        key_expr = f"{keys.ROOT}/*/{topic}"
+        self.raw_subscriber(key_expr, on_sample)
+        self.inputs.append(key_expr)
+
+    def _deliver(
+        self,
+        key: str,
+        sample: zenoh.Sample,
+        handler: Handler,
+        expected: type[M] | None,
+        check_stamps: bool,
+    ) -> None:
+        message = self.accept(key, sample.payload.to_bytes(), expected, check_stamps)
+        if message is None:
+            return
+        try:
+            handler(key, message)
+        except Exception as error:
+            self.counters.note_error(f"{key}: handler failed: {error!r}")
+            self.log.exception("handler for %s failed", key)
 
     def accept(
         self,

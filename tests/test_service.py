@@ -161,3 +161,56 @@ def test_a_publish_after_the_service_closed_is_dropped_not_raised(router, client
     time.sleep(0.3)
     assert len(got) == 1
     subscriber.undeclare()
+
+
+def test_a_service_of_several_robots_takes_each_topic_on_one_subscription(router, client) -> None:
+    """Several robots: one subscription per topic (``handover/*/joint_states``), each
+    robot's messages to its own handler, a robot not served dropped by its key and counted
+    as ``foreign``, and a payload on a served robot's key still validated; one robot: its
+    own key."""
+    from common.service import Service
+    from common.session import ZenohSettings
+
+    got: dict[str, list[int]] = {"r1": [], "r2": []}
+
+    class Two(Service):
+        def setup(self) -> None:
+            self.subscribe_topic(
+                "joint_states",
+                {
+                    robot: (lambda key, message, r=robot: got[r].append(message.seq))
+                    for robot in got
+                },
+            )
+
+    class One(Service):
+        def setup(self) -> None:
+            self.subscribe_topic("joint_states", {"r1": lambda key, message: None})
+
+    two = Two("two", ["r1", "r2"], ZenohSettings(connect=[router]))
+    one = One("one", ["r1"], ZenohSettings(connect=[router]))
+    two.start()
+    one.start()
+    try:
+        assert two.inputs == ["handover/*/joint_states"]
+        assert one.inputs == ["handover/r1/joint_states"]
+        example = next(m for m in examples() if isinstance(m, schemas.JointState))
+        time.sleep(0.5)  # the subscriptions reach the router
+        for seq, robot in enumerate(["r1", "r2", "r3", "r1", "r2"]):
+            message = schemas.JointState(
+                **{
+                    **{n: getattr(example, n) for n in example.__struct_fields__},
+                    "robot": robot,
+                    "seq": seq,
+                    "stamp_ns": time.time_ns(),
+                }
+            )
+            _put(client, keys.topic_key(robot, "joint_states"), schemas.encode(message))
+        _put(client, keys.topic_key("r2", "joint_states"), b"\x01not msgpack")
+        wait_for(lambda: len(got["r1"]) + len(got["r2"]) == 4 and two.counters.rejected == 1, 5)
+        assert got == {"r1": [0, 3], "r2": [1, 4]}
+        assert two.counters.foreign == 1 and two.counters.received == 5
+        assert query_json(client, keys.status_key("r1", "two"))["foreign"] == 1
+    finally:
+        two.close()
+        one.close()

@@ -38,20 +38,19 @@ class Fusion(Service):
     def setup(self) -> None:
         self.decision_pubs = {r: self.publisher(r, "decision") for r in self.robots}
         self.command_pubs = {r: self.publisher(r, "gripper/command") for r in self.robots}
-        for robot in self.robots:
-            machine = self.machines[robot]
+        inputs = {  # topic → the machine's method that takes it
+            "gripper/state": "gripper",
+            "joint_states": "joint_state",
+            "action": "action",
+            "fingertips": "fingertips",
+        }
+        for topic in sorted(self.streams):
             handlers = {
-                "gripper/state": machine.gripper,
-                "joint_states": machine.joint_state,
-                "action": machine.action,
-                "fingertips": machine.fingertips,
+                robot: functools.partial(self._feed, robot, getattr(machine, inputs[topic]))
+                for robot, machine in self.machines.items()
             }
-            for topic in sorted(self.streams):
-                self.subscribe(
-                    keys.topic_key(robot, topic),
-                    functools.partial(self._feed, robot, handlers[topic]),
-                    check_stamps=topic != "joint_states",
-                )
+            self.subscribe_topic(topic, handlers, check_stamps=topic != "joint_states")
+        for robot in self.robots:
             self.liveliness_subscriber(
                 f"{keys.robot_prefix(robot)}/alive/*",
                 functools.partial(self._on_alive, robot),

@@ -118,13 +118,29 @@ class RobotPipeline:
         self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, effort: np.ndarray
     ) -> list[Estimate]:
         """One joint state (stamps increasing) → the estimates to publish now."""
+        return self.classify_all(self.windows(stamp_ns, position, velocity, effort))
+
+    def windows(
+        self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, effort: np.ndarray
+    ) -> list[tuple[WindowReady, bool]]:
+        """:meth:`push` without the model: the windows and prefixes one joint state
+        completes, each with whether the arm was still then, for :meth:`classify` (which the
+        service runs on a thread of its own)."""
         self.motion.push(stamp_ns, velocity)
         if self.wrench_topic:
             self.position = np.asarray(position, dtype=float)
             return []
-        return self._windows(
-            stamp_ns, self.stream.push(stamp_ns, effort, position, self._settled(stamp_ns))
-        )
+        ready = self.stream.push(stamp_ns, effort, position, self._settled(stamp_ns))
+        return self._with_stillness(stamp_ns, ready)
+
+    def _with_stillness(
+        self, stamp_ns: int, windows: list[WindowReady]
+    ) -> list[tuple[WindowReady, bool]]:
+        still = self.motion.still_at(stamp_ns) if windows else True
+        return [(ready, still) for ready in windows]
+
+    def classify_all(self, windows: list[tuple[WindowReady, bool]]) -> list[Estimate]:
+        return [e for ready, still in windows if (e := self.classify(ready, still)) is not None]
 
     def push_wrench(self, stamp_ns: int, force: np.ndarray, torque: np.ndarray) -> list[Estimate]:
         """One wrench at the object (base frame; a wrist F/T sensor) → estimates to publish.
@@ -138,25 +154,22 @@ class RobotPipeline:
         except ValueError:
             rotation = np.eye(3)
         sample = np.concatenate([rotation.T @ np.asarray(force), rotation.T @ np.asarray(torque)])
-        return self._windows(
-            stamp_ns, self.stream.push(stamp_ns, sample, None, self._settled(stamp_ns))
-        )
+        ready = self.stream.push(stamp_ns, sample, None, self._settled(stamp_ns))
+        return self.classify_all(self._with_stillness(stamp_ns, ready))
 
     def _settled(self, stamp_ns: int) -> bool:
         return self.motion.settled_at(stamp_ns)
 
-    def _windows(self, stamp_ns: int, windows: list[WindowReady]) -> list[Estimate]:
-        still = self.motion.still_at(stamp_ns)
-        estimates = []
-        for ready in windows:
-            estimate = self._classify(ready)
-            if estimate is None:
-                continue
-            if estimate.label in RECEIVE_ACTIONS and (ready.moved or not still):
-                self.withheld_moving += 1
-                continue
-            estimates.append(estimate)
-        return estimates
+    def classify(self, ready: WindowReady, still: bool) -> Estimate | None:
+        """The estimate to publish for one window or prefix, if any (``still``: the arm was
+        still as it ended)."""
+        estimate = self._classify(ready)
+        if estimate is None:
+            return None
+        if estimate.label in RECEIVE_ACTIONS and (ready.moved or not still):
+            self.withheld_moving += 1
+            return None
+        return estimate
 
     def _classify(self, ready: WindowReady) -> Estimate | None:
         if ready.complete:

@@ -1,6 +1,13 @@
-"""The torque_classifier service: joint states in, onset windows and actions out."""
+"""The torque_classifier service: joint states in, onset windows and actions out.
+
+Joint states are cut into windows on Zenoh's delivery thread, and the windows classified on
+a thread of the service's own (``classify``), in order: torch releases the GIL while it
+computes, so one robot's inference does not hold up the next robot's joint states (with one
+subscription per topic, all robots' arrive on one thread: common/service.py).
+"""
 
 import functools
+import queue
 import threading
 import time
 from pathlib import Path
@@ -8,13 +15,14 @@ from typing import Any
 
 import numpy as np
 
-from common import keys, schemas
+from common import schemas
 from common.motion import MotionRule
 from common.service import RollingStats, Service
 from common.session import ZenohSettings
 from common.vocabulary import HOLDING_GRASPS
 from services.torque_classifier.model import Classifier
 from services.torque_classifier.pipeline import Estimate, RobotPipeline, model_rule
+from services.torque_classifier.stream import WindowReady
 
 MODELS = Path(__file__).resolve().parent / "models"
 # The default: the wrench at the object, any pose (wrench.py, issue 16).
@@ -65,23 +73,24 @@ class TorqueClassifier(Service):
         self.holding = dict.fromkeys(robots, False)
         self.handovers = 0  # grasps that began a handover (each forgets the last act)
         self.inference_ms = RollingStats()
+        self.to_classify: queue.SimpleQueue[tuple[str, list[tuple[WindowReady, bool]]] | None]
+        self.to_classify = queue.SimpleQueue()
+        self.classifying = threading.Thread(
+            target=self._classify_loop, name="classify", daemon=True
+        )
 
     def setup(self) -> None:
+        self.classifying.start()
         self.window_pubs = {r: self.publisher(r, "torque/window") for r in self.robots}
         self.action_pubs = {r: self.publisher(r, "action") for r in self.robots}
-        for robot in self.robots:
-            self.subscribe(
-                keys.topic_key(robot, "joint_states"),
-                functools.partial(self._on_joint_state, robot),
-                check_stamps=False,
-            )
-            if self.wrench_topic:
-                self.subscribe(
-                    keys.topic_key(robot, "wrench"), functools.partial(self._on_wrench, robot)
-                )
-            self.subscribe(
-                keys.topic_key(robot, "gripper/state"), functools.partial(self._on_gripper, robot)
-            )
+
+        def each(handler: Any) -> dict[str, Any]:
+            return {robot: functools.partial(handler, robot) for robot in self.robots}
+
+        self.subscribe_topic("joint_states", each(self._on_joint_state), check_stamps=False)
+        if self.wrench_topic:
+            self.subscribe_topic("wrench", each(self._on_wrench))
+        self.subscribe_topic("gripper/state", each(self._on_gripper))
 
     def _on_gripper(self, robot: str, key: str, state: schemas.GripperState) -> None:
         """A grasp that begins to hold is a new handover: the stream forgets the last act."""
@@ -110,14 +119,29 @@ class TorqueClassifier(Service):
             if restarted:
                 self.log.info("%s: joint states restarted (seq 0, clock back)", robot)
                 pipeline.restart()
-            estimates = pipeline.push(
+            windows = pipeline.windows(
                 state.stamp_ns,
                 np.asarray(state.position),
                 np.asarray(state.velocity),
                 np.asarray(state.effort),
             )
-        for estimate in estimates:
-            self._publish(robot, estimate)
+        if windows:
+            self.to_classify.put((robot, windows))
+
+    def _classify_loop(self) -> None:
+        while (item := self.to_classify.get()) is not None:
+            robot, windows = item
+            try:
+                for estimate in self.pipelines[robot].classify_all(windows):
+                    self._publish(robot, estimate)
+            except Exception as error:
+                self.counters.note_error(f"{robot}: classification failed: {error!r}")
+                self.log.exception("classification for %s failed", robot)
+
+    def teardown(self) -> None:
+        if self.classifying.is_alive():
+            self.to_classify.put(None)
+            self.classifying.join(5.0)
 
     def _publish(self, robot: str, estimate: Estimate) -> None:
         ready, probabilities, labels = estimate.ready, estimate.probabilities, estimate.labels
