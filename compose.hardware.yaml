@@ -24,5 +24,7 @@ services:
 
   fusion:
     # The arm's stamps keep real time (the bridge stamps on arrival), so joint states whose
-    # delivery keeps growing are queued on the link, not a slow simulated clock.
-    command: ["fusion", "--policy", "${HANDOVER_POLICY:-fusion}", "--clock-drift", "0.05"]
+    # delivery keeps growing are queued on the link or behind fusion, not a slow simulated
+    # clock. 0.001 s/s is twice the most NTP slews a clock (500 ppm); 0.05 let an overloaded
+    # fusion release on evidence 1.6 s old (docs/reliability.md).
+    command: ["fusion", "--policy", "${HANDOVER_POLICY:-fusion}", "--clock-drift", "0.001"]

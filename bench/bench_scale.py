@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from bench._harness import free_port, handover, percentile, result
-from bench.fleet import RECEIVE, Fleet, cpu_s, rss_mb, simulate_acts
+from bench.fleet import FUSION_FLAGS, RECEIVE, Fleet, cpu_s, rss_mb, simulate_acts
 from common import keys
 from common.session import ZenohSettings, open_session
 
@@ -63,7 +63,7 @@ def run_step(
     robot_arg = ",".join(names)
     services = ["fusion"] if part == "fusion" else ["torque_classifier", "fusion"]
     for service in services:
-        extra = ["--policy", "fusion"] if service == "fusion" else []
+        extra = list(FUSION_FLAGS) if service == "fusion" else []
         procs[service] = handover(
             service, "--robot", robot_arg, "--connect", endpoint, *extra,
             log=out / f"{service}-{tag}.log", tree=tree,

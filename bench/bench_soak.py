@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from bench._harness import free_port, handover, percentile, result
-from bench.fleet import GAP_S, PRE_ROLL_S, RECEIVE, Fleet, rss_mb, simulate_acts
+from bench.fleet import FUSION_FLAGS, GAP_S, PRE_ROLL_S, RECEIVE, Fleet, rss_mb, simulate_acts
 from common import keys
 from common.mcap_io import read_recording
 from common.session import ZenohSettings, open_session
@@ -89,7 +89,7 @@ def run_soak(
         log=out / "torque_classifier.log",
     )  # fmt: skip
     procs["fusion"] = handover(
-        "fusion", "--robot", robot_arg, "--connect", endpoint, "--policy", "fusion",
+        "fusion", "--robot", robot_arg, "--connect", endpoint, *FUSION_FLAGS,
         log=out / "fusion.log",
     )  # fmt: skip
     procs["recorder"] = handover(

@@ -36,6 +36,12 @@ GAP_S = 0.5  # between trials: the hand closes on the next object
 # the classifier's stream restarts at every trial and needs a second of quiet to learn the
 # noise (onset.py's warm-up) before it can see an act: a real arm's stream never pauses.
 PRE_ROLL_S = 1.5
+# fusion as the benchmarks run it. The fleet stamps on the wall clock, as a real arm's
+# driver does, so fusion gets the real arm's clock drift (compose.hardware.yaml): with the
+# simulated lab's default (1.0), or the 0.05 the hardware file had, a fusion that falls
+# behind its input takes the growing delay for a slow robot clock and releases on evidence
+# seconds old (80 and 16 false releases at 200 robots on a slow machine, 2026-12-17).
+FUSION_FLAGS = ("--policy", "fusion", "--clock-drift", "0.001")
 
 
 @dataclass(frozen=True)

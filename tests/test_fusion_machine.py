@@ -512,12 +512,26 @@ def test_a_starved_simulated_world_far_below_real_time_is_not_late() -> None:
 
 
 def test_a_backlog_growing_on_a_real_time_arm_is_late() -> None:
-    # A real arm's clock keeps real time (compose.hardware.yaml: --clock-drift 0.05), so a
+    # A real arm's clock keeps real time (compose.hardware.yaml: --clock-drift 0.001), so a
     # delivery that grows while samples keep coming is a queue on the link: 0.2 s/s here.
-    rig = Rig("torque", clock_drift=0.05).holding()
+    rig = Rig("torque", clock_drift=0.001).holding()
     for _ in range(120):
         rig.t += 20 * MS
         rig.arrival += 25 * MS
+        rig.joint()
+        rig.gripper("pinch", True)
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not decision.release and "late: the robot's clock is" in decision.reason
+
+
+def test_on_the_real_arm_a_fusion_that_falls_slowly_behind_its_input_is_late() -> None:
+    # An overloaded fusion (200 robots on 2 cores, bench_scale, 2026-12-17) fell behind its
+    # queue by about 36 ms a second and released on evidence 1.6 s old under 0.05 of drift.
+    hardware = parse(_compose_command(ROOT / "compose.hardware.yaml", "fusion")[1:])[2]
+    rig = Rig("torque", clock_drift=hardware.clock_drift).holding()
+    for _ in range(400):
+        rig.t += 25 * MS
+        rig.arrival += round(25.9 * MS)
         rig.joint()
         rig.gripper("pinch", True)
     [decision] = rig.action("pull", onset_ms=rig_onset(rig))
@@ -558,7 +572,7 @@ def test_on_the_real_arm_fusion_runs_with_a_strict_clock_and_in_the_lab_with_a_l
     hardware = _compose_command(ROOT / "compose.hardware.yaml", "fusion")
     simulated = _compose_command(ROOT / "compose.yaml", "fusion")
     assert hardware[0] == simulated[0] == "fusion"
-    assert parse(hardware[1:])[2].clock_drift == 0.05
+    assert parse(hardware[1:])[2].clock_drift == 0.001
     assert parse(simulated[1:])[2].clock_drift == 1.0
 
 

@@ -116,6 +116,16 @@ def test_a_gentle_hold_is_borne_out_after_it_joined_the_running_baseline() -> No
     assert gentle.problem(now, "hold", ONSET) is None
 
 
+def test_what_bore_a_receiving_estimate_out_is_said() -> None:
+    held, now = fed((0.1, 0.2, 0.6))
+    assert held.bearing(now, "hold", ONSET) == (
+        "borne out: the force at the object (+0.10, +0.20, +0.60) N since the onset"
+    )
+    assert held.bearing(now, "bump", ONSET) is None  # no check applies to it
+    off, now = fed((0.0, 0.2, 0.6), hold_n=0.0)
+    assert off.bearing(now, "hold", ONSET) is None
+
+
 def test_a_window_cut_at_a_let_go_bears_out_neither_a_pull_nor_a_hold() -> None:
     guard, t = fed((-8.0, 0.0, -3.0), load_ms=1000)
     let_go = t + 25 * MS

@@ -322,6 +322,8 @@ class ReleaseMachine:
             pushed = self.push_guard.problem(now, label, trigger.onset_ns)
             if pushed is not None:
                 problems.append(pushed)
+            elif (bearing := self.push_guard.bearing(now, label, trigger.onset_ns)) is not None:
+                findings.append(bearing)
         release = verdict and not problems
         ages = {stream: ms(now - stamp) for stream, stamp in evidence.items()}
         evidence["joint_states"] = now

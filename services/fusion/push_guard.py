@@ -198,13 +198,11 @@ class PushGuard:
             return f"pushed: the force at the object {shown} goes back by more than {threshold:g} N"
         if down > threshold and -back < threshold:
             return f"pushed: the force at the object {shown} goes down by more than {threshold:g} N"
-        if not self.live or onset_ns is None:
-            return None
-        pulls, holds = label in PULLS and self.pull_n > 0, label == "hold" and self.hold_n > 0
-        borne = self.force_since(now_ns, onset_ns) if pulls or holds else None
+        borne = self.borne(now_ns, label, onset_ns)
         if borne is None:
             return None
-        since = f"({borne[0]:+.1f}, {borne[1]:+.1f}, {borne[2]:+.1f}) N since the onset"
+        pulls, holds = label in PULLS, label == "hold"
+        since = _since(borne)
         if pulls and float(borne[0]) < self.pull_n:
             return (
                 f"not pulled: the force at the object {since} pulls by less than "
@@ -216,3 +214,20 @@ class PushGuard:
                 "less than a hold carries"
             )
         return None
+
+    def borne(self, now_ns: int, label: str | None, onset_ns: int | None) -> np.ndarray | None:
+        """The force since the onset that a ``label`` estimate is checked against, or None
+        where no check applies (not a receiving label, the check off, the arm not live)."""
+        if not self.live or onset_ns is None:
+            return None
+        pulls, holds = label in PULLS and self.pull_n > 0, label == "hold" and self.hold_n > 0
+        return self.force_since(now_ns, onset_ns) if pulls or holds else None
+
+    def bearing(self, now_ns: int, label: str | None, onset_ns: int | None) -> str | None:
+        """What bore a receiving estimate out, for its decision's reason (None: no check)."""
+        borne = self.borne(now_ns, label, onset_ns)
+        return None if borne is None else f"borne out: the force at the object {_since(borne)}"
+
+
+def _since(force: np.ndarray) -> str:
+    return f"({force[0]:+.2f}, {force[1]:+.2f}, {force[2]:+.2f}) N since the onset"
