@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from common import gen3
+from services.fusion.config import FusionConfig
 from services.fusion.force import ForceConfig
 from services.fusion.push_guard import PushGuard
 
@@ -23,7 +24,7 @@ def torques_for(force: np.ndarray, grasp: str = "pinch") -> np.ndarray:
 def fed(
     force: tuple[float, float, float],
     pull_n: float = 1.0,
-    hold_n: float = 0.3,
+    hold_n: float = FusionConfig().push_guard_hold_n,
     quiet_ms: int = 800,
     load_ms: int = 300,
 ) -> tuple[PushGuard, int]:
@@ -89,10 +90,10 @@ def test_without_a_baseline_a_release_waits() -> None:
 
 
 def test_a_pull_estimate_must_be_borne_out_by_a_pull_since_its_onset() -> None:
-    weak, now = fed((0.4, 0.0, 0.0))
+    weak, now = fed((0.5, 0.0, 0.0))
     problem = weak.problem(now, "pull", ONSET)
     assert problem is not None and problem.startswith("not pulled"), problem
-    assert weak.problem(now, "hold", ONSET) is None  # 0.4 N carried: over a hold's 0.3 N
+    assert weak.problem(now, "hold", ONSET) is None  # 0.5 N carried: over a hold's 0.4 N
     pulled, later = fed((4.0, 0.0, 0.5))
     assert pulled.problem(later, "pull-up", ONSET) is None
     off, now = fed((0.4, 0.0, 0.0), pull_n=0.0)
@@ -105,6 +106,12 @@ def test_a_hold_estimate_must_carry_what_a_hold_carries() -> None:
     assert problem is not None and problem.startswith("not held"), problem
     off, now = fed((0.1, 0.0, 0.15), hold_n=0.0)
     assert off.problem(now, "hold", ONSET) is None
+    # A grasp let go carries under 0.4 N (sim/scenarios.py); §5's gentlest hold 0.5 N.
+    touch, now = fed((0.2, 0.0, 0.3))
+    problem = touch.problem(now, "hold", ONSET)
+    assert problem is not None and problem.startswith("not held"), problem
+    gentlest, now = fed((0.0, 0.0, 0.5))
+    assert gentlest.problem(now, "hold", ONSET) is None
 
 
 def test_a_gentle_hold_is_borne_out_after_it_joined_the_running_baseline() -> None:

@@ -65,7 +65,7 @@ class FusionConfig:
         "than this (N; 0: off)",
     )
     push_guard_hold_n: float = setting(
-        0.3, "…and on a hold estimate while the force since its onset is under this (N; 0: off)"
+        0.4, "…and on a hold estimate while the force since its onset is under this (N; 0: off)"
     )
     push_guard_span_ms: float = setting(100.0, "the push guard averages the force this long (ms)")
     force: ForceConfig = field(default_factory=ForceConfig)

@@ -22,7 +22,9 @@ scenarios released those. So a receiving estimate must also be borne out by the 
 taken against the baseline from before the act's onset (a gentle hold under ``quiet_n``
 would otherwise join the running baseline and vanish from it): a pull or pull-up must pull
 toward the receiver by ``pull_n`` (1 N; §5's pull is at least 4.3 N of it once risen), a
-hold must carry ``hold_n`` (0.3 N: §5's hold is 0.5–3 N, less the 100 ms mean's noise).
+hold must carry ``hold_n`` (0.4 N: §5's hold is 0.5–3 N; the scenarios' grasp let go carries
+under 0.4 N, and of the development suite's holds the least was estimated at 0.46 N, its
+touches at 0.35 N at most: 0.3 N released one touch in five of a sealed round).
 Those two checks apply only once the handover's joint torques have changed at all: a
 client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
 that is not a real arm) bears nothing out, and must not be refused for it.
