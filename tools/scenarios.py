@@ -12,8 +12,8 @@ worst case for vision.
 
 ``--runs`` scenario runs go through the catalogue in turn, each by the next subject of the
 population: ``dev`` (sc01–sc30), the one this command runs; ``sealed`` (the round of
-``SEALED_ROUND``: sw01–sw30 next; sz01–sz30 were spent at 4cd6aa9, sy01–sy30 at 59aa8c0,
-sx01–sx30 at c7752d0) is reported once, from a committed tree, by
+``SEALED_ROUND``: sv01–sv30 next; sz01–sz30 were spent at 4cd6aa9, sy01–sy30 at 59aa8c0,
+sx01–sx30 at c7752d0, sw01–sw30 at 2e0a71d) is reported once, from a committed tree, by
 ``bench/bench_scenarios.py``. Targets
 (issue 18): no false release in ≥ 500 runs, and ≥ 99 % of receiving acts released. The
 report (``REPORT.md``, ``runs.csv``, ``summary.json`` in ``--out``) gives each scenario's
@@ -56,9 +56,10 @@ SEALED_ROUNDS = {
     1: tuple(f"sz{i:02d}" for i in range(1, 31)),  # at 4cd6aa9 (played), 1b493c1 (real)
     2: tuple(f"sy{i:02d}" for i in range(1, 31)),  # at 59aa8c0 (played), 244dbcb (real)
     3: tuple(f"sx{i:02d}" for i in range(1, 31)),  # at c7752d0 (played), f233d36 (real)
-    4: tuple(f"sw{i:02d}" for i in range(1, 31)),
+    4: tuple(f"sw{i:02d}" for i in range(1, 31)),  # at 2e0a71d (played), b25f29e (real)
+    5: tuple(f"sv{i:02d}" for i in range(1, 31)),
 }
-SEALED_ROUND = 4  # the round the next sealed run draws
+SEALED_ROUND = 5  # the round the next sealed run draws
 POPULATIONS = {
     "dev": tuple(f"sc{i:02d}" for i in range(1, 31)),
     "spent": tuple(s for r in range(1, SEALED_ROUND) for s in SEALED_ROUNDS[r]),
