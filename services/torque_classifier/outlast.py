@@ -109,7 +109,6 @@ class Outlasting:
         self.start_ns: int | None = None
         self.channels: list[np.ndarray] = []
         self.torques: list[np.ndarray] = []
-        self.forces: list[np.ndarray] = []
         self.rest: tuple[np.ndarray, np.ndarray] | None = None
         self.after = 0
 
@@ -124,8 +123,7 @@ class Outlasting:
         first three the force, and the joint torques); ``rest``: the channels and torques
         before the acts it belongs to."""
         self.start_ns = start_ns
-        self.channels, self.torques = list(channels), list(torques)
-        self.forces = [sample[:FORCE] for sample in channels]
+        self.channels, self.torques = channels, list(torques)  # channels: the caller's copy
         self.rest = rest
         self.after = 0
 
@@ -135,11 +133,11 @@ class Outlasting:
             return None
         self.channels.append(channels)
         self.torques.append(torques)
-        self.forces.append(channels[:FORCE])
         self.after += 1
-        earliest = len(self.forces) - self.window + 1
+        earliest = len(self.channels) - self.window + 1
         rest_channels, rest_torques = self.rest
-        begun = outlasting_onset(np.asarray(self.forces), earliest, rest_channels[:FORCE])
+        forces = np.asarray(self.channels)[:, :FORCE]
+        begun = outlasting_onset(forces, earliest, rest_channels[:FORCE])
         if begun is not None:
             found = FollowOn(
                 self.start_ns + begun * self.period_ns,
