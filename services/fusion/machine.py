@@ -319,11 +319,9 @@ class ReleaseMachine:
         verdict = bool(verdicts) and all(verdicts)
         if verdict and self.push_guard is not None and trigger.kind == TriggerKind.ACTION:
             label = trigger.action.label if trigger.action is not None else None
-            pushed = self.push_guard.problem(now, label, trigger.onset_ns)
-            if pushed is not None:
-                problems.append(pushed)
-            elif (bearing := self.push_guard.bearing(now, label, trigger.onset_ns)) is not None:
-                findings.append(bearing)
+            pushed, bearing = self.push_guard.verdict(now, label, trigger.onset_ns)
+            problems += [pushed] if pushed is not None else []
+            findings += [bearing] if bearing is not None else []
         release = verdict and not problems
         ages = {stream: ms(now - stamp) for stream, stamp in evidence.items()}
         evidence["joint_states"] = now

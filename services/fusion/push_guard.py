@@ -189,46 +189,58 @@ class PushGuard:
     ) -> str | None:
         """Why a release on an estimate of ``label`` (its act's onset ``onset_ns``) must wait
         now, or None."""
+        return self.verdict(now_ns, label, onset_ns)[0]
+
+    def bearing(self, now_ns: int, label: str | None, onset_ns: int | None) -> str | None:
+        """What bore a receiving estimate out, for its decision's reason (None: no check)."""
+        return self.verdict(now_ns, label, onset_ns)[1]
+
+    def verdict(
+        self, now_ns: int, label: str | None = None, onset_ns: int | None = None
+    ) -> tuple[str | None, str | None]:
+        """:meth:`problem` and, where there is none, :meth:`bearing`: the force is taken once."""
         force = self.mean_force(now_ns)
         if force is None:
             return (
-                "missing: no estimate of the force at the object yet (its baseline is being learnt)"
+                "missing: no estimate of the force at the object yet "
+                "(its baseline is being learnt)",
+                None,
             )
         back, down, threshold = -float(force[0]), -float(force[2]), self.threshold_n
         shown = f"({force[0]:+.1f}, {force[1]:+.1f}, {force[2]:+.1f}) N"
         if back > threshold:
-            return f"pushed: the force at the object {shown} goes back by more than {threshold:g} N"
+            return (
+                f"pushed: the force at the object {shown} goes back by more than {threshold:g} N",
+                None,
+            )
         if down > threshold and -back < threshold:
-            return f"pushed: the force at the object {shown} goes down by more than {threshold:g} N"
-        borne = self.borne(now_ns, label, onset_ns)
+            return (
+                f"pushed: the force at the object {shown} goes down by more than {threshold:g} N",
+                None,
+            )
+        borne = self._borne(now_ns, label, onset_ns)
         if borne is None:
-            return None
-        pulls, holds = label in PULLS, label == "hold"
+            return None, None
         since = _since(borne)
-        if pulls and float(borne[0]) < self.pull_n:
+        if label in PULLS and float(borne[0]) < self.pull_n:
             return (
                 f"not pulled: the force at the object {since} pulls by less than "
                 f"{self.pull_n:g} N, which a {label} does"
-            )
-        if holds and float(np.linalg.norm(borne)) < self.hold_n:
+            ), None
+        if label == "hold" and float(np.linalg.norm(borne)) < self.hold_n:
             return (
                 f"not held: the force at the object {since} is under {self.hold_n:g} N, "
                 "less than a hold carries"
-            )
-        return None
+            ), None
+        return None, f"borne out: the force at the object {since}"
 
-    def borne(self, now_ns: int, label: str | None, onset_ns: int | None) -> np.ndarray | None:
+    def _borne(self, now_ns: int, label: str | None, onset_ns: int | None) -> np.ndarray | None:
         """The force since the onset that a ``label`` estimate is checked against, or None
         where no check applies (not a receiving label, the check off, the arm not live)."""
         if not self.live or onset_ns is None:
             return None
         pulls, holds = label in PULLS and self.pull_n > 0, label == "hold" and self.hold_n > 0
         return self.force_since(now_ns, onset_ns) if pulls or holds else None
-
-    def bearing(self, now_ns: int, label: str | None, onset_ns: int | None) -> str | None:
-        """What bore a receiving estimate out, for its decision's reason (None: no check)."""
-        borne = self.borne(now_ns, label, onset_ns)
-        return None if borne is None else f"borne out: the force at the object {_since(borne)}"
 
 
 def _since(force: np.ndarray) -> str:
