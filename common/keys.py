@@ -5,6 +5,7 @@ reserved for the recorder's own queryables (``handover/recorder/{start,stop,stat
 is not a valid robot id.
 """
 
+import functools
 import re
 from dataclasses import dataclass
 
@@ -108,8 +109,10 @@ def parse_key(key: str) -> ParsedKey:
     raise KeySpaceError(f"{key!r}: unknown topic {rest!r}")
 
 
+@functools.lru_cache(maxsize=8192)
 def schema_for_key(key: str) -> type[schemas.Message] | None:
-    """The schema a key carries, or None for keys outside the topic table."""
+    """The schema a key carries, or None for keys outside the topic table (remembered for
+    the keys last seen: a service asks it for every sample of every robot it serves)."""
     try:
         return parse_key(key).schema
     except KeySpaceError:

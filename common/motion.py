@@ -18,6 +18,7 @@ the arm as well, and is then motion too: neither gives the object.
 """
 
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,36 +58,46 @@ class ArmMotion:
         self.reset()
 
     def reset(self) -> None:
-        self._recent: deque[tuple[int, np.ndarray]] = deque()
-        self._sum: np.ndarray | None = None
+        self._recent: deque[tuple[int, list[float]]] = deque()
+        self._sum: list[float] | None = None
         self.last_stamp_ns: int | None = None
         self.moved_until_ns: int | None = None  # the last stamp at which it was moving
-        self.mean_velocity: np.ndarray | None = None
-        self.last_velocity: np.ndarray | None = None
+        self.mean_velocity: list[float] | None = None
+        self.last_velocity: list[float] | None = None
         self.moves = 0  # moves seen (each start of a sustained motion)
         self._moving = False
         self._travelling = False
 
-    def push(self, stamp_ns: int, velocity: np.ndarray | list[float]) -> bool:
+    def push(self, stamp_ns: int, velocity: Iterable[float] | np.ndarray) -> bool:
         """Add one joint state; True while the arm moves."""
-        value = np.asarray(velocity, dtype=float)
+        # Per joint state of every robot a service serves: plain floats, as numpy's call
+        # overhead on seven values was most of this (bench/bench_per_sample.py). The sums
+        # are the same float64 additions in the same order, so the rule reads the same.
+        value = (
+            velocity.tolist() if isinstance(velocity, np.ndarray) else [float(v) for v in velocity]
+        )
         if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
             return self._moving  # out of order or repeated: already counted
-        if self._sum is None or self._sum.shape != value.shape:
+        if self._sum is None or len(self._sum) != len(value):
             self._recent.clear()
-            self._sum = np.zeros_like(value)
+            self._sum = [0.0] * len(value)
         self._recent.append((stamp_ns, value))
-        self._sum += value
+        total = [a + b for a, b in zip(self._sum, value, strict=True)]
         while self._recent and self._recent[0][0] <= stamp_ns - self._span_ns:
-            self._sum -= self._recent.popleft()[1]
+            old = self._recent.popleft()[1]
+            total = [a - b for a, b in zip(total, old, strict=True)]
+        self._sum = total
         self.last_stamp_ns = stamp_ns
-        self.mean_velocity = self._sum / len(self._recent)
+        count = len(self._recent)
+        self.mean_velocity = mean = [v / count for v in total]
         self.last_velocity = value
-        travelling = bool(np.any(np.abs(self.mean_velocity) > self.rule.threshold_rad_s))
+        threshold = self.rule.threshold_rad_s
+        travelling = any(v > threshold or -v > threshold for v in mean)
         if travelling and not self._travelling:
             self.moves += 1
         self._travelling = travelling
-        self._moving = travelling or bool(np.any(np.abs(value) > self.rule.instant_rad_s))
+        instant = self.rule.instant_rad_s
+        self._moving = travelling or any(v > instant or -v > instant for v in value)
         if travelling:
             self.moved_until_ns = stamp_ns
         return self._moving
@@ -117,7 +128,8 @@ class ArmMotion:
     def problem(self, stamp_ns: int) -> str | None:
         """Why the arm is not still at ``stamp_ns``, in words; None when it is."""
         if self._moving and self.mean_velocity is not None and self.last_velocity is not None:
-            joint = int(np.argmax(np.abs(self.last_velocity)))
+            speeds = [abs(v) for v in self.last_velocity]
+            joint = speeds.index(max(speeds))
             return (
                 f"moving: the arm moves (joint_{joint + 1} at "
                 f"{abs(self.last_velocity[joint]):.3f} rad/s, "

@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 import zenoh
 
 from common import __version__, keys, schemas
+from common.drain import SampleDrain
 from common.logs import add_logging_arguments, setup_logging
 from common.session import (
     ZenohSettings,
@@ -242,18 +243,29 @@ class Service:
         self.stop_event = threading.Event()
         self.started_monotonic = time.monotonic()
         self.session: zenoh.Session
+        # A service of several robots takes its input on a session of its own: Zenoh's cost
+        # of routing each received sample grows with every declaration in the session, and
+        # one per robot of tokens, status queryables and publishers (about 1000 in fusion at
+        # 200 robots) made its receiving threads five times as busy as the samples alone.
+        self.data_session: zenoh.Session
         self._declared: list[Any] = []  # what close() undeclares: see declare()
         self._publishers: list[TopicPublisher] = []
         self.inputs: list[str] = []  # the key expressions subscribed, shown in the status
+        self._sample_drain: SampleDrain | None = None  # the topics of several robots: one thread
         self.closed_cleanly = True  # False when Zenoh's close hung at the stop
 
     # ---- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
         sys.setswitchinterval(GIL_SWITCH_S)
         self.session = open_session(self.settings, self.stop_event)
+        self.data_session = self.session
+        if len(self.robots) > 1:
+            self.data_session = open_session(self.settings, self.stop_event)
         for key in self.status_keys():
             self.queryable(key, functools.partial(self._on_status, key=key))
         self.setup()
+        if self._sample_drain is not None:
+            self._sample_drain.start()
         # Liveliness last: a peer that sees the token can rely on the service being ready.
         for key in self.alive_keys():
             self.declare(self.session.liveliness().declare_token(key))
@@ -291,6 +303,8 @@ class Service:
                 publisher.undeclare()
             self._publishers.clear()
             self.closed_cleanly = close_session(self.session)
+            if self.data_session is not self.session:
+                self.closed_cleanly &= close_session(self.data_session)
             self.log.info("%s stopped", self.name)
 
     def run(self) -> int:
@@ -298,15 +312,19 @@ class Service:
         install_stop_signals(self.stop_event)
         try:
             self.start()
-        except ConnectionError as error:
-            self.log.error("%s", error)
-            return 2
-        except BaseException:
-            # A half-started service must not linger: an open session keeps the process up.
+        except BaseException as error:
+            # A half-started service must not linger: an open session keeps the process up
+            # (the data session's router may be the one that did not answer).
             self.stop_event.set()
-            session = getattr(self, "session", None)
-            if session is not None:
-                session.close()
+            opened = {
+                id(s): s for s in (getattr(self, n, None) for n in ("session", "data_session"))
+            }
+            for session in opened.values():
+                if session is not None:
+                    session.close()
+            if isinstance(error, ConnectionError):
+                self.log.error("%s", error)
+                return 2
             raise
         try:
             self.loop()
@@ -384,9 +402,11 @@ class Service:
 
         One robot: a subscription on its own key. Several: one on ``handover/*/{topic}``,
         whose samples of robots not served are dropped by their key, before decoding, and
-        counted in ``foreign``. Zenoh runs each subscription's callbacks on a Python thread
-        of its own: one subscription per robot and topic was 150 threads at 50 robots, each
-        woken and handed the GIL for every sample (bench/bench_scale.py measures both).
+        counted in ``foreign``, and all such topics taken on one thread (``SampleDrain``).
+        Zenoh runs each subscription's callbacks on a Python thread of its own: one
+        subscription per robot and topic was 150 threads at 50 robots, each woken and
+        handed the GIL for every sample, and even one per topic spent more of a core on
+        the handing over than on the work at 200 (bench/bench_scale.py measures it).
         """
         if len(handlers) == 1:
             [(robot, handler)] = handlers.items()
@@ -405,7 +425,11 @@ class Service:
             self._deliver(key, sample, handler, expected, check_stamps)
 
         key_expr = f"{keys.ROOT}/*/{topic}"
-        self.raw_subscriber(key_expr, on_sample)
+        if self._sample_drain is None:
+            self._sample_drain = self.declare(
+                SampleDrain(self.data_session, self.name, self.log, self.counters.note_error)
+            )
+        self._sample_drain.subscribe(key_expr, on_sample)
         self.inputs.append(key_expr)
 
     def _deliver(

@@ -164,23 +164,25 @@ def test_a_publish_after_the_service_closed_is_dropped_not_raised(router, client
 
 
 def test_a_service_of_several_robots_takes_each_topic_on_one_subscription(router, client) -> None:
-    """Several robots: one subscription per topic (``handover/*/joint_states``), each
-    robot's messages to its own handler, a robot not served dropped by its key and counted
-    as ``foreign``, and a payload on a served robot's key still validated; one robot: its
-    own key."""
+    """Several robots: one subscription per topic (``handover/*/joint_states``) on a
+    session of its own, taken on one thread, each robot's messages to its own handler, a
+    robot not served dropped by its key and counted as ``foreign``, and a payload on a
+    served robot's key still validated; one robot: its own key, on the service's session."""
     from common.service import Service
     from common.session import ZenohSettings
 
     got: dict[str, list[int]] = {"r1": [], "r2": []}
+    threads: set[str] = set()
+
+    def take(robot: str, message: schemas.Message) -> None:
+        threads.add(threading.current_thread().name)
+        got[robot].append(message.seq)
 
     class Two(Service):
         def setup(self) -> None:
             self.subscribe_topic(
                 "joint_states",
-                {
-                    robot: (lambda key, message, r=robot: got[r].append(message.seq))
-                    for robot in got
-                },
+                {robot: (lambda key, message, r=robot: take(r, message)) for robot in got},
             )
 
     class One(Service):
@@ -194,6 +196,8 @@ def test_a_service_of_several_robots_takes_each_topic_on_one_subscription(router
     try:
         assert two.inputs == ["handover/*/joint_states"]
         assert one.inputs == ["handover/r1/joint_states"]
+        # Several robots: the input on a session of its own, taken on the drain's thread.
+        assert two.data_session is not two.session and one.data_session is one.session
         example = next(m for m in examples() if isinstance(m, schemas.JointState))
         time.sleep(0.5)  # the subscriptions reach the router
         for seq, robot in enumerate(["r1", "r2", "r3", "r1", "r2"]):
@@ -208,7 +212,7 @@ def test_a_service_of_several_robots_takes_each_topic_on_one_subscription(router
             _put(client, keys.topic_key(robot, "joint_states"), schemas.encode(message))
         _put(client, keys.topic_key("r2", "joint_states"), b"\x01not msgpack")
         wait_for(lambda: len(got["r1"]) + len(got["r2"]) == 4 and two.counters.rejected == 1, 5)
-        assert got == {"r1": [0, 3], "r2": [1, 4]}
+        assert got == {"r1": [0, 3], "r2": [1, 4]} and threads == {"two-drain"}
         assert two.counters.foreign == 1 and two.counters.received == 5
         assert query_json(client, keys.status_key("r1", "two"))["foreign"] == 1
     finally:

@@ -257,24 +257,22 @@ class ReleaseMachine:
         now = self.now_ns
         if now is None:
             return decisions
-        wait_ns = round(self.config.pair_wait_ms * 1e6)
+        config = self.config  # this runs at every joint state: its bounds are read once
         for stamp, trigger in self.sync.pending(Stream.TRIGGER):
-            if now - stamp <= wait_ns:
+            if now - stamp <= config.pair_wait_ms * 1e6:
                 continue
             self.sync.discard(Stream.TRIGGER, stamp)
             decisions.append(self._decide(trigger, None, arrival_ns, unpaired=True))
-        acting_ns = round(self.config.acting_timeout_ms * 1e6)
         if (
             self.state == FusionState.ACTING
             and self.acting_onset_ns is not None
-            and now - self.acting_onset_ns > acting_ns
+            and now - self.acting_onset_ns > config.acting_timeout_ms * 1e6
         ):
             self.state = FusionState.HOLDING  # the act's stream broke off (a gap, a restart)
-        timeout_ns = round(self.config.release_timeout_ms * 1e6)
         if (
             self.state == FusionState.RELEASED
             and self.released_at_ns is not None
-            and now - self.released_at_ns > timeout_ns
+            and now - self.released_at_ns > config.release_timeout_ms * 1e6
         ):
             self.counts["unexecuted_release"] += 1
             self.state = FusionState.HOLDING

@@ -30,6 +30,7 @@ class Fusion(Service):
             for robot in robots
         }
         self.locks = {robot: threading.Lock() for robot in robots}
+        self.joint_keys = {robot: keys.topic_key(robot, "joint_states") for robot in robots}
         self.last_reason: dict[str, str] = {}
         self.overhead_ms = RollingStats()  # publication − newest evidence stamp (wall clock)
         self.processing_ms = RollingStats()  # publication − arrival of the input that decided
@@ -65,7 +66,7 @@ class Fusion(Service):
         arrival = time.monotonic_ns()
         with self.locks[robot]:
             if isinstance(message, schemas.JointState):
-                key = keys.topic_key(robot, "joint_states")
+                key = self.joint_keys[robot]
                 problem, restarted = self.stamps.check_or_restart(
                     key, message.stamp_ns, message.seq
                 )

@@ -30,6 +30,7 @@ class WrenchEstimator:
     def __init__(self, grasp: str = "power") -> None:
         self.kinematics = gen3.Gen3Kinematics(grasp=grasp)
         self._q: np.ndarray | None = None
+        self._q_bytes = b""
         self._gravity = np.zeros(7)
         self._solve = np.zeros((6, 7))
         self.recomputed = 0
@@ -48,10 +49,13 @@ class WrenchEstimator:
         self._solve = -turn @ np.linalg.pinv(jacobian.T)
         self._gravity = kinematics.gravity(q)
         self._q = q.copy()
+        self._q_bytes = self._q.tobytes()
         self.recomputed += 1
 
     def __call__(self, position: np.ndarray, effort: np.ndarray) -> np.ndarray:
         q = np.asarray(position, dtype=float)
-        if self._q is None or np.max(np.abs(q - self._q)) > REUSE_RAD:
+        # The same pose again (an arm at rest, every sample): no arithmetic to find it out.
+        same = self._q is not None and q.tobytes() == self._q_bytes
+        if not same and (self._q is None or np.max(np.abs(q - self._q)) > REUSE_RAD):
             self._update(q)
         return self._solve @ (np.asarray(effort, dtype=float) - self._gravity)

@@ -1,0 +1,89 @@
+"""One thread that takes the samples of several subscriptions, for a service of many robots.
+
+Zenoh's Python callbacks run each subscription on a thread of its own, and each sample
+takes the GIL from the thread before it. A service of one robot lives with that; one of
+200 robots takes 12 000 samples a second on four subscriptions, and the handing over of the
+GIL between their threads cost it more than its own work did: fusion at 200 robots spent
+about 90 µs of a core per sample, of which its own path was 37 µs (bench/bench_scale.py,
+docs/measured.md). A :class:`SampleDrain` keeps each subscription's samples in Zenoh's own
+FIFO channel and takes them on one thread: a burst of a topic, up to :data:`BATCH`, before
+the next topic, so that none waits behind another for long; idle, it looks again every
+:data:`IDLE_S`.
+
+A full channel holds up Zenoh's receiving of that session until the drain catches up (Zenoh
+then drops at the sending end, as it did for a callback that could not keep up). A service
+that falls behind sees its busiest topic late, as it did before: fusion refuses evidence
+older than its freshness bound, so a late input keeps the object, never releases it.
+"""
+
+import logging
+import threading
+from collections.abc import Callable
+
+import zenoh
+
+# Samples a channel holds: at 200 robots a second of fusion's input, more than any pause
+# of the drain that the service itself would not notice as stale input.
+CAPACITY = 16384
+BATCH = 8
+IDLE_S = 0.0005  # how late an idle drain sees a sample: well inside a decision's budget
+
+Deliver = Callable[[zenoh.Sample], None]
+
+
+class SampleDrain:
+    """Subscriptions whose samples one thread delivers, in order within each one."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        name: str,
+        log: logging.Logger,
+        note_error: Callable[[str], None],
+    ) -> None:
+        self.session = session
+        self.log = log
+        self.note_error = note_error  # the status's last_error
+        self._channels: list[tuple[zenoh.Subscriber, Deliver]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"{name}-drain", daemon=True)
+
+    def subscribe(self, key_expr: str, deliver: Deliver) -> None:
+        """Take ``key_expr``'s samples to ``deliver``; before :meth:`start` only."""
+        if self._thread.is_alive():
+            raise RuntimeError("subscribe before the drain starts")
+        subscriber = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(CAPACITY))
+        self._channels.append((subscriber, deliver))
+
+    def start(self) -> None:
+        if self._channels and not self._thread.is_alive():
+            self._thread.start()
+
+    def undeclare(self) -> None:
+        """Stop delivering (a delivery under way ends first), then undeclare."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        for subscriber, _ in self._channels:
+            subscriber.undeclare()
+        self._channels.clear()
+
+    def _run(self) -> None:
+        channels = [(subscriber.handler, deliver) for subscriber, deliver in self._channels]
+        while not self._stop.is_set():
+            busy = False
+            for channel, deliver in channels:
+                for _ in range(BATCH):
+                    sample = channel.try_recv()
+                    if sample is None:
+                        break
+                    busy = True
+                    try:
+                        deliver(sample)
+                    except Exception as error:  # the drain must outlive any one sample
+                        self.note_error(f"{sample.key_expr}: delivery failed: {error!r}")
+                        self.log.exception("delivering %s failed", sample.key_expr)
+                    if self._stop.is_set():
+                        return
+            if not busy:
+                self._stop.wait(IDLE_S)

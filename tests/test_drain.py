@@ -1,0 +1,125 @@
+"""SampleDrain: several subscriptions taken on one thread, through a real router."""
+
+import logging
+import threading
+import time
+
+import pytest
+import zenoh
+
+from common.drain import SampleDrain
+from common.session import ZenohSettings, open_session
+from tests.conftest import wait_for
+
+LOG = logging.getLogger("test-drain")
+
+
+def _put(session: zenoh.Session, key: str, payload: bytes) -> None:
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def _drain_session(router: str) -> zenoh.Session:
+    return open_session(ZenohSettings(connect=[router], connect_timeout_s=10))
+
+
+def test_one_thread_takes_every_subscription_each_in_its_own_order(router, client) -> None:
+    session = _drain_session(router)
+    got: dict[str, list[int]] = {"a": [], "b": []}
+    threads: set[str] = set()
+    errors: list[str] = []
+
+    def taker(topic: str):
+        def deliver(sample: zenoh.Sample) -> None:
+            threads.add(threading.current_thread().name)
+            got[topic].append(int(sample.payload.to_bytes()))
+
+        return deliver
+
+    drain = SampleDrain(session, "test", LOG, errors.append)
+    drain.subscribe("drain/a", taker("a"))
+    drain.subscribe("drain/b", taker("b"))
+    drain.start()
+    try:
+        time.sleep(0.5)  # the subscriptions reach the router
+        for k in range(300):
+            _put(client, "drain/a", str(k).encode())
+            _put(client, "drain/b", str(k).encode())
+        wait_for(lambda: len(got["a"]) == len(got["b"]) == 300, 10)
+        assert got == {"a": list(range(300)), "b": list(range(300))}
+        assert threads == {"test-drain"} and errors == []
+    finally:
+        drain.undeclare()
+        session.close()
+
+
+def test_a_delivery_that_raises_is_noted_and_the_samples_after_it_still_come(
+    router, client
+) -> None:
+    session = _drain_session(router)
+    got: list[bytes] = []
+    errors: list[str] = []
+
+    def deliver(sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        if payload == b"bad":
+            raise ValueError("a handler's bug")
+        got.append(payload)
+
+    drain = SampleDrain(session, "test", LOG, errors.append)
+    drain.subscribe("drain/c", deliver)
+    drain.start()
+    try:
+        time.sleep(0.5)
+        for payload in (b"1", b"bad", b"2"):
+            _put(client, "drain/c", payload)
+        wait_for(lambda: len(got) == 2, 10)
+        assert got == [b"1", b"2"]
+        assert len(errors) == 1 and "drain/c: delivery failed: ValueError" in errors[0]
+    finally:
+        drain.undeclare()
+        session.close()
+
+
+def test_undeclare_returns_only_once_the_delivery_under_way_has_ended(router, client) -> None:
+    """What lets a service undeclare its publishers after its input: nothing delivered
+    after ``undeclare()`` returns."""
+    session = _drain_session(router)
+    started, ended = threading.Event(), threading.Event()
+    delivered: list[float] = []
+
+    def deliver(sample: zenoh.Sample) -> None:
+        started.set()
+        time.sleep(0.3)
+        delivered.append(time.monotonic())
+        ended.set()
+
+    drain = SampleDrain(session, "test", LOG, lambda text: None)
+    drain.subscribe("drain/d", deliver)
+    drain.start()
+    try:
+        time.sleep(0.5)
+        for _ in range(5):
+            _put(client, "drain/d", b"x")
+        assert started.wait(10)
+        drain.undeclare()
+        returned = time.monotonic()
+        assert ended.is_set() and delivered[-1] <= returned
+        count = len(delivered)
+        time.sleep(0.5)
+        assert len(delivered) == count < 5
+    finally:
+        drain.undeclare()
+        session.close()
+
+
+def test_a_drain_takes_no_subscription_once_started(router) -> None:
+    session = _drain_session(router)
+    drain = SampleDrain(session, "test", LOG, lambda text: None)
+    drain.subscribe("drain/e", lambda sample: None)
+    drain.start()
+    try:
+        with pytest.raises(RuntimeError, match="before the drain starts"):
+            drain.subscribe("drain/f", lambda sample: None)
+    finally:
+        drain.undeclare()
+        session.close()
