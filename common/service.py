@@ -243,10 +243,11 @@ class Service:
         self.stop_event = threading.Event()
         self.started_monotonic = time.monotonic()
         self.session: zenoh.Session
-        # A service of several robots takes its input on a session of its own: Zenoh's cost
-        # of routing each received sample grows with every declaration in the session, and
-        # one per robot of tokens, status queryables and publishers (about 1000 in fusion at
-        # 200 robots) made its receiving threads five times as busy as the samples alone.
+        # A service that takes topics of several robots takes them on a session of its own
+        # (subscribe_topic): Zenoh's cost of routing each received sample grows with every
+        # declaration in the session, and one per robot of tokens, status queryables and
+        # publishers (about 1000 in fusion at 200 robots) made its receiving threads five
+        # times as busy as the samples alone.
         self.data_session: zenoh.Session
         self._declared: list[Any] = []  # what close() undeclares: see declare()
         self._publishers: list[TopicPublisher] = []
@@ -258,9 +259,7 @@ class Service:
     def start(self) -> None:
         sys.setswitchinterval(GIL_SWITCH_S)
         self.session = open_session(self.settings, self.stop_event)
-        self.data_session = self.session
-        if len(self.robots) > 1:
-            self.data_session = open_session(self.settings, self.stop_event)
+        self.data_session = self.session  # until a topic of several robots is subscribed
         for key in self.status_keys():
             self.queryable(key, functools.partial(self._on_status, key=key))
         self.setup()
@@ -426,6 +425,7 @@ class Service:
 
         key_expr = f"{keys.ROOT}/*/{topic}"
         if self._sample_drain is None:
+            self.data_session = open_session(self.settings, self.stop_event)
             self._sample_drain = self.declare(
                 SampleDrain(self.data_session, self.name, self.log, self.counters.note_error)
             )

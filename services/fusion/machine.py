@@ -257,7 +257,7 @@ class ReleaseMachine:
         now = self.now_ns
         if now is None:
             return decisions
-        config = self.config  # this runs at every joint state: its bounds are read once
+        config = self.config  # at every joint state: the bounds in ns, without rounding
         for stamp, trigger in self.sync.pending(Stream.TRIGGER):
             if now - stamp <= config.pair_wait_ms * 1e6:
                 continue
