@@ -7,8 +7,8 @@ GIL between their threads cost it more than its own work did: fusion at 200 robo
 about 90 µs of a core per sample, of which its own path was 37 µs (bench/bench_scale.py,
 docs/measured.md). A :class:`SampleDrain` keeps each subscription's samples in Zenoh's own
 FIFO channel and takes them on one thread: a burst of a topic, up to :data:`BATCH`, before
-the next topic, so that none waits behind another for long; idle, it looks again every
-:data:`IDLE_S`.
+the next topic, so that none waits behind another for long; idle, it looks again after
+:data:`IDLE_S`, and less often, down to every :data:`IDLE_MAX_S`, while nothing comes.
 
 A full channel holds up Zenoh's receiving of that session until the drain catches up (Zenoh
 then drops at the sending end, as it did for a callback that could not keep up). A service
@@ -27,6 +27,10 @@ import zenoh
 CAPACITY = 16384
 BATCH = 8
 IDLE_S = 0.0005  # how late an idle drain sees a sample: well inside a decision's budget
+# An input that has gone quiet is looked at less often, up to this (at 0.5 ms throughout,
+# an idle fusion of 16 robots kept 6 % of a core busy looking); a service whose robots
+# stream waits one IDLE_S at most, as a sample comes every few ms.
+IDLE_MAX_S = 0.002
 
 Deliver = Callable[[zenoh.Sample], None]
 
@@ -70,6 +74,7 @@ class SampleDrain:
 
     def _run(self) -> None:
         channels = [(subscriber.handler, deliver) for subscriber, deliver in self._channels]
+        idle_s = IDLE_S
         while not self._stop.is_set():
             busy = False
             for channel, deliver in channels:
@@ -85,5 +90,8 @@ class SampleDrain:
                         self.log.exception("delivering %s failed", sample.key_expr)
                     if self._stop.is_set():
                         return
-            if not busy:
-                self._stop.wait(IDLE_S)
+            if busy:
+                idle_s = IDLE_S
+            else:
+                self._stop.wait(idle_s)
+                idle_s = min(2 * idle_s, IDLE_MAX_S)
