@@ -28,8 +28,8 @@ CAPACITY = 16384
 BATCH = 8
 IDLE_S = 0.0005  # how late an idle drain sees a sample: well inside a decision's budget
 # An input that has gone quiet is looked at less often, up to this (at 0.5 ms throughout,
-# an idle fusion of 16 robots kept 6 % of a core busy looking); a service whose robots
-# stream waits one IDLE_S at most, as a sample comes every few ms.
+# an idle fusion of 16 robots kept 6 % of a core busy looking). The price: a sample that
+# comes after 1.5 ms or more of quiet (a few robots' 40 Hz streams) waits up to 2 ms.
 IDLE_MAX_S = 0.002
 
 Deliver = Callable[[zenoh.Sample], None]
