@@ -29,6 +29,7 @@ pytestmark = [
         os.geteuid() != 0 or shutil.which("ip") is None, reason="network namespaces need root"
     ),
 ]
+VISION_TRIES = 3
 SUBNET = "10.231"  # 10.231.{0,1,2}.0/24: host–router, router–arm, router–perception
 
 
@@ -99,7 +100,7 @@ def test_a_handover_across_namespaces_and_through_a_network_cut(
     lab = Lab(session, "gen3")
     try:
         wait_for_pipeline(lab, timeout_s=120)
-        pull = run_trial(lab, "fusion", "s01", "pull", 0, "pinch", tmp_path / "pull.mcap")
+        pull, first_misses = _first_taken(lab, "s01", 0, tmp_path / "pull")
         push = run_trial(lab, "fusion", "s01", "push", 0, "pinch", tmp_path / "push.mcap")
         cuts = {}
         for index, side in ((2, "perception"), (1, "arm")):
@@ -115,22 +116,20 @@ def test_a_handover_across_namespaces_and_through_a_network_cut(
                 on_start=cut.schedule,
             )
             cut.done.wait(10)
-            after = run_trial(
-                lab, "fusion", "s02", "pull", 10 + index, "pinch", tmp_path / f"after-{side}.mcap"
-            )
+            after, misses = _first_taken(lab, "s02", 10 * index, tmp_path / f"after-{side}")
             cut.close()
             fusion = lab.status("fusion") or {}
             seen = {k: fusion.get(k) for k in ("state", "last_reason", "alive", "decisions")}
-            cuts[side] = (cut, row, after, seen)
+            cuts[side] = (cut, row, after, seen, misses)
     finally:
         lab.close()
         session.close()
-    assert pull["success"] and pull["outcome"] == "taken", pull
+    assert pull["success"] and pull["outcome"] == "taken", (pull, first_misses)
     assert push["success"] and push["outcome"] == "kept", push
-    for side, (cut, row, after, fusion) in cuts.items():
+    for side, (cut, row, after, fusion, misses) in cuts.items():
         where = (
-            f"link to the {side} side cut: {row}; after it: {after}; releases {cut.releases}; "
-            f"fusion after both: {fusion}"
+            f"link to the {side} side cut: {row}; after it: {after}, missed by vision first: "
+            f"{misses}; releases {cut.releases}; fusion after both: {fusion}"
         )
         assert cut.down_s is not None and cut.up_s is not None, where
         assert after["success"] and after["outcome"] == "taken", where
@@ -144,6 +143,27 @@ def test_a_handover_across_namespaces_and_through_a_network_cut(
         others = [r for _, r in cut.releases if r.onset_ns - cut.onset_ns > 2e9]
         assert len(others) == 1 and len(cut.releases) <= 2, where
         assert row["outcome"] in ("taken", "kept"), where
+
+
+def _first_taken(lab: Lab, subject: str, first_index: int, stem: Path) -> tuple[dict, list[dict]]:
+    """The first of up to VISION_TRIES pulls that is taken, and the ones missed before it.
+
+    A pull may be missed before it only by vision: the detector's frame fresh, its
+    fingertips not around the object (the thesis's detector alone is right on 79 % of
+    trials, and which frame meets the trigger depends on the machine's load). A miss for a
+    stale or missing input is returned as the row, so the test fails on it.
+    """
+    misses: list[dict] = []
+    for index in range(first_index, first_index + VISION_TRIES):
+        row = run_trial(
+            lab, "fusion", subject, "pull", index, "pinch", Path(f"{stem}-{index}.mcap")
+        )
+        reason = row["reason"] or ""
+        vision_only = "not grasped (" in reason and "stale:" not in reason
+        if row["outcome"] == "taken" or not vision_only or "missing:" in reason:
+            return row, misses
+        misses.append(row)
+    return row, misses
 
 
 class LinkCut:
