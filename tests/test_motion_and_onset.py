@@ -111,9 +111,15 @@ class TestStream:
         grid: list[np.ndarray] = []
         original = stream._grid_sample
 
-        def keep(stamp: int, detected: np.ndarray, channels: np.ndarray, still: bool):
+        def keep(
+            stamp: int,
+            detected: np.ndarray,
+            channels: np.ndarray,
+            still: bool,
+            position: np.ndarray | None = None,
+        ):
             grid.append(detected)
-            return original(stamp, detected, channels, still)
+            return original(stamp, detected, channels, still, position)
 
         stream._grid_sample = keep  # type: ignore[method-assign]
         for index in range(4000):  # 4 s at 1 kHz, noise 0.1 N·m

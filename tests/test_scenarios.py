@@ -142,6 +142,28 @@ def test_a_scenario_plays_in_the_lab_the_hand_following_each_act() -> None:
     assert run.phase() == "acting" and lab.receiver_holding
 
 
+def test_the_played_arm_reports_its_own_pose_so_a_wrist_a_push_overpowers_shows_moving() -> None:
+    """A push mostly down (dev sc30, push-pull 34) needs more of joint 6 than its 9 N·m:
+    the wrist yields, and swings back when the push lets go. The player sends the arm's
+    own positions and velocities, as a driver would, so the classifier's motion rule sees
+    the swing; a still pose stamped on every sample hid it."""
+    from common import gen3
+    from common.motion import INSTANT_RAD_S
+    from tools.scenario_play import JOINT_PERIOD_S, PRE_S, simulate_joint_states
+
+    scenario = plan_scenario("push-pull", "sc30", 34)
+    push = scenario.parts[0]
+    [states] = simulate_joint_states([scenario], seed=7)
+    assert states.position.shape == states.velocity.shape == states.effort.shape
+    at_rest = round(PRE_S / JOINT_PERIOD_S) - 1
+    np.testing.assert_allclose(states.position[at_rest], gen3.Q_HANDOVER, atol=5e-3)  # its sag
+    assert np.abs(states.velocity[at_rest]).max() < INSTANT_RAD_S
+    let_go = round((PRE_S + push.onset_s + push.rise_s + push.hold_s) / JOINT_PERIOD_S)
+    swing = np.abs(states.velocity[let_go : let_go + 20]).max(axis=0)
+    assert swing[5] > 10 * INSTANT_RAD_S and swing[:5].max() < swing[5], swing
+    assert np.abs(states.effort[:, 5]).max() <= 9.0 + 0.5  # the servo at its limit
+
+
 def test_a_scenario_plays_in_the_world_through_the_whole_pipeline(tmp_path) -> None:
     """--detector real: world, bridge, gripper, classifier, the real detector and fusion."""
     out = tmp_path / "world"

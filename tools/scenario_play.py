@@ -1,9 +1,10 @@
 """Adversarial scenarios played against the real torque_classifier and fusion.
 
-The scenarios' joint torques are simulated in batch by the lab's physics (sim/lab.py), one
-lab per robot so that its sensors' noise and drift run on from one scenario to the next,
-then played live over Zenoh, as a driver would: stamped as they go out, at 40 Hz, and never
-pausing (between handovers the arm stands still and its stream goes on). One process plays
+The scenarios' joint states (the arm's own positions, velocities and torques) are simulated
+in batch by the lab's physics (sim/lab.py), one lab per robot so that its sensors' noise and
+drift run on from one scenario to the next, then played live over Zenoh, as a driver would:
+stamped as they go out, at 40 Hz, and never pausing (between handovers the arm stands still
+and its stream goes on). One process plays
 every robot (:class:`Player`): its arm, its gripper (``released``, then ``closing`` and
 ``pinch`` when the next handover begins, ``releasing`` once a release arrives) and a
 fingertip detector that sees a wrapped hand in every frame. That is the worst case for
@@ -20,13 +21,16 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 import zenoh
 
-from common import gen3, keys, schemas
+from common import keys, schemas
 from sim.scenarios import KEEP, Scenario
+
+if TYPE_CHECKING:
+    from sim.lab import Lab
 
 JOINT_PERIOD_S = 0.025
 GRIPPER_PERIOD_S = 0.1  # PROTOCOL.md: ≥ 10 Hz
@@ -38,8 +42,25 @@ PLAYED_SERVICES = ("robot_bridge", "gripper", "fingertip_detector")
 M = TypeVar("M", schemas.ActionEstimate, schemas.ReleaseDecision)
 
 
-def simulate_torques(scenarios: list[Scenario], seed: int) -> list[np.ndarray]:
-    """Joint torques (N × 7, 40 Hz) of each scenario in turn, ``PRE_S`` of rest first."""
+@dataclass(frozen=True)
+class JointSeries:
+    """One scenario's joint states as the simulated arm reports them (N × 7 each, 40 Hz)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.effort)
+
+
+def simulate_joint_states(scenarios: list[Scenario], seed: int) -> list[JointSeries]:
+    """The joint states of each scenario in turn, ``PRE_S`` of rest first.
+
+    Positions and velocities are the simulated arm's own, as a driver reports them: a
+    push strong enough to overpower the wrist (9 N·m) swings it, and the swing back when
+    the push lets go shows in the velocities, which the classifier's motion rule reads.
+    """
     from sim.lab import Lab
     from sim.trial import TICK_S
 
@@ -47,24 +68,34 @@ def simulate_torques(scenarios: list[Scenario], seed: int) -> list[np.ndarray]:
     out = []
     for scenario in scenarios:
         lab.reset(grasp="pinch")
-        samples = []
+        samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         for _ in range(round(PRE_S / JOINT_PERIOD_S)):
-            samples.append(lab.joint_torques())
+            samples.append(_joint_state(lab))
             lab.step(JOINT_PERIOD_S)
         start, next_sample = lab.time, 0.0
         while (t := lab.time - start) < scenario.duration_s - 1e-9:
             if t >= next_sample - 1e-9:
-                samples.append(lab.joint_torques())
+                samples.append(_joint_state(lab))
                 next_sample += JOINT_PERIOD_S
             lab.receiver_force[:] = scenario.force(t)
             lab.receiver_holding = scenario.holding(t)
             lab.step(TICK_S)
-        out.append(np.asarray(samples))
+        position, velocity, effort = (np.asarray(column) for column in zip(*samples, strict=True))
+        out.append(JointSeries(position, velocity, effort))
     return out
 
 
-def _simulate_job(job: tuple[list[Scenario], int]) -> list[np.ndarray]:
-    return simulate_torques(*job)
+def _joint_state(lab: "Lab") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return lab.joint_positions(), lab.joint_velocities(), lab.joint_torques()
+
+
+def simulate_torques(scenarios: list[Scenario], seed: int) -> list[np.ndarray]:
+    """The joint torques alone (N × 7, 40 Hz) of :func:`simulate_joint_states`."""
+    return [series.effort for series in simulate_joint_states(scenarios, seed)]
+
+
+def _simulate_job(job: tuple[list[Scenario], int]) -> list[JointSeries]:
+    return simulate_joint_states(*job)
 
 
 class Scored(ABC):
@@ -103,7 +134,7 @@ class Scored(ABC):
 class Run(Scored):
     robot: str
     scenario: Scenario
-    torques: np.ndarray
+    states: JointSeries
     handover_wall_ns: int | None = None  # the gripper reported its grasp
     onset_wall_ns: int | None = None  # the receiving act's first sample went out
     release_wall_ns: int | None = None
@@ -251,7 +282,7 @@ class Player:
         due = play.sample * JOINT_PERIOD_S
         cut = play.released_at is not None and now - play.released_at >= AFTER_RELEASE_S
         if elapsed >= due:
-            if play.sample >= len(run.torques) or cut:
+            if play.sample >= len(run.states) or cut:
                 self._next_run(play, now)
                 return
             if elapsed - due > 0.05:
@@ -268,9 +299,9 @@ class Player:
                 "joint_states",
                 schemas.JointState,
                 name=list(schemas.JOINT_NAMES),
-                position=list(gen3.Q_HANDOVER),
-                velocity=[0.0] * 7,
-                effort=run.torques[play.sample].tolist(),
+                position=run.states.position[play.sample].tolist(),
+                velocity=run.states.velocity[play.sample].tolist(),
+                effort=run.states.effort[play.sample].tolist(),
             )
             play.sample += 1
 

@@ -95,17 +95,18 @@ def _wait_up(session: zenoh.Session, robots: list[str], timeout_s: float) -> lis
 
 
 def simulate(scenarios: list[Scenario], robots: list[str], workers: int) -> list[RobotPlay]:
-    """The robots' runs, scenario k to robot k mod N, their torques simulated in parallel."""
+    """The robots' runs, scenario k to robot k mod N, their joint states simulated in
+    parallel."""
     shares = [scenarios[i :: len(robots)] for i in range(len(robots))]
     jobs = [(share, 7919 * (i + 1)) for i, share in enumerate(shares)]
     if workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            torques = pool.map(_simulate_job, jobs)
+            states = pool.map(_simulate_job, jobs)
     else:
-        torques = [_simulate_job(job) for job in jobs]
+        states = [_simulate_job(job) for job in jobs]
     return [
         RobotPlay(robot, [Run(robot, s, t) for s, t in zip(share, series, strict=True)])
-        for robot, share, series in zip(robots, shares, torques, strict=True)
+        for robot, share, series in zip(robots, shares, states, strict=True)
     ]
 
 

@@ -172,6 +172,10 @@ class RobotPipeline:
         return estimate
 
     def _classify(self, ready: WindowReady) -> Estimate | None:
+        if ready.rule is not None:  # decided by a rule on the force (yielded.py)
+            labels = self.classifier.config.labels
+            probabilities = np.array([1.0 if label == ready.label else 0.0 for label in labels])
+            return Estimate(ready, probabilities, labels, ready.rule)
         if ready.complete:
             return self._estimate(self.classifier, ready, self.model_name)
         assert self.early is not None and self.early.config.early_threshold is not None

@@ -161,7 +161,7 @@ class TorqueClassifier(Service):
             label=estimate.label,
             probs=dict(zip(labels, map(float, probabilities), strict=True)),
             complete=ready.complete,
-            model=estimate.model if not ready.complete else self.model_name,
+            model=self.model_name if ready.complete and ready.rule is None else estimate.model,
             latency_ms=max(0.0, (time.time_ns() - ready.end_ns) / 1e6),
         )
         if ready.complete:

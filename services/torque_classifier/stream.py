@@ -39,7 +39,10 @@ that start at rest. For ``ACT_S`` after a window ends:
 
 An act can also begin inside another's window and outlast it (a pull that starts while
 a bump still rings): it fires no onset of its own, and gets its window from the force at
-the object where the stream has it (outlast.py).
+the object where the stream has it (outlast.py). And an act can begin while the arm moves:
+a push mostly down overpowers the wrist, which swings back as it lets go, and a pull that
+starts in the swing fires no onset. Once the arm is settled again at the pose it left, the
+force at the object against the rest before the push names it (yielded.py).
 
 A new handover ends the act at once too (:meth:`RobotStream.forget_act`, called when the
 gripper grasps an object again): the last act's baseline belonged to the object handed over,
@@ -78,6 +81,7 @@ from services.torque_classifier.onset import (
     StreamingOnset,
 )
 from services.torque_classifier.outlast import Outlasting
+from services.torque_classifier.yielded import RULE, YieldWatcher
 
 MAX_GAP_S = 0.25
 ACT_S = 8.0  # a push may be held 6 s before it lets go (LAB.md §7's acts)
@@ -95,6 +99,8 @@ class WindowReady:
     complete: bool = True  # False: a prefix, for an early decision
     moved: bool = False  # the arm was not still during it
     torques: np.ndarray | None = None  # 7 × n joint torques, likewise (the wrench model's)
+    rule: str | None = None  # decided by this rule, not the network (yielded.py)
+    label: str | None = None  # the rule's verdict
 
     @property
     def effort(self) -> np.ndarray:
@@ -120,6 +126,7 @@ class RobotStream:
     unstill_samples: int = 0  # grid samples at which no onset was taken: the arm not still
     forgotten: int = 0  # acts forgotten at a new handover
     outlasting: int = 0  # windows followed by one from an act that began inside them
+    yielded: int = 0  # receiving acts found held once the arm stood still again (yielded.py)
 
     def __post_init__(self) -> None:
         self.onset = (
@@ -155,7 +162,9 @@ class RobotStream:
         # The model's channels and the torques before the acts of the last window (the
         # rest, not where a window cut in mid-act starts), for outlast.py.
         self.window_rest: tuple[np.ndarray, np.ndarray] | None = None
+        self.window_rest_position: np.ndarray | None = None
         self.outlast = Outlasting(self.window, self.period_ns)
+        self.yields = YieldWatcher()
         if isinstance(self.onset, AdaptiveOnset):
             self.onset.forget()
         else:
@@ -173,6 +182,7 @@ class RobotStream:
         self.returned_ns = None
         self.window_rest = None
         self.outlast.clear()
+        self.yields.clear()
         self.forgotten += 1
 
     def push(
@@ -212,12 +222,14 @@ class RobotStream:
                 share = 1.0 if span == 0 else (self.next_grid - self.last_stamp) / span
                 sample = np.asarray(self.last_effort + share * (effort - self.last_effort))
             self.bin_sum, self.bin_count = None, 0
+            position = None
             if self.features is None:
                 detected = channels = sample
             else:
                 half = len(sample) // 2
-                detected, channels = sample[half:], self.features(sample[:half], sample[half:])
-            done = self._grid_sample(self.next_grid, detected, channels, still)
+                position, detected = sample[:half], sample[half:]
+                channels = self.features(position, detected)
+            done = self._grid_sample(self.next_grid, detected, channels, still, position)
             if done is not None:
                 ready.append(done)
             self.next_grid += self.period_ns
@@ -231,9 +243,19 @@ class RobotStream:
         self.bin_count += 1
 
     def _grid_sample(
-        self, stamp_ns: int, detected: np.ndarray, channels: np.ndarray, still: bool
+        self,
+        stamp_ns: int,
+        detected: np.ndarray,
+        channels: np.ndarray,
+        still: bool,
+        position: np.ndarray | None = None,
     ) -> WindowReady | None:
-        """``detected``: the joint torques the onset is found on; ``channels``: the model's."""
+        """``detected``: the joint torques the onset is found on; ``channels``: the model's;
+        ``position``: the joint positions, where the stream has features."""
+        if position is not None:
+            held = self._watch_yield(stamp_ns, detected, channels, still, position)
+            if held is not None:
+                return held
         if self.collect_start is None:
             self.history.append(channels)
             del self.history[: -(self.rule.long + 1)]
@@ -267,6 +289,7 @@ class RobotStream:
                     # Rest before this act; one that follows another goes back to the
                     # other's (an act cut at a let-go starts in mid-act).
                     self.window_rest = (self.collecting[0], self.onset.recent[0])
+                    self.window_rest_position = position
                 self.act_baseline = self.onset.recent[0]
                 self.act_force_baseline = (
                     self.collecting[0][:FORCE] if self.features is not None else None
@@ -312,6 +335,44 @@ class RobotStream:
         if self.features is not None:
             self.outlast.finished(start, list(values), self.collecting_torques, self.window_rest)
         return WindowReady(start, stamp_ns, window, moved=self.collect_moved, torques=torques)
+
+    def _watch_yield(
+        self,
+        stamp_ns: int,
+        detected: np.ndarray,
+        channels: np.ndarray,
+        still: bool,
+        position: np.ndarray,
+    ) -> WindowReady | None:
+        """A receiving act held once the arm, having yielded during an act, is still again
+        at the pose it left (yielded.py)."""
+        if not still:
+            recent = self.act_baseline is not None and stamp_ns - self.act_end_ns <= ACT_S * 1e9
+            under_way = self.collect_start is not None or recent
+            self.yields.unstill(under_way, self.window_rest, self.window_rest_position)
+            return None
+        collecting = self.collect_start is not None
+        found = self.yields.settled(stamp_ns, channels, detected, position, collecting)
+        if found is None:
+            return None
+        self.yielded += 1
+        self.onset.reset()
+        self.history = []
+        self.outlast.clear()
+        # Later changes are this act's, against the rest it is held from.
+        self.act_end_ns = stamp_ns
+        self.act_baseline = found.rest_torques
+        self.act_force_baseline = found.rest_force
+        self.act_force_peak = found.force_n
+        self.act_peak = found.torques[:, -1]
+        return WindowReady(
+            found.onset_ns,
+            stamp_ns,
+            found.channels,
+            torques=found.torques,
+            rule=RULE,
+            label=found.label,
+        )
 
     def _follow_on(self, detected: np.ndarray, channels: np.ndarray) -> bool:
         """Whether an act that began inside the last window and outlasts it is found now;
