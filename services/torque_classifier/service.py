@@ -195,6 +195,8 @@ class TorqueClassifier(Service):
             "onset_tails": {r: p.stream.tails for r, p in pipelines.items()},
             # windows cut for an act that began inside the last one and outlasted it
             "onset_outlasting": {r: p.stream.outlasting for r, p in pipelines.items()},
+            # pulls named by the force once a wrist that yielded to a push stood still again
+            "held_after_yield": {r: p.stream.yielded for r, p in pipelines.items()},
             # receive estimates withheld because the arm moved (pipeline.py)
             "withheld_moving": {r: p.withheld_moving for r, p in pipelines.items()},
             "arm_moving": {r: p.motion.moving for r, p in pipelines.items()},
