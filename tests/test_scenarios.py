@@ -120,6 +120,10 @@ def test_the_suite_runs_through_the_real_classifier_and_fusion(tmp_path) -> None
     assert "Traceback" not in done.stderr
     report = (out / "REPORT.md").read_text()
     assert "False releases" in report and "latency" in report
+    assert "Object lost by the simulated grasp" in report
+    lost = summary["object_lost"]
+    assert 0 <= lost["missed"] + lost["released_before"] <= lost["runs"] <= len(NAMES)
+    assert rows[0].endswith(",object_lost_s")
     assert not math.isnan(summary["false_release_rate"]["rate"])
 
 
@@ -162,6 +166,11 @@ def test_the_played_arm_reports_its_own_pose_so_a_wrist_a_push_overpowers_shows_
     swing = np.abs(states.velocity[let_go : let_go + 20]).max(axis=0)
     assert swing[5] > 10 * INSTANT_RAD_S and swing[:5].max() < swing[5], swing
     assert np.abs(states.effort[:, 5]).max() <= 9.0 + 0.5  # the servo at its limit
+    assert states.object_lost_s is None  # the grasp held through the swing
+    # Dev sc29 27: the simulated pinch loses the object in the swing, into the receiver's
+    # hand; the run says when, and the report counts it.
+    [lost] = simulate_joint_states([plan_scenario("push-pull", "sc29", 27)], seed=7)
+    assert lost.object_lost_s is not None and 2.3 < lost.object_lost_s < 3.0
 
 
 def test_a_scenario_plays_in_the_world_through_the_whole_pipeline(tmp_path) -> None:

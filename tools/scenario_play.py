@@ -49,6 +49,9 @@ class JointSeries:
     position: np.ndarray
     velocity: np.ndarray
     effort: np.ndarray
+    # When the simulated grasp lost the object (scenario time, s): the pads' force fell
+    # under the grasp's minimum, as in a swing of a wrist that a push overpowered.
+    object_lost_s: float | None = None
 
     def __len__(self) -> int:
         return len(self.effort)
@@ -73,6 +76,7 @@ def simulate_joint_states(scenarios: list[Scenario], seed: int) -> list[JointSer
             samples.append(_joint_state(lab))
             lab.step(JOINT_PERIOD_S)
         start, next_sample = lab.time, 0.0
+        lost: float | None = None
         while (t := lab.time - start) < scenario.duration_s - 1e-9:
             if t >= next_sample - 1e-9:
                 samples.append(_joint_state(lab))
@@ -80,8 +84,10 @@ def simulate_joint_states(scenarios: list[Scenario], seed: int) -> list[JointSer
             lab.receiver_force[:] = scenario.force(t)
             lab.receiver_holding = scenario.holding(t)
             lab.step(TICK_S)
+            if lost is None and lab.object_holder != "robot":
+                lost = round(t, 3)
         position, velocity, effort = (np.asarray(column) for column in zip(*samples, strict=True))
-        out.append(JointSeries(position, velocity, effort))
+        out.append(JointSeries(position, velocity, effort, lost))
     return out
 
 
@@ -123,6 +129,11 @@ class Scored(ABC):
         return self.outcome in ("kept", "released")
 
     @property
+    def object_lost_s(self) -> float | None:
+        """When the simulated grasp lost the object, where the run knows it."""
+        return None
+
+    @property
     def latency_ms(self) -> float | None:
         release, onset = self.times_ns()
         if self.outcome != "released" or release is None or onset is None:
@@ -146,6 +157,10 @@ class Run(Scored):
 
     def times_ns(self) -> tuple[int | None, int | None]:
         return self.release_wall_ns, self.onset_wall_ns
+
+    @property
+    def object_lost_s(self) -> float | None:
+        return self.states.object_lost_s
 
 
 @dataclass

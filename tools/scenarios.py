@@ -46,7 +46,7 @@ from common.vocabulary import POLICIES
 from sim.scenarios import CATALOGUE, KEEP, NAMES, Scenario, plan_scenario
 from tools.action_trials import wilson
 from tools.launcher import Supervisor, free_port, plan_children
-from tools.scenario_play import Player, RobotPlay, Run, _simulate_job
+from tools.scenario_play import PRE_S, Player, RobotPlay, Run, _simulate_job
 from tools.scenario_world import run_in_world
 
 log = logging.getLogger("handover.scenarios")
@@ -130,6 +130,7 @@ def summarise(runs: list[Any], meta: dict[str, Any]) -> dict[str, Any]:
     receiving = [r for r in runs if r.scenario.expect != KEEP]
     false = [r for r in runs if r.outcome in ("false release", "early release")]
     released = [r for r in receiving if r.outcome == "released"]
+    lost = [r for r in runs if r.object_lost_s is not None]
     return {
         **meta,
         "runs": len(runs),
@@ -139,8 +140,21 @@ def summarise(runs: list[Any], meta: dict[str, Any]) -> dict[str, Any]:
         "receiving_runs": len(receiving),
         "receiving_released": _rate(len(released), len(receiving)),
         "latency_ms": _spread([r.latency_ms for r in released if r.latency_ms is not None]),
+        "object_lost": {
+            "runs": len(lost),
+            "missed": sum(r.outcome == "missed" for r in lost),
+            "released_before": sum(_released_before_lost(r) for r in lost),
+        },
         "scenarios": per,
     }
+
+
+def _released_before_lost(run: Any) -> bool:
+    """A release that reached the player before the simulated grasp lost the object."""
+    lost = run.object_lost_s
+    if lost is None or run.release_wall_ns is None or not run.started_wall_ns:
+        return False
+    return run.release_wall_ns - run.started_wall_ns < (PRE_S + lost) * 1e9
 
 
 def _rate(successes: int, trials: int) -> dict[str, Any]:
@@ -194,6 +208,14 @@ def report(summary: dict[str, Any]) -> str:
         f"({100 * received['rate']:.1f} %, Wilson 95 % [{received['wilson95'][0]:.3f}, "
         f"{received['wilson95'][1]:.3f}]); target ≥ 99 %.",
     ]
+    if summary["detector"] != "real":
+        lost = summary["object_lost"]
+        lines.append(
+            f"- **Object lost by the simulated grasp:** {lost['runs']} run(s) (the pads' force "
+            "fell under the grasp's minimum, as in the swing of a wrist that a push "
+            f"overpowered); {lost['missed']} of them missed, {lost['released_before']} "
+            "released before it. They are scored as they came out."
+        )
     if summary["late_samples"] is not None:
         lines.append(
             f"- **Player late samples:** {summary['late_samples']} (samples that went out "
@@ -241,6 +263,7 @@ def write(runs: list[Any], summary: dict[str, Any], out: Path) -> None:
                 "latency_ms",
                 "reason",
                 "estimates",
+                "object_lost_s",
             ]
         )
         for r in runs:
@@ -258,6 +281,7 @@ def write(runs: list[Any], summary: dict[str, Any], out: Path) -> None:
                     latency,
                     r.release_reason or " | ".join(r.keeps),
                     "; ".join(r.estimates),
+                    "" if r.object_lost_s is None else f"{r.object_lost_s:.3f}",
                 ]
             )
 
