@@ -159,8 +159,10 @@ def _first_taken(lab: Lab, subject: str, first_index: int, stem: Path) -> tuple[
             lab, "fusion", subject, "pull", index, "pinch", Path(f"{stem}-{index}.mcap")
         )
         reason = row["reason"] or ""
-        vision_only = "not grasped (" in reason and "stale:" not in reason
-        if row["outcome"] == "taken" or not vision_only or "missing:" in reason:
+        vision_only = "not grasped (" in reason and not any(
+            word in reason for word in ("stale:", "missing:")
+        )
+        if row["outcome"] == "taken" or not vision_only:
             return row, misses
         misses.append(row)
     return row, misses

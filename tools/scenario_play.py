@@ -4,12 +4,11 @@ The scenarios' joint states (the arm's own positions, velocities and torques) ar
 in batch by the lab's physics (sim/lab.py), one lab per robot so that its sensors' noise and
 drift run on from one scenario to the next, then played live over Zenoh, as a driver would:
 stamped as they go out, at 40 Hz, and never pausing (between handovers the arm stands still
-and its stream goes on). One process plays
-every robot (:class:`Player`): its arm, its gripper (``released``, then ``closing`` and
-``pinch`` when the next handover begins, ``releasing`` once a release arrives) and a
-fingertip detector that sees a wrapped hand in every frame. That is the worst case for
-vision: during a push the receiver's hand is on the object too, so the torque side alone
-must keep the object.
+and its stream goes on). One process plays every robot (:class:`Player`): its arm, its
+gripper (``released``, then ``closing`` and ``pinch`` when the next handover begins,
+``releasing`` once a release arrives) and a fingertip detector that sees a wrapped hand in
+every frame. That is the worst case for vision: during a push the receiver's hand is on the
+object too, so the torque side alone must keep the object.
 
 A run is scored from the decisions that fusion publishes: ``keep`` scenarios must see no
 release from the moment the hand grasps the object to the end; ``release`` scenarios a

@@ -73,7 +73,7 @@ class YieldWatch:
         self.rest_channels = np.asarray(rest_channels, dtype=float)
         self.rest_torques = np.asarray(rest_torques, dtype=float)
         self.rest_position = np.asarray(rest_position, dtype=float)
-        self.stamps: list[int] = []
+        self.first_ns: int | None = None  # the first settled sample
         self.channels: list[np.ndarray] = []
         self.torques: list[np.ndarray] = []
         self.done = False
@@ -87,7 +87,8 @@ class YieldWatch:
         if np.max(np.abs(np.asarray(position, dtype=float) - self.rest_position)) > RETURN_RAD:
             self.done = True  # another pose: its load is not the rest's
             return None
-        self.stamps.append(stamp_ns)
+        if self.first_ns is None:
+            self.first_ns = stamp_ns
         self.channels.append(np.asarray(channels, dtype=float))
         self.torques.append(np.asarray(torques, dtype=float))
         if len(self.channels) < HELD:
@@ -98,7 +99,7 @@ class YieldWatch:
         if label is None:
             return None
         return HeldAfterYield(
-            self.stamps[0],
+            stamp_ns if self.first_ns is None else self.first_ns,
             label,
             relative[:, :FORCE].mean(axis=0),
             relative.T.copy(),
