@@ -114,6 +114,40 @@ def test_a_hold_estimate_must_carry_what_a_hold_carries() -> None:
     assert gentlest.problem(now, "hold", ONSET) is None
 
 
+def trembling(
+    static: tuple[float, float, float], hz: float, phase: float, hold_span_ms: float = 250.0
+) -> tuple[PushGuard, int]:
+    """A guard that saw the arm untouched for 800 ms, then ``static`` and LAB.md §5's
+    strongest tremor (1 N, sideways: across the static force, as most of sim/receiver.py's
+    random tremor directions are; along it, 250 ms leaves up to 0.14 N) for 300 ms; and the
+    stamp of its newest sample."""
+    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), 1.0, 0.4, hold_span_ms)
+    guard.set_grasp("pinch")
+    t = 0
+    for _ in range(32):
+        guard.push(t, Q, TAU0)
+        t += 25 * MS
+    for k in range(12):
+        wave = math.sin(2 * math.pi * hz * k * 0.025 + phase)
+        guard.push(t, Q, torques_for(np.asarray(static) + np.array([0.0, wave, 0.0])))
+        t += 25 * MS
+    return guard, t - 25 * MS
+
+
+def test_a_touch_that_trembles_is_not_a_hold_and_a_gentle_hold_that_trembles_is() -> None:
+    phases = np.linspace(0.0, 2 * math.pi, 12, endpoint=False)
+    for hz in (8.0, 9.0, 11.0, 12.0):
+        for phase in phases:
+            touch, now = trembling((0.0, 0.0, 0.35), hz, phase)
+            problem = touch.problem(now, "hold", ONSET)
+            assert problem is not None and problem.startswith("not held"), (hz, phase, problem)
+            hold, now = trembling((0.0, 0.0, 0.5), hz, phase)
+            assert hold.problem(now, "hold", ONSET) is None, (hz, phase)
+    # Over 100 ms (one period at most) the tremor stays in the mean and bears the touch out.
+    borne = [trembling((0.0, 0.0, 0.35), 11.0, phase, hold_span_ms=100.0) for phase in phases]
+    assert any(guard.problem(now, "hold", ONSET) is None for guard, now in borne)
+
+
 def test_a_gentle_hold_is_borne_out_after_it_joined_the_running_baseline() -> None:
     # 0.6 N is under the quiet threshold (1 N): the running baseline takes it in within
     # 0.6 s, and the push rule sees nothing; against the onset's baseline it is still there.
@@ -158,3 +192,5 @@ def test_bad_settings_are_refused() -> None:
         PushGuard.for_gen3(3.0, 100.0, ForceConfig(), pull_n=-1.0)
     with pytest.raises(ValueError):
         PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_n=-1.0)
+    with pytest.raises(ValueError):
+        PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_span_ms=0.0)

@@ -68,6 +68,11 @@ class FusionConfig:
         0.4, "…and on a hold estimate while the force since its onset is under this (N; 0: off)"
     )
     push_guard_span_ms: float = setting(100.0, "the push guard averages the force this long (ms)")
+    # §5's tremor (8–12 Hz, up to 1 N) is bigger than a touch's gap to a hold: two to three
+    # of its periods average it out (services/fusion/push_guard.py).
+    push_guard_hold_span_ms: float = setting(
+        250.0, "…and a hold's force this long, from its act's onset on (ms)"
+    )
     force: ForceConfig = field(default_factory=ForceConfig)
 
     def __post_init__(self) -> None:
@@ -81,6 +86,8 @@ class FusionConfig:
             raise ValueError("push_guard_pull_n and push_guard_hold_n must be at least 0")
         if self.push_guard_n < 0 or self.push_guard_span_ms <= 0:
             raise ValueError("push_guard_n must be at least 0 and push_guard_span_ms positive")
+        if self.push_guard_hold_span_ms <= 0:
+            raise ValueError("push_guard_hold_span_ms must be positive")
         if not 0 <= self.clock_drift <= 1 or self.stall_gap_ms < 0:
             raise ValueError("clock_drift must lie in [0, 1] and stall_gap_ms be at least 0")
 

@@ -83,6 +83,7 @@ class ReleaseMachine:
                 config.force,
                 config.push_guard_pull_n,
                 config.push_guard_hold_n,
+                config.push_guard_hold_span_ms,
             )
             if self.row.trigger == "action" and config.push_guard_n > 0
             else None

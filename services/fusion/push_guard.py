@@ -24,7 +24,13 @@ would otherwise join the running baseline and vanish from it): a pull or pull-up
 toward the receiver by ``pull_n`` (1 N; §5's pull is at least 4.3 N of it once risen), a
 hold must carry ``hold_n`` (0.4 N: §5's hold is 0.5–3 N; the scenarios' grasp let go carries
 under 0.4 N, and of the development suite's holds the least was estimated at 0.46 N, its
-touches at 0.35 N at most: 0.3 N released one touch in five of a sealed round).
+touches at 0.35 N at most: 0.3 N released one touch in five of a sealed round). A hold's
+force is averaged over ``hold_span_ms`` (250 ms) from the act's onset on, not over
+``span_ms``: §5's tremor is 8–12 Hz and up to 1 N, bigger than the 0.1 N between a touch
+and a hold, and 100 ms (one period at most) leaves up to a quarter of it in the mean,
+250 ms (two to three periods) a seventh at most. Sealed round 5's two false releases were
+touches estimated at 0.41 and 0.45 N so; replayed as development data, the touch with the
+most tremor (1 N at 10 Hz) read 0.63 N over 100 ms and 0.28 N over 250 ms.
 Those two checks apply only once the handover's joint torques have changed at all: a
 client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
 that is not a real arm) bears nothing out, and must not be refused for it.
@@ -89,15 +95,18 @@ class PushGuard:
         maps: dict[str, CachedForceMap],
         pull_n: float = 0.0,
         hold_n: float = 0.0,
+        hold_span_ms: float = 250.0,
     ) -> None:
-        if threshold_n <= 0 or span_ms <= 0 or pull_n < 0 or hold_n < 0:
+        if threshold_n <= 0 or span_ms <= 0 or hold_span_ms <= 0 or pull_n < 0 or hold_n < 0:
             raise ValueError(
-                "the push guard's threshold and span must be positive, pull_n and hold_n ≥ 0"
+                "the push guard's threshold and spans must be positive, pull_n and hold_n ≥ 0"
             )
         self.threshold_n = threshold_n
         self.pull_n = pull_n
         self.hold_n = hold_n
         self.span_ns = round(span_ms * 1e6)
+        self.hold_span_ns = round(hold_span_ms * 1e6)
+        self._kept_ns = max(self.span_ns, self.hold_span_ns)  # how far back ``recent`` goes
         self.maps = maps
         self.grasp = next(iter(maps))
         # ForceMonitor's rule, without its trigger: a sample under ``quiet_n`` is the arm
@@ -120,9 +129,10 @@ class PushGuard:
         force: ForceConfig,
         pull_n: float = 0.0,
         hold_n: float = 0.0,
+        hold_span_ms: float = 250.0,
     ) -> "PushGuard":
         maps = {str(g): CachedForceMap(Gen3Kinematics(grasp=g)) for g in HOLDING_GRASPS}
-        return cls(threshold_n, span_ms, force, maps, pull_n, hold_n)
+        return cls(threshold_n, span_ms, force, maps, pull_n, hold_n, hold_span_ms)
 
     def set_grasp(self, grasp: str) -> None:
         if grasp in self.maps and grasp != self.grasp:
@@ -162,7 +172,7 @@ class PushGuard:
         elif self.active_since is None:
             self.active_since = stamp_ns
         self.recent.append((stamp_ns, force, tau))
-        while self.recent[0][0] < stamp_ns - self.span_ns:
+        while self.recent[0][0] < stamp_ns - self._kept_ns:
             self.recent.popleft()
 
     def mean_force(self, now_ns: int) -> np.ndarray | None:
@@ -170,10 +180,19 @@ class PushGuard:
         forces = [f for t, f, _ in self.recent if now_ns - self.span_ns <= t <= now_ns]
         return np.mean(forces, axis=0) if forces else None
 
-    def force_since(self, now_ns: int, onset_ns: int) -> np.ndarray | None:
-        """The mean force over the span that ends at ``now_ns``, against the baseline as it
-        was at ``onset_ns`` (the last one kept before it; the oldest kept, if none is)."""
-        taus = [tau for t, _, tau in self.recent if now_ns - self.span_ns <= t <= now_ns]
+    def force_since(
+        self, now_ns: int, onset_ns: int, span_ns: int | None = None, from_onset: bool = False
+    ) -> np.ndarray | None:
+        """The mean force over ``span_ns`` (``span_ms``'s, unless given) ending at ``now_ns``
+        (from ``onset_ns`` on, where ``from_onset``; the newest sample at least), against the
+        baseline as it was at ``onset_ns`` (the last one kept before it; the oldest kept, if
+        none is)."""
+        start = now_ns - (self.span_ns if span_ns is None else span_ns)
+        if from_onset:
+            start = max(start, onset_ns)
+        taus = [tau for t, _, tau in self.recent if start <= t <= now_ns]
+        if not taus and from_onset:
+            taus = [tau for t, _, tau in self.recent if t <= now_ns][-1:]
         if not taus or not self.snapshots:
             return None
         baseline = self.snapshots[0][1]
@@ -239,8 +258,11 @@ class PushGuard:
         where no check applies (not a receiving label, the check off, the arm not live)."""
         if not self.live or onset_ns is None:
             return None
-        pulls, holds = label in PULLS and self.pull_n > 0, label == "hold" and self.hold_n > 0
-        return self.force_since(now_ns, onset_ns) if pulls or holds else None
+        if label in PULLS and self.pull_n > 0:
+            return self.force_since(now_ns, onset_ns)
+        if label == "hold" and self.hold_n > 0:
+            return self.force_since(now_ns, onset_ns, self.hold_span_ns, from_onset=True)
+        return None
 
 
 def _since(force: np.ndarray) -> str:
