@@ -93,7 +93,7 @@ def test_a_pull_estimate_must_be_borne_out_by_a_pull_since_its_onset() -> None:
     weak, now = fed((0.5, 0.0, 0.0))
     problem = weak.problem(now, "pull", ONSET)
     assert problem is not None and problem.startswith("not pulled"), problem
-    assert weak.problem(now, "hold", ONSET) is None  # 0.5 N carried: over a hold's 0.4 N
+    assert weak.problem(now, "hold", ONSET) is None  # 0.5 N carried: over a hold's 0.45 N
     pulled, later = fed((4.0, 0.0, 0.5))
     assert pulled.problem(later, "pull-up", ONSET) is None
     off, now = fed((0.4, 0.0, 0.0), pull_n=0.0)
@@ -107,7 +107,7 @@ def test_a_hold_estimate_must_carry_what_a_hold_carries() -> None:
     off, now = fed((0.1, 0.0, 0.15), hold_n=0.0)
     assert off.problem(now, "hold", ONSET) is None
     # A grasp let go carries under 0.4 N (sim/scenarios.py); §5's gentlest hold 0.5 N.
-    touch, now = fed((0.2, 0.0, 0.3))
+    touch, now = fed((0.0, 0.0, 0.4))
     problem = touch.problem(now, "hold", ONSET)
     assert problem is not None and problem.startswith("not held"), problem
     gentlest, now = fed((0.0, 0.0, 0.5))
@@ -121,7 +121,8 @@ def trembling(
     strongest tremor (1 N, sideways: across the static force, as most of sim/receiver.py's
     random tremor directions are; along it, 250 ms leaves up to 0.14 N) for 300 ms; and the
     stamp of its newest sample."""
-    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), 1.0, 0.4, hold_span_ms)
+    hold_n = FusionConfig().push_guard_hold_n
+    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), 1.0, hold_n, hold_span_ms)
     guard.set_grasp("pinch")
     t = 0
     for _ in range(32):
@@ -138,13 +139,13 @@ def test_a_touch_that_trembles_is_not_a_hold_and_a_gentle_hold_that_trembles_is(
     phases = np.linspace(0.0, 2 * math.pi, 12, endpoint=False)
     for hz in (8.0, 9.0, 11.0, 12.0):
         for phase in phases:
-            touch, now = trembling((0.0, 0.0, 0.35), hz, phase)
+            touch, now = trembling((0.0, 0.0, 0.4), hz, phase)
             problem = touch.problem(now, "hold", ONSET)
             assert problem is not None and problem.startswith("not held"), (hz, phase, problem)
             hold, now = trembling((0.0, 0.0, 0.5), hz, phase)
             assert hold.problem(now, "hold", ONSET) is None, (hz, phase)
     # Over 100 ms (one period at most) the tremor stays in the mean and bears the touch out.
-    borne = [trembling((0.0, 0.0, 0.35), 11.0, phase, hold_span_ms=100.0) for phase in phases]
+    borne = [trembling((0.0, 0.0, 0.4), 11.0, phase, hold_span_ms=100.0) for phase in phases]
     assert any(guard.problem(now, "hold", ONSET) is None for guard, now in borne)
 
 

@@ -65,7 +65,7 @@ class FusionConfig:
         "than this (N; 0: off)",
     )
     push_guard_hold_n: float = setting(
-        0.4, "…and on a hold estimate while the force since its onset is under this (N; 0: off)"
+        0.45, "…and on a hold estimate while the force since its onset is under this (N; 0: off)"
     )
     push_guard_span_ms: float = setting(100.0, "the push guard averages the force this long (ms)")
     # §5's tremor (8–12 Hz, up to 1 N) is bigger than a touch's gap to a hold: two to three

@@ -22,15 +22,16 @@ scenarios released those. So a receiving estimate must also be borne out by the 
 taken against the baseline from before the act's onset (a gentle hold under ``quiet_n``
 would otherwise join the running baseline and vanish from it): a pull or pull-up must pull
 toward the receiver by ``pull_n`` (1 N; §5's pull is at least 4.3 N of it once risen), a
-hold must carry ``hold_n`` (0.4 N: §5's hold is 0.5–3 N; the scenarios' grasp let go carries
-under 0.4 N, and of the development suite's holds the least was estimated at 0.46 N, its
-touches at 0.35 N at most: 0.3 N released one touch in five of a sealed round). A hold's
+hold must carry ``hold_n`` (0.45 N, midway: §5's hold is 0.5–3 N, the scenarios' grasp let
+go carries under 0.4 N; 0.3 N released one touch in five of a sealed round, 0.4 N one in
+forty, at 0.406 N). A hold's
 force is averaged over ``hold_span_ms`` (250 ms) from the act's onset on, not over
 ``span_ms``: §5's tremor is 8–12 Hz and up to 1 N, bigger than the 0.1 N between a touch
 and a hold, and 100 ms (one period at most) leaves up to a quarter of it in the mean,
 250 ms (two to three periods) a seventh at most. Sealed round 5's two false releases were
 touches estimated at 0.41 and 0.45 N so; replayed as development data, the touch with the
-most tremor (1 N at 10 Hz) read 0.63 N over 100 ms and 0.28 N over 250 ms.
+most tremor (1 N at 10 Hz) read 0.63 N over 100 ms and 0.28 N over 250 ms, the holds'
+least 0.59 and 0.64 N.
 Those two checks apply only once the handover's joint torques have changed at all: a
 client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
 that is not a real arm) bears nothing out, and must not be refused for it.
