@@ -618,12 +618,21 @@ def test_a_hold_estimate_without_a_hold_carried_is_kept_and_says_why() -> None:
     rig = Rig("fusion").holding()
     rig.advance(300, effort=_pushed_torques((0.05, 0.0, 0.1)))  # a touch, nothing carried
     rig.frame(True)
-    [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig)) if d.action]
+    # A hold is weighed over 250 ms of it: these estimates come 300 ms after their onsets.
+    [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig) - 100) if d.action]
     assert not decision.release and "not held: the force at the object" in decision.reason
     rig.advance(300, effort=_pushed_torques((0.2, 0.3, 1.2)))  # a hold carrying the bottle
     rig.frame(True)
-    [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig)) if d.action]
+    [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig) - 100) if d.action]
     assert decision.release, decision.reason
+
+
+def test_an_early_hold_estimate_waits_for_a_full_span_of_the_hold_and_says_so() -> None:
+    rig = Rig("fusion").holding()
+    rig.advance(200, effort=_pushed_torques((0.2, 0.3, 1.2)))
+    rig.frame(True)
+    [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig)) if d.action]
+    assert not decision.release and "not held yet: a hold is weighed over 250 ms" in decision.reason
 
 
 def test_the_push_guard_can_be_turned_off_and_never_guards_the_force_or_vision_policies() -> None:

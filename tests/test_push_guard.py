@@ -149,6 +149,16 @@ def test_a_touch_that_trembles_is_not_a_hold_and_a_gentle_hold_that_trembles_is(
     assert any(guard.problem(now, "hold", ONSET) is None for guard, now in borne)
 
 
+def test_a_hold_is_weighed_only_once_a_full_span_of_it_is_in() -> None:
+    hold, now = fed((0.0, 0.2, 1.5), load_ms=150)  # an early estimate, 125 ms in
+    problem = hold.problem(now, "hold", ONSET)
+    assert problem is not None and problem.startswith("not held yet"), problem
+    assert "began 125 ms ago" in problem
+    assert hold.problem(now, "pull", ONSET) is not None  # a pull is weighed at once: 0 N
+    later, now = fed((0.0, 0.2, 1.5), load_ms=300)
+    assert later.problem(now, "hold", ONSET) is None
+
+
 def test_a_gentle_hold_is_borne_out_after_it_joined_the_running_baseline() -> None:
     # 0.6 N is under the quiet threshold (1 N): the running baseline takes it in within
     # 0.6 s, and the push rule sees nothing; against the onset's baseline it is still there.

@@ -28,7 +28,10 @@ forty, at 0.406 N). A hold's
 force is averaged over ``hold_span_ms`` (250 ms) from the act's onset on, not over
 ``span_ms``: §5's tremor is 8–12 Hz and up to 1 N, bigger than the 0.1 N between a touch
 and a hold, and 100 ms (one period at most) leaves up to a quarter of it in the mean,
-250 ms (two to three periods) a seventh at most. Sealed round 5's two false releases were
+250 ms (two to three periods) a seventh at most; an estimate of a hold that began less
+than 250 ms ago is kept ("not held yet"), and its full window, 1 s after the onset, decides
+(a mean over fewer samples keeps more of the tremor: sealed round 7's one false release was
+an early estimate so, borne out by 0.45 N). Sealed round 5's two false releases were
 touches estimated at 0.41 and 0.45 N so; replayed as development data, the touch with the
 most tremor (1 N at 10 Hz) read 0.63 N over 100 ms and 0.28 N over 250 ms, the holds'
 least 0.59 and 0.64 N.
@@ -241,6 +244,11 @@ class PushGuard:
         borne = self._borne(now_ns, label, onset_ns)
         if borne is None:
             return None, None
+        if label == "hold" and onset_ns is not None and now_ns - onset_ns < self.hold_span_ns:
+            return (
+                f"not held yet: a hold is weighed over {self.hold_span_ns / 1e6:g} ms of its "
+                f"force, and this one began {(now_ns - onset_ns) / 1e6:.0f} ms ago"
+            ), None
         since = _since(borne)
         if label in PULLS and float(borne[0]) < self.pull_n:
             return (
