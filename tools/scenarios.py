@@ -12,9 +12,9 @@ worst case for vision.
 
 ``--runs`` scenario runs go through the catalogue in turn, each by the next subject of the
 population: ``dev`` (sc01–sc30), the one this command runs; ``sealed`` (the round of
-``SEALED_ROUND``: ss01–ss30 next; sz01–sz30 were spent at 4cd6aa9, sy01–sy30 at 59aa8c0,
+``SEALED_ROUND``: sr01–sr30 next; sz01–sz30 were spent at 4cd6aa9, sy01–sy30 at 59aa8c0,
 sx01–sx30 at c7752d0, sw01–sw30 at 2e0a71d, sv01–sv30 at b949f09, su01–su30 at fce4952,
-st01–st30 at 908e55c) is reported once, from a committed tree, by
+st01–st30 at 908e55c, ss01–ss30 at d25730b) is reported once, from a committed tree, by
 ``bench/bench_scenarios.py``. Targets (issue 18): no false release in ≥ 500 runs, and ≥ 99 %
 of receiving acts released. The report (``REPORT.md``, ``runs.csv``, ``summary.json`` in
 ``--out``) gives each scenario's outcomes and the latency of each receiving one, from its
@@ -60,9 +60,10 @@ SEALED_ROUNDS = {
     5: tuple(f"sv{i:02d}" for i in range(1, 31)),  # at b949f09 (played), 350defb (real)
     6: tuple(f"su{i:02d}" for i in range(1, 31)),  # at fce4952 (played), 6bc8d29 (real)
     7: tuple(f"st{i:02d}" for i in range(1, 31)),  # at 908e55c (played), bfc9510 (real)
-    8: tuple(f"ss{i:02d}" for i in range(1, 31)),
+    8: tuple(f"ss{i:02d}" for i in range(1, 31)),  # at d25730b (played), 9cc0946 (real)
+    9: tuple(f"sr{i:02d}" for i in range(1, 31)),
 }
-SEALED_ROUND = 8  # the round the next sealed run draws
+SEALED_ROUND = 9  # the round the next sealed run draws
 POPULATIONS = {
     "dev": tuple(f"sc{i:02d}" for i in range(1, 31)),
     "spent": tuple(s for r in range(1, SEALED_ROUND) for s in SEALED_ROUNDS[r]),
