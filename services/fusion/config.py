@@ -71,7 +71,7 @@ class FusionConfig:
     # §5's tremor (8–12 Hz, up to 1 N) is bigger than a touch's gap to a hold: two to three
     # of its periods average it out (services/fusion/push_guard.py).
     push_guard_hold_span_ms: float = setting(
-        250.0, "…and a hold's force this long, from its act's onset on (ms)"
+        250.0, "…and a hold's force this long, once this much of the hold is in (ms)"
     )
     force: ForceConfig = field(default_factory=ForceConfig)
 
