@@ -136,6 +136,29 @@ class TestRobotStream:
         assert ready[0].window.shape == (7, WINDOW)
         assert ready[0].window[3, 0] == 0.0 and ready[0].window[3, -1] == pytest.approx(3.0)
 
+    @pytest.mark.parametrize("early_ms, waits", [(0.0, False), (3.0, False), (10.0, True)])
+    def test_a_40_hz_sample_just_before_its_grid_point_completes_it_at_once(
+        self, early_ms: float, waits: bool
+    ) -> None:
+        # A 40 Hz driver whose samples come a little before the grid (set by its first
+        # sample): up to a quarter period early, each completes its own grid point; later
+        # ones wait for the sample after, to interpolate, as any sample did before.
+        period = 25_000_000
+        stamps = 1_000_000_000 + np.arange(180) * period - round(early_ms * 1e6)
+        stamps[0] = 1_000_000_000
+        effort = np.zeros((180, 7))
+        effort[80:, 3] += 3.0  # a step at 2.0 s
+        stream, completed_by = RobotStream(), []
+        for stamp, sample in zip(stamps, effort, strict=True):
+            completed_by += [(r, int(stamp)) for r in stream.push(int(stamp), sample)]
+        [(window, stamp)] = completed_by
+        assert window.complete and window.window[3, -1] == pytest.approx(3.0)
+        lag = stamp - window.end_ns  # how long after its end the window came out
+        if waits:
+            assert lag == period - round(early_ms * 1e6)
+        else:
+            assert lag == -round(early_ms * 1e6)
+
     def _act_and_after(self, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A push (+3 N·m on joint_4 at 1.0 s, 40 Hz), then ``after`` from 2.1 s on."""
         stamps = np.arange(180) * 25_000_000

@@ -3,8 +3,12 @@
 Samples arrive at any rate from 40 Hz to 1 kHz, with jitter. Each sample of the model's
 40 Hz grid is the mean of the raw samples of the 25 ms up to it, when there are two or
 more (above 40 Hz: a 1 kHz sensor's noise comes down fivefold), and otherwise the linear
-interpolation between its neighbours. A gap longer than ``MAX_GAP_S`` restarts the stream (no window
-spans a gap, and the onset rule starts afresh), so a pause or a restarted publisher never
+interpolation between its neighbours. A sample of a source at about the grid's own rate (at
+most one other in the period) that comes up to ``SNAP`` of a period before its grid point
+completes that point at once, as if it had come on it: interpolating would wait a whole
+period for the sample after it (a 40 Hz arm's estimates came a median 21.6 ms after their
+window's end so, docs/measured.md). A gap longer than ``MAX_GAP_S`` restarts the stream (no
+window spans a gap, and the onset rule starts afresh), so a pause or a restarted publisher never
 yields a window stitched from two pieces.
 
 Neither the end of an act nor its middle is a new act; the model was trained on windows
@@ -84,6 +88,10 @@ from services.torque_classifier.outlast import Outlasting
 from services.torque_classifier.yielded import RULE, YieldWatcher
 
 MAX_GAP_S = 0.25
+# How early, in grid periods, a sample of a source at about the grid's rate may come and be
+# taken as its grid point's value: a 40 Hz driver's stamps jitter by a few ms, and a
+# quarter period (6.25 ms) moves a value by at most a quarter of one step.
+SNAP = 0.25
 ACT_S = 8.0  # a push may be held 6 s before it lets go (LAB.md §7's acts)
 AT_REST = 2.0
 PAST = 4.0
@@ -210,15 +218,18 @@ class RobotStream:
             self.last_stamp, self.last_effort = stamp_ns, effort
         assert self.next_grid is not None and self.last_effort is not None
         binned = False
-        while self.next_grid <= stamp_ns:
-            if stamp_ns == self.next_grid:
+        reach = stamp_ns  # the grid points this sample completes lie at or before it
+        if self.bin_count <= 1 and 0 < self.next_grid - stamp_ns <= SNAP * self.period_ns:
+            reach = self.next_grid
+        while self.next_grid <= reach:
+            if reach == self.next_grid:
                 self._bin(effort)
                 binned = True
             sample: np.ndarray
             if self.bin_sum is not None and self.bin_count >= 2:
                 sample = self.bin_sum / self.bin_count
             else:
-                span = stamp_ns - self.last_stamp
+                span = reach - self.last_stamp
                 share = 1.0 if span == 0 else (self.next_grid - self.last_stamp) / span
                 sample = np.asarray(self.last_effort + share * (effort - self.last_effort))
             self.bin_sum, self.bin_count = None, 0
