@@ -79,7 +79,7 @@ def test_the_populations_are_disjoint_from_every_other_one() -> None:
     dev, sealed = set(POPULATIONS["dev"]), set(POPULATIONS["sealed"])
     spent = set(POPULATIONS["spent"])
     assert not dev & sealed and not spent & (dev | sealed)
-    assert {"sz01", "sy01", "sx01", "sw01", "sv01", "su01", "st01", "ss01"} <= spent
+    assert {"sz01", "sy01", "sx01", "sw01", "sv01", "su01", "st01", "ss01", "sr01"} <= spent
     assert not (dev | sealed | spent) & (set(STUDY_SUBJECTS) | set(DATASET_SUBJECTS))
     runs = plan(26, "dev")
     assert [r.name for r in runs[:13]] == list(NAMES) and {r.subject for r in runs} <= dev
