@@ -1,8 +1,8 @@
 # Real hardware instead of the simulated lab: a Kinova Gen3 on the network and a Schunk SDH
-# on a serial port; no world, no trials service.
+# with its DSACON32m tactile controller on two serial ports; no world, no trials service.
 #
 #   COMPOSE_PROFILES=hardware KORTEX_IP=192.168.1.10 SDH_PORT=/dev/ttyUSB0 \
-#     docker-compose -f compose.yaml -f compose.hardware.yaml up
+#     SDH_TACTILE_PORT=/dev/ttyUSB1 docker-compose -f compose.yaml -f compose.hardware.yaml up
 #
 # The image needs Kinova's kortex_api wheel (not on PyPI: put it in docker/wheels/ and add
 # it to the build) and pyserial (the `hardware` extra) for these backends.
@@ -19,8 +19,12 @@ services:
 
   gripper:
     command: ["gripper", "--hand", "sdh"]
+    environment:
+      SDH_PORT: ${SDH_PORT:-/dev/ttyUSB0}
+      SDH_TACTILE_PORT: ${SDH_TACTILE_PORT:-/dev/ttyUSB1}
     devices:
       - "${SDH_PORT:-/dev/ttyUSB0}:${SDH_PORT:-/dev/ttyUSB0}"
+      - "${SDH_TACTILE_PORT:-/dev/ttyUSB1}:${SDH_TACTILE_PORT:-/dev/ttyUSB1}"
 
   fusion:
     # The arm's stamps keep real time (the bridge stamps on arrival), so joint states whose

@@ -16,8 +16,12 @@ its real backend share everything but the transport:
 
 The SDH subset: ``p=a0,…,a6`` target angles (°) → ``P=…``; ``v=…`` target speeds (°/s) →
 ``V=…``; ``m`` move to the targets at those speeds → ``M=<s>``; ``stop`` → ``STOP``;
-``pos`` → ``POS=…`` actual angles; ``vel`` → ``VEL=…``; ``ver`` → ``VER=…``; and, standing
-in for the DSACON32m tactile controller, ``tactile`` → ``TACTILE=`` 6 × 13 × 6 values.
+``pos`` → ``POS=…`` actual angles; ``vel`` → ``VEL=…``; ``ver`` → ``VER=…``; the bring-up's
+``con=0`` (pose control; 1 and 2, velocity control, are not emulated: E3), ``ilim=…`` motor
+currents (A) and ``power=…`` (0 or 1 an axis; an unpowered axis holds where it is); and,
+standing in for the DSACON32m tactile controller, ``tactile`` → ``TACTILE=`` 6 × 13 × 6
+values. The simulated hand starts powered, as the lab's world resets keep it (a reset is
+not a power cycle), so a client that skips the bring-up still moves it.
 Axis 0 is the base rotation, then (proximal, distal) of fingers 1, 2, 3. Errors are ``E<n>``.
 """
 
@@ -31,6 +35,7 @@ SDH_AXES = 7
 SDH_VERSION = "sim-0.1"
 SDH_LIMITS_DEG = [(0.0, 90.0)] + [(-90.0, 90.0)] * 6
 SDH_MAX_SPEED_DEG_S = 100.0
+SDH_MAX_CURRENT_A = 1.0
 E_UNKNOWN, E_RANGE, E_FORMAT = 1, 3, 4
 _NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
 _VECTOR = re.compile(rf"^({_NUMBER})(?:,({_NUMBER})){{{SDH_AXES - 1}}}$")
@@ -67,10 +72,13 @@ def _format(values: np.ndarray) -> str:
 class SdhEmulator:
     """The SDH's command interpreter over the simulated hand (angles in degrees)."""
 
-    def __init__(self, initial_deg: np.ndarray) -> None:
+    def __init__(self, initial_deg: np.ndarray, powered: np.ndarray | None = None) -> None:
         self.target_deg = np.array(initial_deg, dtype=float)
         self.speed_deg_s = np.full(SDH_AXES, 40.0)
         self.goal_deg = np.array(initial_deg, dtype=float)  # what the axes are moving to
+        self.powered = np.ones(SDH_AXES, bool) if powered is None else np.array(powered, bool)
+        self.current_a = np.full(SDH_AXES, 0.5)
+        self.controller = 0
 
     def command(
         self, line: str, actual_deg: np.ndarray, actual_vel: np.ndarray, tactile: np.ndarray
@@ -78,6 +86,12 @@ class SdhEmulator:
         text = line.strip()
         name, _, argument = text.partition("=")
         name = name.strip().lower()
+        if name in ("power", "ilim"):
+            return self._axis_settings(name, argument)
+        if name == "con":
+            if argument and argument.strip() != "0":
+                return f"E{E_RANGE if argument.strip() in ('1', '2') else E_FORMAT}"
+            return f"CON={self.controller}"
         if name in ("p", "v"):
             if not argument:
                 current = self.target_deg if name == "p" else self.speed_deg_s
@@ -116,8 +130,25 @@ class SdhEmulator:
             return "TACTILE=" + ",".join(str(int(v)) for v in np.asarray(tactile).ravel())
         return f"E{E_UNKNOWN}"
 
+    def _axis_settings(self, name: str, argument: str) -> str:
+        current = self.powered.astype(int) if name == "power" else self.current_a
+        if not argument:
+            return f"{name.upper()}=" + ",".join(f"{v:g}" for v in current)
+        if not _VECTOR.match(argument.replace(" ", "")):
+            return f"E{E_FORMAT}"
+        values = np.array([float(v) for v in argument.split(",")])
+        if name == "power":
+            if not np.isin(values, (0.0, 1.0)).all():
+                return f"E{E_RANGE}"
+            self.powered = values.astype(bool)
+        else:
+            if (values < 0).any() or (values > SDH_MAX_CURRENT_A).any():
+                return f"E{E_RANGE}"
+            self.current_a = values
+        return f"{name.upper()}=" + ",".join(f"{v:g}" for v in values)
+
     def setpoint(self, current_setpoint_deg: np.ndarray, dt: float) -> np.ndarray:
         """The axes' position set points after ``dt``: toward the goal at the set speeds."""
-        step = self.speed_deg_s * dt
+        step = self.speed_deg_s * dt * self.powered
         delta = np.clip(self.goal_deg - current_setpoint_deg, -step, step)
         return current_setpoint_deg + delta

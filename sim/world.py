@@ -178,7 +178,7 @@ class World(Service):
         self.lab.reset(step=False, grasp=grasp)
         # The hand's set points, not its angles: the squeeze is the difference between them.
         fingers = np.degrees(self.lab.data.ctrl[self.lab.sdh_actuators])
-        self.sdh = hardware.SdhEmulator(fingers)
+        self.sdh = hardware.SdhEmulator(fingers, self.sdh.powered)
         self._sdh_setpoint_deg = fingers
         self.run_ = None
         self.trial_info = {}

@@ -189,7 +189,7 @@ def test_gripper_releases_only_on_a_named_decision(router, client, spawn, grasp)
 def test_sdh_backend_without_a_hand_fails_clearly(router, spawn) -> None:
     proc = spawn("gripper", "--connect", router, "--backend", "sdh", "--port", "/dev/no-sdh")
     assert proc.popen.wait(30) == 2
-    assert "serial port /dev/no-sdh" in proc.output() or "pyserial" in proc.output()
+    assert "cannot open the SDH's link: cannot open /dev/no-sdh" in proc.output()
 
 
 @pytest.mark.parametrize("grasp", ["power", "pinch"])

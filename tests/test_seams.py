@@ -157,7 +157,7 @@ def test_the_kortex_arm_without_its_library_fails_before_any_connection(spawn) -
 def test_the_sdh_hand_named_by_its_new_flags_fails_clearly_without_a_hand(router, spawn) -> None:
     proc = spawn("gripper", "--connect", router, "--hand", "sdh", "--sdh-port", "/dev/no-sdh")
     assert proc.popen.wait(30) == 2
-    assert "serial port /dev/no-sdh" in proc.output() or "pyserial" in proc.output()
+    assert "cannot open the SDH's link: cannot open /dev/no-sdh" in proc.output()
 
 
 # ---- the policy table -------------------------------------------------------------------

@@ -28,6 +28,10 @@ TOOLS: dict[str, tuple[str, str]] = {
     "collect": ("tools.collect", "record labelled trials (live, or the batch torque dataset)"),
     "experiment": ("tools.experiment", "the thesis's study on the simulated lab"),
     "actions": ("tools.actions", "varied-lab trials: training windows, scored evaluations"),
+    "emulate": (
+        "tools.emulate",
+        "the SDH and its DSACON32m, byte for byte on a pty or TCP, over the simulated world",
+    ),
     "scenarios": (
         "tools.scenarios",
         "adversarial handovers through the real classifier and fusion",

@@ -1,19 +1,25 @@
-"""The SDH's line protocol, client side, over a serial port or the simulated lab.
+"""The SDH's line protocol, client side, over RS232, TCP or the simulated lab.
 
 Commands are ASCII lines ending in CR LF (115200 baud on RS232); replies echo the command
-in capitals (``POS=…``), errors are ``E<n>``. Angles are degrees; axis 0 is the base
-rotation, then (proximal, distal) of fingers 1, 2, 3. The tactile pads of the real hand are
-read through the DSACON32m controller's own binary protocol on a second port; the
-simulated lab answers a ``tactile`` line instead (see sim/hardware.py).
+in capitals (``POS=…``), errors are ``E<n>`` (HARDWARE.md §1). Angles are degrees; axis 0 is
+the base rotation, then (proximal, distal) of fingers 1, 2, 3. The hand is brought up as
+the ROS driver does it (:meth:`SdhClient.bring_up`). The tactile pads of the real hand are
+read through the DSACON32m controller's own binary protocol on a second link
+(services/gripper/tactile.py); the simulated lab also answers a ``tactile`` line
+(sim/hardware.py).
 """
 
 import re
+import time
 from typing import Protocol
 
 import numpy as np
 import zenoh
 
+from services.gripper.links import LinkError, open_link
+
 AXES = 7
+MOTOR_CURRENT_A = 0.5  # the ROS driver's motor-on current
 PADS_SHAPE = (6, 13, 6)
 
 
@@ -43,33 +49,49 @@ class ZenohLineTransport:
         pass
 
 
-class SerialLineTransport:
-    """A real SDH on RS232 through pyserial."""
+class LinkLineTransport:
+    """A real SDH on RS232 (pyserial) or TCP (``tcp:HOST:PORT``): one line out, one line in."""
 
-    def __init__(self, port: str, baudrate: int = 115200, timeout_s: float = 0.5) -> None:
+    def __init__(self, spec: str, baudrate: int = 115200, timeout_s: float = 0.5) -> None:
         try:
-            import serial
-        except ImportError as error:
-            raise SdhError("the sdh backend needs pyserial: pip install pyserial") from error
+            self.link = open_link(spec, baudrate=baudrate, timeout_s=0.05)
+        except (LinkError, ValueError) as error:
+            raise SdhError(f"cannot open the SDH's link: {error}") from error
+        self.spec, self.timeout_s = spec, timeout_s
+        self.buffer = b""
+
+    def clear(self) -> None:
+        """What SDHLibrary sends on opening: a blank line, then whatever is queued is dropped."""
         try:
-            self.port = serial.Serial(port, baudrate=baudrate, timeout=timeout_s)
-        except serial.SerialException as error:
-            raise SdhError(f"cannot open the SDH's serial port {port}: {error}") from error
+            self.link.write(b" \r\n")
+            time.sleep(0.1)
+            self.link.discard_input()
+        except LinkError as error:
+            raise SdhError(f"the SDH's link: {error}") from error
+        self.buffer = b""
 
     def exchange(self, line: str) -> str:
-        self.port.write((line + "\r\n").encode("ascii"))
-        while True:
-            raw = self.port.readline()
-            if not raw:
-                raise SdhError(
-                    f"no answer from the SDH to {line!r} (is it powered and on {self.port.port}?)"
-                )
-            text = raw.decode("ascii", "replace").strip()
-            if text and not text.startswith("@"):  # '@' lines are the firmware's debug output
-                return text
+        try:
+            self.link.write((line + "\r\n").encode("ascii"))
+            deadline = time.monotonic() + self.timeout_s
+            while True:
+                end = self.buffer.find(b"\n")
+                if end >= 0:
+                    raw, self.buffer = self.buffer[:end], self.buffer[end + 1 :]
+                    text = raw.decode("ascii", "replace").strip()
+                    if text and not text.startswith("@"):  # '@': the firmware's debug output
+                        return text
+                    continue
+                if time.monotonic() > deadline:
+                    raise SdhError(
+                        f"no answer from the SDH to {line!r} (is it powered and on {self.spec}?)"
+                    )
+                self.buffer += self.link.read()
+        except LinkError as error:
+            raise SdhError(f"the SDH's link: {error}") from error
 
     def close(self) -> None:
-        self.port.close()
+        self.link.close()
 
 
 _VALUES = re.compile(r"^([A-Z]+)=(.*)$")
@@ -119,5 +141,27 @@ class SdhClient:
         values = self._vector("tactile", "TACTILE", int(np.prod(PADS_SHAPE)))
         return values.astype(np.int64).reshape(PADS_SHAPE)
 
+    def bring_up(self, current_a: float = MOTOR_CURRENT_A) -> str:
+        """The hand made ready as the ROS driver does it; returns its firmware's version.
+
+        ``stop``, the pose controller (``con=0``: ``p=`` then ``m`` moves to the targets),
+        every axis's motor current, then every axis enabled. A hand already up (every axis
+        powered, pose control: the service restarted, the hand did not) is left as it is,
+        since ``stop`` would take its squeeze off an object it holds.
+        """
+        clear = getattr(self.transport, "clear", None)
+        if clear is not None:
+            clear()
+        version = self._ask("ver", "VER")
+        if self._vector("power", "POWER").all() and self._ask("con", "CON").strip() == "0":
+            return version
+        self.stop()
+        self._ask("con=0", "CON")
+        self._ask("ilim=" + ",".join(f"{current_a:.3f}" for _ in range(AXES)), "ILIM")
+        self._ask("power=" + ",".join("1" for _ in range(AXES)), "POWER")
+        return version
+
     def close(self) -> None:
+        # The axes stay powered (the ROS driver unpowers them on closing): a gripper that
+        # stops while it holds the object must not let it go.
         self.transport.close()

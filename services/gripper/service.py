@@ -1,5 +1,6 @@
 """The gripper service: a hand's grasp and release, tactile and state on the wire."""
 
+import contextlib
 import queue
 import threading
 import time
@@ -26,6 +27,7 @@ from services.gripper.control import (
 )
 from services.gripper.hands import Hand
 from services.gripper.sdh import SdhError
+from services.gripper.tactile import StaleTactileError
 
 LOOP_HZ = 50.0
 CLOSING_SPEED_DEG_S = 60.0
@@ -61,6 +63,7 @@ class Gripper(Service):
         self._grasp_started = False
         self.executed: list[dict[str, Any]] = []
         self._thread: threading.Thread | None = None
+        self._up = False
 
     def setup(self) -> None:
         self.hand: Hand = self._hand_factory(self.session)
@@ -199,11 +202,22 @@ class Gripper(Service):
         failing, answered = False, False
         while not self.stop_event.is_set():
             try:
+                if not self._up:
+                    version = self.hand.bring_up()
+                    self._up = True
+                    self.log.info("the SDH (%s) is up: pose control, axes powered", version)
                 self._tick()
                 if failing:
                     self.log.info("the SDH answers")
                 failing, answered = False, True
+            except StaleTactileError as error:
+                self._refuse_grasps(str(error))
+                self.counters.note_error(str(error))
+                if not failing:
+                    (self.log.error if answered else self.log.warning)("%s; waiting", error)
+                failing = True
             except SdhError as error:
+                self._up = False  # brought up again once it answers: it may have restarted
                 self.counters.note_error(str(error))
                 if not failing:
                     # At start-up the hand may simply not be up yet; later it is a fault.
@@ -216,6 +230,23 @@ class Gripper(Service):
                 next_due = time.monotonic()
             self.stop_event.wait(max(0.0, delay))
 
+    def _refuse_grasps(self, why: str) -> None:
+        """Grasps waiting while the pads are not known are refused: none is driven blind."""
+        while not self.commands.empty():
+            self._pending.append(self.commands.get())
+        for entry in [e for e in self._pending if e[1].command.startswith("grasp_")]:
+            self._pending.remove(entry)
+            self.reject(
+                keys.topic_key(self.robot, "gripper/command"),
+                "command",
+                f"{entry[1].command} from {entry[1].issuer}: the tactile pads are stale ({why})",
+            )
+        if self.controller is not None:
+            self.controller = None  # a grasp under way stops where it is
+            self.grasp = Grasp.OPEN
+            with contextlib.suppress(SdhError):
+                self.hand.stop()
+
     def teardown(self) -> None:
         if self._thread is not None:
             self._thread.join(timeout=3)
@@ -224,7 +255,9 @@ class Gripper(Service):
             hand.close()
 
     def status_extra(self) -> dict[str, Any]:
+        link = getattr(getattr(self, "hand", None), "status", None)
         return {
+            **({"tactile_link": link()} if link is not None else {}),
             "hand": self.hand_name,
             "grasp": self.grasp,
             "holding": self.holding,

@@ -1,0 +1,105 @@
+"""``handover emulate sdh|dsacon``: the hand's controllers, byte for byte, over the simulated world.
+
+Each serves one device of the real SDH on a pseudo-terminal (``--on pty``, the default; its
+device path is printed, and linked at ``--link PATH`` if given) or on TCP (``--on
+tcp:HOST:PORT``), driven by the simulated world of ``--robot`` (``handover world``, on the
+Zenoh router this connects to):
+
+- ``sdh``: the SDH's ASCII line protocol at 115200 baud (HARDWARE.md §1), each line carried
+  to the world's hand and its reply back;
+- ``dsacon``: the DSACON32m tactile controller's binary protocol (HARDWARE.md §2) over the
+  world's pads: ``--pad-cells`` sets the size each matrix reports (the world's 13 × 6 pads
+  are sampled onto it), ``--boot-s`` the controller's start-up (it answers nothing until
+  then), ``--corrupt-every N`` spoils one frame's CRC in N.
+
+Then the gripper's real path runs against them: ``handover gripper --hand sdh --port PATH
+--tactile-port PATH``. Runs until SIGTERM or Ctrl-C.
+"""
+
+import argparse
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from common.logs import add_logging_arguments, setup_logging
+from common.service import install_stop_signals, wait_for_stop
+from common.session import (
+    add_zenoh_arguments,
+    close_session,
+    exit_unless_closed,
+    open_session,
+    settings_from_args,
+)
+from services.gripper.sdh import SdhClient, SdhError, ZenohLineTransport
+from sim.emulators import DsaconEmulator, Emulator, SdhLineEmulator, Served
+
+
+def _cells(text: str) -> tuple[int, int]:
+    x, sep, y = text.lower().partition("x")
+    if not sep or not x.isdigit() or not y.isdigit() or not 0 < int(x) * int(y) <= 1024:
+        raise argparse.ArgumentTypeError(f"pad cells are XxY (6x13, 6x14), not {text!r}")
+    return int(x), int(y)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="handover emulate", description=__doc__)
+    parser.add_argument("device", choices=("sdh", "dsacon"))
+    parser.add_argument("--robot", default="gen3", help="the simulated world's robot")
+    parser.add_argument("--on", default="pty", help="pty, or tcp:HOST:PORT")
+    parser.add_argument("--link", type=Path, help="a symlink to the pty's device (with --on pty)")
+    parser.add_argument("--pad-cells", type=_cells, default=(6, 13), help="dsacon: XxY cells")
+    parser.add_argument("--boot-s", type=float, default=0.0, help="dsacon: start-up time (s)")
+    parser.add_argument("--corrupt-every", type=int, default=0, help="dsacon: 1 bad CRC in N")
+    add_zenoh_arguments(parser)
+    add_logging_arguments(parser)
+    args = parser.parse_args(argv)
+    setup_logging(args.log_format, args.log_level)
+    if args.link is not None and args.on != "pty":
+        parser.error("--link names a pty's device: use it with --on pty")
+    stop = threading.Event()
+    install_stop_signals(stop)
+    try:
+        session = open_session(settings_from_args(args), stop)
+    except ConnectionError as error:
+        print(f"handover emulate: {error}", file=sys.stderr)
+        return 2
+    world = SdhClient(ZenohLineTransport(session, args.robot))
+
+    def exchange(line: str) -> str | None:
+        try:
+            return world.transport.exchange(line)
+        except SdhError:
+            return None  # no world: the hand is silent, as one without power
+
+    def pads() -> np.ndarray | None:
+        try:
+            return world.tactile()
+        except SdhError:
+            return None
+
+    emulator: Emulator
+    if args.device == "sdh":
+        emulator = SdhLineEmulator(exchange)
+    else:
+        emulator = DsaconEmulator(
+            pads, cells=args.pad_cells, boot_s=args.boot_s, corrupt_every=args.corrupt_every
+        )
+    try:
+        served = Served(emulator, args.on, args.link)
+    except (OSError, ValueError) as error:
+        print(f"handover emulate: cannot serve on {args.on}: {error}", file=sys.stderr)
+        exit_unless_closed(close_session(session), 2)
+        return 2
+    print(f"emulating the {args.device} of {args.robot} on {served.path}", flush=True)
+    wait_for_stop(stop)
+    served.close()
+    if args.link is not None:
+        args.link.unlink(missing_ok=True)
+    exit_unless_closed(close_session(session))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
