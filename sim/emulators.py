@@ -51,22 +51,43 @@ def resample_pads(pads: np.ndarray, cells_x: int, cells_y: int) -> np.ndarray:
     return pads[:, y][:, :, x]
 
 
+# SDHLibrary's binary command form (HARDWARE.md §1): the codes whose values HARDWARE.md
+# sources, with the ASCII command each stands for.
+BINARY_COMMANDS = {0x80: "v", 0x83: "pos", 0x85: "p", 0xA3: "ilim", 0xA4: "power"}
+BINARY_ERROR = 1  # the status of a reply to a code this emulator does not know
+
+
 class SdhLineEmulator:
     """The SDH's RS232 side: each line to ``exchange``, its reply back with CR LF.
 
     A blank line (SDHLibrary sends one on opening) gets no reply; nor does any line while
     ``exchange`` returns None (the world is not there), as a hand without power is silent.
+    A byte of 0x80 or more starts SDHLibrary's binary form instead (``u8 code, u8 size,
+    u8 count, f32[count] LE``, a CRC16 on serial): it is carried as its ASCII command and
+    answered in kind (``u8 code, u8 size, u8 count, u8 status, f32[count]``, the CRC if the
+    request had one). A request whose CRC does not match is dropped, as the hand drops it.
     """
 
     def __init__(self, exchange: Callable[[str], str | None]) -> None:
         self.exchange = exchange
         self.buffer = b""
         self.lines = 0
+        self.binary = 0
+        self.crc_errors = 0
 
     def receive(self, data: bytes, now_s: float) -> bytes:
         self.buffer += data
         out = b""
-        while b"\n" in self.buffer:
+        while self.buffer:
+            if self.buffer[0] >= 0x80:
+                if len(self.buffer) < 2 or len(self.buffer) < 2 + self.buffer[1]:
+                    break
+                size = 2 + self.buffer[1]
+                request, self.buffer = self.buffer[:size], self.buffer[size:]
+                out += self._binary(request)
+                continue
+            if b"\n" not in self.buffer:
+                break
             raw, self.buffer = self.buffer.split(b"\n", 1)
             line = raw.decode("ascii", "replace").strip()
             if not line:
@@ -76,6 +97,38 @@ class SdhLineEmulator:
             if reply is not None:
                 out += reply.encode("ascii") + b"\r\n"
         return out
+
+    def _binary(self, request: bytes) -> bytes:
+        code, size = request[0], request[1]
+        count = request[2] if size else 0
+        with_crc = size >= 3 and (size - 1) % 4 == 2
+        if with_crc:
+            (crc,) = struct.unpack_from("<H", request, len(request) - 2)
+            if crc != dsacon.crc16(request[:-2]):
+                self.crc_errors += 1
+                return b""
+        if size < 1 or size - 1 - (2 if with_crc else 0) != 4 * count or count not in (0, 7):
+            return self._binary_reply(code, BINARY_ERROR, [], with_crc)
+        values = struct.unpack_from(f"<{count}f", request, 3)
+        name = BINARY_COMMANDS.get(code)
+        if name is None:
+            return self._binary_reply(code, BINARY_ERROR, [], with_crc)
+        self.binary += 1
+        line = name + ("=" + ",".join(f"{v:.4f}" for v in values) if values else "")
+        reply = self.exchange(line)
+        if reply is None:
+            return b""
+        if reply.startswith("E") and reply[1:].isdigit():
+            return self._binary_reply(code, int(reply[1:]), [], with_crc)
+        answer = [float(v) for v in reply.partition("=")[2].split(",")]
+        return self._binary_reply(code, 0, answer, with_crc)
+
+    @staticmethod
+    def _binary_reply(code: int, status: int, values: list[float], with_crc: bool) -> bytes:
+        body = struct.pack(f"<BB{len(values)}f", len(values), status, *values)
+        size = len(body) + (2 if with_crc else 0)
+        reply = bytes([code, size]) + body
+        return reply + (struct.pack("<H", dsacon.crc16(reply)) if with_crc else b"")
 
     def due(self, now_s: float) -> tuple[bytes, float]:
         return b"", 0.1

@@ -7,6 +7,7 @@ Tables 3.1 and 3.2 read through the tactile controller's frames, a release opens
 and a grasp is refused while the pads are stale.
 """
 
+import struct
 import time
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from common import keys, schemas
+from services.gripper import dsacon
 from services.gripper.control import PINCH, POWER, pad_pressure_percent
 from services.gripper.sdh import LinkLineTransport, SdhClient, SdhError
 from sim.emulators import SdhLineEmulator, Served
@@ -96,6 +98,36 @@ def test_a_silent_line_is_an_error_that_names_it() -> None:
     finally:
         client.close()
         served.close()
+
+
+def _binary(code: int, values: tuple[float, ...] = (), crc: bool = True) -> bytes:
+    """A request in SDHLibrary's binary form (sSDHBinaryRequest)."""
+    body = struct.pack(f"<B{len(values)}f", len(values), *values)
+    request = bytes([code, len(body) + (2 if crc else 0)]) + body
+    return request + (struct.pack("<H", dsacon.crc16(request)) if crc else b"")
+
+
+def test_sdhlibrarys_binary_form_is_answered_in_kind() -> None:
+    hand = InMemoryHand()
+    emulator = SdhLineEmulator(hand.exchange)
+    reply = emulator.receive(_binary(0xA4, (1.0,) * 7) + _binary(0x83, crc=False), 0.0)
+    power, pos = reply[: 2 + reply[1]], reply[2 + reply[1] :]
+    assert power[:4] == bytes([0xA4, 32, 7, 0])  # code, size, count, status 0
+    assert struct.unpack_from("<7f", power, 4) == (1.0,) * 7
+    assert struct.unpack_from("<H", power, 32)[0] == dsacon.crc16(power[:32])
+    assert pos[:4] == bytes([0x83, 30, 7, 0]) and len(pos) == 32  # no CRC asked, none sent
+    assert np.allclose(struct.unpack_from("<7f", pos, 4), hand.angles)
+    assert hand.emulator.powered.all() and hand.lines == ["power=1.0000,1.0000,1.0000,1.0000,"
+        "1.0000,1.0000,1.0000", "pos"]  # fmt: skip
+    # Out of range: the ASCII error's number as the status; a bad CRC: no answer at all.
+    assert emulator.receive(_binary(0x85, (0.0, 0, 130, 0, 0, 0, 0)), 0.0)[:4] == bytes(
+        [0x85, 4, 0, 3]
+    )
+    spoiled = bytearray(_binary(0x83))
+    spoiled[-1] ^= 0xFF
+    assert emulator.receive(bytes(spoiled), 0.0) == b"" and emulator.crc_errors == 1
+    # ASCII still works after binary, on the same line.
+    assert emulator.receive(b"ver\r\n", 0.0) == b"VER=sim-0.1\r\n"
 
 
 def _emulator(spawn, router: str, device: str, link: Path, *extra: str):

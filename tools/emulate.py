@@ -6,7 +6,8 @@ tcp:HOST:PORT``), driven by the simulated world of ``--robot`` (``handover world
 Zenoh router this connects to):
 
 - ``sdh``: the SDH's ASCII line protocol at 115200 baud (HARDWARE.md §1), each line carried
-  to the world's hand and its reply back;
+  to the world's hand and its reply back, and SDHLibrary's binary form of ``v``, ``pos``,
+  ``p``, ``ilim`` and ``power``, answered in kind;
 - ``dsacon``: the DSACON32m tactile controller's binary protocol (HARDWARE.md §2) over the
   world's pads: ``--pad-cells`` sets the size each matrix reports (the world's 13 × 6 pads
   are sampled onto it), ``--boot-s`` the controller's start-up (it answers nothing until
