@@ -3,8 +3,9 @@
 An :class:`ArmSource` calls ``on_feedback(stamp_ns, actuators)`` for each feedback sample
 (each actuator has ``position``, ``velocity`` and ``torque``, Kortex's BaseCyclic names,
 mapped by :mod:`.feedback`) and ``on_bad(source, reason)`` for what it could not read.
-Backends: ``sim`` (the simulated lab's ``simhw/{robot}/arm/feedback``) and ``kortex`` (a
-real Gen3's BaseCyclic feedback over UDP 10001 through Kinova's ``kortex_api``).
+Backends: ``sim`` (the simulated lab's ``simhw/{robot}/arm/feedback``), ``kortex`` (a
+real Gen3's BaseCyclic feedback over UDP 10001 through Kinova's ``kortex_api``) and ``ros2``
+(any ROS 2 arm's JointState over rmw_zenoh, :mod:`.ros2`).
 """
 
 import importlib.util
@@ -20,6 +21,7 @@ import zenoh
 
 from common.flags import setting
 from common.registry import BackendError, NoSettings, Registry
+from services.robot_bridge.ros2 import Ros2Arm, Ros2Config
 
 FeedbackHandler = Callable[[int, list[Any]], None]
 BadHandler = Callable[[str, str], None]
@@ -172,4 +174,10 @@ ARMS.register(
     KortexConfig,
     lambda config, context: KortexArm(config, max(context.rate_hz, 100.0)),
     check_kortex_available,
+)
+ARMS.register(
+    "ros2",
+    "any ROS 2 arm: sensor_msgs/JointState from rmw_zenoh's keys (rosbags' CDR)",
+    Ros2Config,
+    lambda config, context: Ros2Arm(config, context.session),
 )

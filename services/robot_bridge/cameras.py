@@ -3,9 +3,9 @@
 A :class:`CameraSource` calls ``on_color(stamp_ns, rgb)`` (H×W×3 uint8) and
 ``on_depth(stamp_ns, depth_mm)`` (H×W uint16) as frames arrive, ``on_bad(source, reason)``
 for what it could not read, and answers ``intrinsics()`` (a dict of width, height, fx,
-fy, cx, cy, depth_scale, or None while unknown). Backends: ``sim`` (the simulated lab's
-``simhw/{robot}/camera/…``) and ``kortex`` (the Gen3's wrist vision module: RTSP colour and
-depth through OpenCV, intrinsics through Kortex's VisionConfig service).
+fy, cx, cy, depth_scale, or None while unknown). Backends: ``none`` (no camera), ``sim``
+(the simulated lab's ``simhw/{robot}/camera/…``) and ``kortex`` (the Gen3's wrist vision
+module: RTSP colour and depth through OpenCV, intrinsics through Kortex's VisionConfig).
 """
 
 import json
@@ -147,6 +147,19 @@ class KortexCamera:
         self._session.close()
 
 
+class NoCamera:
+    """An arm without a camera on this bridge (the detector then sees nothing from it)."""
+
+    def start(self, on_color: FrameHandler, on_depth: FrameHandler, on_bad: BadHandler) -> None:
+        pass
+
+    def intrinsics(self) -> dict[str, float] | None:
+        return None
+
+    def close(self) -> None:
+        pass
+
+
 CAMERAS: Registry[CameraSource] = Registry("camera")
 CAMERAS.register(
     "sim",
@@ -160,4 +173,10 @@ CAMERAS.register(
     KortexConfig,
     lambda config, _context: KortexCamera(config),
     check_kortex_available,
+)
+CAMERAS.register(
+    "none",
+    "no camera on this bridge (an arm whose camera, if any, is served elsewhere)",
+    NoSettings,
+    lambda _config, _context: NoCamera(),
 )
