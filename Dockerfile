@@ -34,7 +34,7 @@ COPY sim /src/sim
 COPY tools /src/tools
 # EXTRA_PIP: more requirements, e.g. Kinova's kortex_api wheel placed in docker/wheels/.
 ARG EXTRA_PIP=""
-RUN /opt/handover/bin/pip install --find-links /wheels "/src[hardware]" ${EXTRA_PIP} \
+RUN /opt/handover/bin/pip install --find-links /wheels "/src[hardware,realsense]" ${EXTRA_PIP} \
     && /opt/handover/bin/python -c "import torch, zenoh, mujoco, pinocchio, cv2, mcap"
 COPY requirements /src/requirements
 ARG WITH_MEDIAPIPE=0

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from services.gripper import dsacon
-from services.gripper.tactile import ClockMap, DsaconTactile, StaleTactileError
+from services.gripper.tactile import DeviceClock, DsaconTactile, StaleTactileError
 from sim.emulators import DsaconEmulator, Served, resample_pads
 from tests.conftest import wait_for
 
@@ -116,7 +116,7 @@ class TestCodec:
 
 class TestClockMap:
     def test_the_fastest_frame_sets_the_offset(self) -> None:
-        clock = ClockMap()
+        clock = DeviceClock()
         host = 1_000_000_000_000
         assert clock.stamp(100, host + 100_000_000 + 3_000_000) == host + 103_000_000
         # A frame that came through 2 ms faster moves every stamp 1 ms earlier.
@@ -124,7 +124,7 @@ class TestClockMap:
         assert clock.stamp(166, host + 166_000_000 + 9_000_000) == host + 168_000_000
 
     def test_the_counter_wraps_without_a_jump(self) -> None:
-        clock = ClockMap()
+        clock = DeviceClock()
         first = clock.stamp(0xFFFFFFF0, 10**15)
         assert clock.stamp(0x10, 10**15 + 32_000_000) - first == 32_000_000
 

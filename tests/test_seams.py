@@ -111,7 +111,7 @@ def test_fusion_reads_defaults_then_its_json_file_then_its_flags(tmp_path: Path)
 # ---- backends by name -------------------------------------------------------------------
 def test_each_hardware_kind_has_its_backends_by_name() -> None:
     assert ARMS.names() == ["sim", "kortex", "ros2"]
-    assert CAMERAS.names() == ["sim", "kortex", "none"]
+    assert CAMERAS.names() == ["sim", "kortex", "none", "realsense"]
     assert HANDS.names() == ["sim", "sdh"]
     with pytest.raises(ValueError, match="no arm backend 'ur5'; known: sim, kortex, ros2"):
         ARMS["ur5"]

@@ -12,8 +12,7 @@ pressures.
 
 Each frame carries the controller's millisecond counter. Its stamp is that counter mapped
 onto the host's clock (``time.time_ns``) by the smallest host-minus-device difference of
-the last ``CLOCK_WINDOW`` frames: the frame that came through fastest bounds the offset,
-and the window follows the two clocks' drift.
+the last ``CLOCK_WINDOW`` frames (common/clockmap.py).
 """
 
 import collections
@@ -26,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from common.clockmap import ClockMap
 from services.gripper.dsacon import (
     ACQUISITION,
     CONTROLLER_INFO,
@@ -62,11 +62,11 @@ class StaleTactileError(SdhError):
     """No tactile frame newer than the limit: the pads' pressures are not known."""
 
 
-class ClockMap:
-    """A device's millisecond counter (u32, wrapping) onto the host's nanoseconds."""
+class DeviceClock:
+    """The DSACON32m's millisecond counter (u32, wrapping) on the host's clock."""
 
     def __init__(self, window: int = CLOCK_WINDOW) -> None:
-        self.offsets: collections.deque[int] = collections.deque(maxlen=window)
+        self.map = ClockMap(window)
         self.last_raw: int | None = None
         self.wraps = 0
 
@@ -74,13 +74,11 @@ class ClockMap:
         if self.last_raw is not None and device_ms < self.last_raw - (1 << 31):
             self.wraps += 1
         self.last_raw = device_ms
-        device_ns = (device_ms + (self.wraps << 32)) * 1_000_000
-        self.offsets.append(received_ns - device_ns)
-        return device_ns + min(self.offsets)
+        return self.map.stamp((device_ms + (self.wraps << 32)) * 1_000_000, received_ns)
 
     def reset(self) -> None:
         """A new bring-up: the controller may have rebooted, so its counter starts afresh."""
-        self.offsets.clear()
+        self.map.reset()
         self.last_raw, self.wraps = None, 0
 
 
@@ -104,7 +102,7 @@ class DsaconTactile:
         self.shape = shape
         self.reply_timeout_s = reply_timeout_s
         self.opener, self.clock = opener, clock
-        self.clock_map = ClockMap()
+        self.clock_map = DeviceClock()
         self.controller: ControllerInfo | None = None
         self.matrices: list[MatrixInfo] = []
         self.counters = {"frames": 0, "bad_frames": 0, "crc_errors": 0, "bring_ups": 0}

@@ -4,8 +4,9 @@ A :class:`CameraSource` calls ``on_color(stamp_ns, rgb)`` (H×W×3 uint8) and
 ``on_depth(stamp_ns, depth_mm)`` (H×W uint16) as frames arrive, ``on_bad(source, reason)``
 for what it could not read, and answers ``intrinsics()`` (a dict of width, height, fx,
 fy, cx, cy, depth_scale, or None while unknown). Backends: ``none`` (no camera), ``sim``
-(the simulated lab's ``simhw/{robot}/camera/…``) and ``kortex`` (the Gen3's wrist vision
-module: RTSP colour and depth through OpenCV, intrinsics through Kortex's VisionConfig).
+(the simulated lab's ``simhw/{robot}/camera/…``), ``kortex`` (the Gen3's wrist vision
+module: RTSP colour and depth through OpenCV, intrinsics through Kortex's VisionConfig) and
+``realsense`` (:mod:`.realsense`).
 """
 
 import json
@@ -25,6 +26,11 @@ from services.robot_bridge.arms import (
     KortexConfig,
     KortexSession,
     check_kortex_available,
+)
+from services.robot_bridge.realsense import (
+    RealSenseCamera,
+    RealSenseConfig,
+    check_realsense_available,
 )
 
 FrameHandler = Callable[[int, np.ndarray], None]
@@ -179,4 +185,11 @@ CAMERAS.register(
     "no camera on this bridge (an arm whose camera, if any, is served elsewhere)",
     NoSettings,
     lambda _config, _context: NoCamera(),
+)
+CAMERAS.register(
+    "realsense",
+    "an Intel RealSense (pyrealsense2): depth aligned to colour by the SDK",
+    RealSenseConfig,
+    lambda config, _context: RealSenseCamera(config),
+    check_realsense_available,
 )
