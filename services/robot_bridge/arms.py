@@ -144,8 +144,11 @@ class KortexArm:
             next_due = time.monotonic()
             while not self._stop.is_set():
                 try:
+                    # Feedback carries no time: the midpoint of the request and its reply,
+                    # the round trip measured on each call, stands for its sampling.
+                    asked = time.time_ns()
                     feedback = self._cyclic.RefreshFeedback()
-                    on_feedback(time.time_ns(), list(feedback.actuators))
+                    on_feedback((asked + time.time_ns()) // 2, list(feedback.actuators))
                 except Exception as error:  # the arm's link: report, keep polling
                     on_bad("kortex/feedback", repr(error))
                 next_due += period

@@ -10,6 +10,7 @@ module: RTSP colour and depth through OpenCV, intrinsics through Kortex's Vision
 """
 
 import json
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -32,8 +33,16 @@ from services.robot_bridge.realsense import (
     RealSenseConfig,
     check_realsense_available,
 )
+from services.robot_bridge.registration import (
+    GEN3_COLOR,
+    GEN3_DEPTH,
+    GEN3_DEPTH_TO_COLOR,
+    Pinhole,
+    register_depth,
+)
 
 FrameHandler = Callable[[int, np.ndarray], None]
+log = logging.getLogger("handover.robot_bridge")
 
 
 class CameraSource(Protocol):
@@ -89,13 +98,26 @@ class SimCamera:
 
 
 # ---- kortex ---------------------------------------------------------------------------------
+# No clock on the RTSP frames: the stamp is the receipt time less the jitter buffer the ROS
+# driver gives its rtspsrc (latency=30): an estimate, not a measurement.
+RTSP_LATENCY_NS = 30_000_000
+
+
 class KortexCamera:
-    """The Gen3's wrist camera: RTSP colour and depth, intrinsics from VisionConfig."""
+    """The Gen3's wrist camera: RTSP colour and depth, depth registered to colour.
+
+    The calibration (both sensors' intrinsics and the depth-to-colour extrinsics) is read
+    once from the vision module through Kortex (its device id from DeviceManager), or, if
+    that fails, Kinova's published defaults are used with a warning (registration.py).
+    """
 
     def __init__(self, config: KortexConfig) -> None:
         try:
+            from kortex_api.autogen.client_stubs.DeviceManagerClientRpc import (
+                DeviceManagerClient,
+            )
             from kortex_api.autogen.client_stubs.VisionConfigClientRpc import VisionConfigClient
-            from kortex_api.autogen.messages import VisionConfig_pb2
+            from kortex_api.autogen.messages import Common_pb2, VisionConfig_pb2
         except ImportError as error:
             raise BackendError(KORTEX_INSTALL) from error
         self.ip = config.ip
@@ -104,46 +126,109 @@ class KortexCamera:
         self._vision_pb2 = VisionConfig_pb2
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._color_size: tuple[int, int] | None = None
+        self.color_k, self.depth_k, self.rotation, self.translation = self._calibration(
+            DeviceManagerClient(self._session.router), Common_pb2.VISION
+        )
+
+    def _calibration(self, devices: Any, vision_type: int) -> tuple[Any, Any, Any, Any]:
+        try:
+            handles = devices.ReadAllDevices().device_handle
+            ids = [h.device_identifier for h in handles if h.device_type == vision_type]
+            if not ids:
+                raise BackendError("no vision module among the arm's devices")
+            device_id = ids[0]
+            pb2 = self._vision_pb2
+            color = self._pinhole(pb2.SENSOR_COLOR, device_id)
+            depth = self._pinhole(pb2.SENSOR_DEPTH, device_id)
+            extrinsics = self._vision.GetExtrinsicParameters(device_id)
+            rows = (extrinsics.rotation.row1, extrinsics.rotation.row2, extrinsics.rotation.row3)
+            rotation = np.array([[r.column1, r.column2, r.column3] for r in rows])
+            move = extrinsics.translation
+            translation = np.array([move.t_x, move.t_y, move.t_z])
+            log.info(
+                "vision module %d: colour %s, depth %s, t %s m",
+                device_id,
+                color,
+                depth,
+                translation,
+            )
+            return color, depth, rotation, translation
+        except Exception as error:  # any failure of the device's calls: the defaults
+            log.warning(
+                "the vision module's calibration could not be read (%r): Kinova's published "
+                "defaults are used, and depth registered with them",
+                error,
+            )
+            return GEN3_COLOR, GEN3_DEPTH, *GEN3_DEPTH_TO_COLOR
+
+    def _pinhole(self, sensor_kind: int, device_id: int) -> Pinhole:
+        sensor = self._vision_pb2.SensorIdentifier()
+        sensor.sensor = sensor_kind
+        found = self._vision.GetIntrinsicParameters(sensor, device_id)
+        return Pinhole(
+            int(found.width), int(found.height), float(found.focal_length_x),
+            float(found.focal_length_y), float(found.principal_point_x),
+            float(found.principal_point_y),
+        )  # fmt: skip
+
+    def register(self, depth_mm: np.ndarray) -> np.ndarray | None:
+        """A depth frame in the colour frame's geometry (None until a colour frame came)."""
+        if self._color_size is None:
+            return None
+        height, width = depth_mm.shape
+        color = self.color_k.scaled_to(*self._color_size)
+        depth = self.depth_k.scaled_to(width, height)
+        return register_depth(depth_mm, depth, color, self.rotation, self.translation)
 
     def start(self, on_color: FrameHandler, on_depth: FrameHandler, on_bad: BadHandler) -> None:
-        def stream(url: str, handler: FrameHandler, depth: bool) -> None:
+        def color(stamp: int, rgb: np.ndarray) -> None:
+            self._color_size = (rgb.shape[1], rgb.shape[0])
+            on_color(stamp, rgb)
+
+        def depth(stamp: int, depth_mm: np.ndarray) -> None:
+            registered = self.register(depth_mm)
+            if registered is not None:
+                on_depth(stamp, registered)
+
+        def stream(url: str, handler: FrameHandler, is_depth: bool) -> None:
             import cv2
 
             capture = cv2.VideoCapture(url, cv2.CAP_FFMPEG)
-            if depth:
+            if is_depth:
                 capture.set(cv2.CAP_PROP_CONVERT_RGB, 0)  # keep 16-bit depth as it comes
             while not self._stop.is_set():
                 ok, frame = capture.read()
-                stamp = time.time_ns()
+                stamp = time.time_ns() - RTSP_LATENCY_NS
                 if not ok:
                     on_bad(url, "no frame")
                     self._stop.wait(0.5)
                     capture.open(url, cv2.CAP_FFMPEG)
                     continue
-                handler(stamp, frame if depth else frame[..., ::-1])  # OpenCV gives BGR
+                handler(stamp, frame if is_depth else frame[..., ::-1])  # OpenCV gives BGR
             capture.release()
 
-        for url, handler, depth in (
-            (f"rtsp://{self.ip}/color", on_color, False),
-            (f"rtsp://{self.ip}/depth", on_depth, True),
+        for url, handler, is_depth in (
+            (f"rtsp://{self.ip}/color", color, False),
+            (f"rtsp://{self.ip}/depth", depth, True),
         ):
-            thread = threading.Thread(target=stream, args=(url, handler, depth), daemon=True)
+            thread = threading.Thread(target=stream, args=(url, handler, is_depth), daemon=True)
             thread.start()
             self._threads.append(thread)
 
     def intrinsics(self) -> dict[str, float] | None:
-        pb2 = self._vision_pb2
-        sensor = pb2.SensorIdentifier()
-        sensor.sensor = pb2.SENSOR_COLOR
-        parameters = self._vision.GetIntrinsicParameters(sensor)
+        """The colour sensor's, at the size its frames come in (registered depth shares it)."""
+        if self._color_size is None:
+            return None
+        color = self.color_k.scaled_to(*self._color_size)
         return {
-            "width": parameters.width,
-            "height": parameters.height,
-            "fx": parameters.focal_length_x,
-            "fy": parameters.focal_length_y,
-            "cx": parameters.principal_point_x,
-            "cy": parameters.principal_point_y,
-            "depth_scale": 0.001,
+            "width": color.width,
+            "height": color.height,
+            "fx": color.fx,
+            "fy": color.fy,
+            "cx": color.cx,
+            "cy": color.cy,
+            "depth_scale": 0.001,  # GRAY16_LE millimetres
         }
 
     def close(self) -> None:
