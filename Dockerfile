@@ -48,10 +48,14 @@ FROM ${BASE_IMAGE}
 ENV DEBIAN_FRONTEND=noninteractive
 # Mesa's EGL with its software rasteriser: MuJoCo renders the simulated camera on the CPU.
 # libgomp1: pinocchio's OpenMP (fusion's force estimates; torch brings its own copy, so the
-# classifier never needed it, but fusion, which loads no torch, does).
+# classifier never needed it, but fusion, which loads no torch, does). GStreamer and its
+# Python binding: the Gen3's camera (RTSP) and its emulator (`handover emulate gen3-vision`).
 RUN apt-get update \
     && apt-get install -y --no-install-recommends python3 libegl1 libegl-mesa0 libgl1 libopengl0 \
        libgl1-mesa-dri libgles2 libglib2.0-0 libgomp1 \
+       python3-gi gir1.2-gstreamer-1.0 gir1.2-gst-plugins-base-1.0 gir1.2-gst-rtsp-server-1.0 \
+       gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-plugins-bad \
+       gstreamer1.0-plugins-ugly gstreamer1.0-libav \
     && rm -rf /var/lib/apt/lists/*
 COPY --from=build /opt/handover /opt/handover
 ENV PATH=/opt/handover/bin:$PATH MUJOCO_GL=egl PYTHONUNBUFFERED=1

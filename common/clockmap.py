@@ -4,7 +4,8 @@ The host receives a sample some latency after the device stamped it, never befor
 smallest host-minus-device difference over the last ``window`` samples bounds the offset
 between the two clocks: the sample that came through fastest sets it, and the window lets
 the estimate follow the clocks' drift. Used by the gripper (the DSACON32m's millisecond
-counter) and the robot bridge (a RealSense's hardware clock, when its global time is off).
+counter) and the robot bridge (a RealSense's hardware clock, when its global time is off;
+the arm's clock, onto which a camera without a clock of its own is put).
 """
 
 import collections
@@ -18,6 +19,10 @@ class ClockMap:
         """``device_ns`` on the host's clock."""
         self.offsets.append(received_ns - device_ns)
         return device_ns + min(self.offsets)
+
+    def offset_ns(self) -> int | None:
+        """Host minus device, as estimated now (None before any sample)."""
+        return min(self.offsets) if self.offsets else None
 
     def reset(self) -> None:
         """The device restarted: its clock starts afresh."""

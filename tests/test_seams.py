@@ -122,8 +122,9 @@ def test_one_flag_configures_the_same_device_for_two_sources() -> None:
     ARMS.add_arguments(parser, default="sim")
     CAMERAS.add_arguments(parser, default="sim")
     args = parser.parse_args(["--arm", "kortex", "--camera", "kortex", "--kortex-ip", "10.0.0.9"])
-    assert ARMS.settings_from("kortex", args) == CAMERAS.settings_from("kortex", args)
-    assert ARMS.settings_from("kortex", args).ip == "10.0.0.9"
+    arm, camera = ARMS.settings_from("kortex", args), CAMERAS.settings_from("kortex", args)
+    assert arm.ip == camera.ip == "10.0.0.9"  # one flag, both sources
+    assert (arm.user, arm.password) == (camera.user, camera.password)
 
 
 def test_backend_settings_refuse_bad_values() -> None:

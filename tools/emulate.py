@@ -1,4 +1,4 @@
-"""``handover emulate sdh|dsacon``: the hand's controllers, byte for byte, over the simulated world.
+"""``handover emulate sdh|dsacon|gen3-vision``: real devices' protocols over the simulated world.
 
 Each serves one device of the real SDH on a pseudo-terminal (``--on pty``, the default; its
 device path is printed, and linked at ``--link PATH`` if given) or on TCP (``--on
@@ -13,18 +13,26 @@ Zenoh router this connects to):
   are sampled onto it), ``--boot-s`` the controller's start-up (it answers nothing until
   then), ``--corrupt-every N`` spoils one frame's CRC in N.
 
-Then the gripper's real path runs against them: ``handover gripper --hand sdh --port PATH
---tactile-port PATH``. Runs until SIGTERM or Ctrl-C.
+- ``gen3-vision``: the Gen3 vision module's RTSP server (``--on tcp:HOST:PORT``, the RTSP
+  port; sim/gen3_vision.py): ``/color`` as H.264, ``/depth`` as GRAY16_LE from a depth
+  sensor of its own beside the colour one (``--depth-size``), and its calibration written
+  to ``--calibration PATH``.
+
+Then the real paths run against them: ``handover gripper --hand sdh --port PATH
+--tactile-port PATH``; ``handover robot_bridge --camera kortex --kortex-ip HOST
+--kortex-rtsp-port PORT --kortex-calibration PATH``. Runs until SIGTERM or Ctrl-C.
 """
 
 import argparse
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from common.logs import add_logging_arguments, setup_logging
+from common.registry import BackendError
 from common.service import install_stop_signals, wait_for_stop
 from common.session import (
     add_zenoh_arguments,
@@ -34,25 +42,40 @@ from common.session import (
     settings_from_args,
 )
 from services.gripper.sdh import SdhClient, SdhError, ZenohLineTransport
+from services.robot_bridge.cameras import SimCamera
+from services.robot_bridge.registration import Pinhole
 from sim.emulators import DsaconEmulator, Emulator, SdhLineEmulator, Served
+from sim.gen3_vision import Gen3VisionEmulator
+
+
+def _size(text: str, most: int) -> tuple[int, int]:
+    x, sep, y = text.lower().partition("x")
+    if not sep or not x.isdigit() or not y.isdigit() or not 0 < int(x) * int(y) <= most:
+        raise argparse.ArgumentTypeError(f"a size is WxH (6x13, 480x270), not {text!r}")
+    return int(x), int(y)
 
 
 def _cells(text: str) -> tuple[int, int]:
-    x, sep, y = text.lower().partition("x")
-    if not sep or not x.isdigit() or not y.isdigit() or not 0 < int(x) * int(y) <= 1024:
-        raise argparse.ArgumentTypeError(f"pad cells are XxY (6x13, 6x14), not {text!r}")
-    return int(x), int(y)
+    return _size(text, 1024)  # a pad's cells
+
+
+def _pixels(text: str) -> tuple[int, int]:
+    return _size(text, 1920 * 1080)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="handover emulate", description=__doc__)
-    parser.add_argument("device", choices=("sdh", "dsacon"))
+    parser.add_argument("device", choices=("sdh", "dsacon", "gen3-vision"))
     parser.add_argument("--robot", default="gen3", help="the simulated world's robot")
     parser.add_argument("--on", default="pty", help="pty, or tcp:HOST:PORT")
     parser.add_argument("--link", type=Path, help="a symlink to the pty's device (with --on pty)")
     parser.add_argument("--pad-cells", type=_cells, default=(6, 13), help="dsacon: XxY cells")
     parser.add_argument("--boot-s", type=float, default=0.0, help="dsacon: start-up time (s)")
     parser.add_argument("--corrupt-every", type=int, default=0, help="dsacon: 1 bad CRC in N")
+    parser.add_argument(
+        "--depth-size", type=_pixels, default=(480, 270), help="gen3-vision: WxH of its depth"
+    )
+    parser.add_argument("--calibration", type=Path, help="gen3-vision: write it here (JSON)")
     add_zenoh_arguments(parser)
     add_logging_arguments(parser)
     args = parser.parse_args(argv)
@@ -80,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         except SdhError:
             return None
 
+    if args.device == "gen3-vision":
+        return _serve_vision(args, session, stop)
     emulator: Emulator
     if args.device == "sdh":
         emulator = SdhLineEmulator(exchange)
@@ -98,6 +123,54 @@ def main(argv: list[str] | None = None) -> int:
     served.close()
     if args.link is not None:
         args.link.unlink(missing_ok=True)
+    exit_unless_closed(close_session(session))
+    return 0
+
+
+def _serve_vision(args: argparse.Namespace, session: Any, stop: threading.Event) -> int:
+    if not args.on.startswith("tcp:"):
+        print("handover emulate: gen3-vision serves RTSP on tcp:HOST:PORT", file=sys.stderr)
+        exit_unless_closed(close_session(session), 2)
+        return 2
+    camera = SimCamera(session, args.robot)
+    latest: dict[str, tuple[int, np.ndarray]] = {}
+    camera.start(
+        lambda stamp, rgb: latest.__setitem__("color", (stamp, rgb)),
+        lambda stamp, mm: latest.__setitem__("depth", (stamp, mm)),
+        lambda source, reason: None,
+    )
+
+    def frames() -> tuple[np.ndarray, np.ndarray] | None:
+        color, depth = latest.get("color"), latest.get("depth")
+        if color is None or depth is None or color[0] != depth[0]:
+            return None  # one instant's pair only
+        return color[1], depth[1]
+
+    intrinsics = None
+    while intrinsics is None and not stop.is_set():
+        intrinsics = camera.intrinsics()  # the world may still be starting
+    if intrinsics is None:
+        exit_unless_closed(close_session(session))
+        return 0
+    color = Pinhole(
+        int(intrinsics["width"]), int(intrinsics["height"]), intrinsics["fx"],
+        intrinsics["fy"], intrinsics["cx"], intrinsics["cy"],
+    )  # fmt: skip
+    port = int(args.on.rpartition(":")[2])
+    try:
+        emulator = Gen3VisionEmulator(frames, color, args.depth_size, port)
+    except BackendError as error:
+        print(f"handover emulate: {error}", file=sys.stderr)
+        exit_unless_closed(close_session(session), 2)
+        return 2
+    if args.calibration is not None:
+        emulator.write_calibration(args.calibration)
+    print(
+        f"emulating the gen3-vision of {args.robot} on rtsp://127.0.0.1:{emulator.port}", flush=True
+    )
+    wait_for_stop(stop)
+    emulator.close()
+    camera.close()
     exit_unless_closed(close_session(session))
     return 0
 

@@ -1,11 +1,13 @@
 """The robot_bridge service: an arm source and a camera source in, PROTOCOL.md messages out."""
 
 import threading
+import time
 from typing import Any
 
 import cv2
 import numpy as np
 
+from common.clockmap import ClockMap
 from common.service import Service
 from common.session import ZenohSettings
 from services.robot_bridge.arms import ARMS, ArmSource, SourceContext
@@ -37,6 +39,9 @@ class RobotBridge(Service):
         self.camera_settings = camera_settings or CAMERAS[camera].settings()
         self.rate_hz = rate_hz
         self.limiter = RateLimiter(rate_hz)
+        # The arm's stamps against their receipt, over its last 50 samples: a simulated
+        # world's clock may run at half the host's, so the estimate must follow it closely.
+        self.robot_clock = ClockMap(window=50)
         self._lock = threading.Lock()
         self._intrinsics: dict[str, float] | None = None
         self._last_frame_stamp: int | None = None
@@ -66,6 +71,7 @@ class RobotBridge(Service):
 
     def _on_feedback(self, stamp_ns: int, actuators: list[Any]) -> None:
         self.counters.count_received()
+        self.robot_clock.stamp(stamp_ns, time.time_ns())
         with self._lock:
             if not self.limiter.admit(stamp_ns):
                 return
@@ -76,8 +82,22 @@ class RobotBridge(Service):
             return
         self.joints.publish(stamp_ns=stamp_ns, **fields)
 
+    def _robot_time(self, stamp_ns: int) -> int:
+        """A camera frame's stamp on the robot's clock (PROTOCOL.md's ``stamp_ns``).
+
+        A camera without a clock of its own (RTSP) stamps its frames at receipt on the
+        host's clock; they are put on the arm's, the robot's, by the arm's feedback: its
+        stamps against their receipt (a real Gen3's are host time already, so little
+        moves; a simulated world's clock lags the host's on a loaded machine).
+        """
+        offset = self.robot_clock.offset_ns()
+        if not getattr(self.camera, "stamps_on_receipt", False) or offset is None:
+            return stamp_ns
+        return stamp_ns - offset
+
     def _on_color(self, stamp_ns: int, rgb: np.ndarray) -> None:
         self.counters.count_received()
+        stamp_ns = self._robot_time(stamp_ns)
         ok, jpeg = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if not ok:
             self.reject("camera/color", "encode", "OpenCV could not encode the frame")
@@ -91,6 +111,7 @@ class RobotBridge(Service):
 
     def _on_depth(self, stamp_ns: int, depth: np.ndarray) -> None:
         self.counters.count_received()
+        stamp_ns = self._robot_time(stamp_ns)
         if depth.dtype != np.uint16 or depth.ndim != 2:
             self.reject("camera/depth", "frame", f"depth frame {depth.dtype} {depth.shape}")
             return

@@ -11,23 +11,24 @@ module: RTSP colour and depth through OpenCV, intrinsics through Kortex's Vision
 
 import json
 import logging
-import threading
-import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import msgpack
 import numpy as np
 import zenoh
 
+from common.flags import setting
 from common.registry import BackendError, NoSettings, Registry
 from services.robot_bridge.arms import (
     KORTEX_INSTALL,
     BadHandler,
     KortexConfig,
     KortexSession,
-    check_kortex_available,
 )
+from services.robot_bridge.gst import RtspStream, load_gstreamer
 from services.robot_bridge.realsense import (
     RealSenseCamera,
     RealSenseConfig,
@@ -98,35 +99,74 @@ class SimCamera:
 
 
 # ---- kortex ---------------------------------------------------------------------------------
-# No clock on the RTSP frames: the stamp is the receipt time less the jitter buffer the ROS
-# driver gives its rtspsrc (latency=30): an estimate, not a measurement.
-RTSP_LATENCY_NS = 30_000_000
+@dataclass(frozen=True)
+class KortexCameraConfig(KortexConfig):
+    """The arm's address and login, and what only its camera needs."""
+
+    rtsp_port: int = setting(554, "the vision module's RTSP port")
+    calibration: str = setting(
+        "",
+        "a JSON calibration (colour and depth intrinsics, depth-to-colour extrinsics) to use "
+        "instead of the arm's own",
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0 < self.rtsp_port < 65536:
+            raise ValueError(f"an RTSP port is 1–65535, not {self.rtsp_port}")
+
+
+def read_calibration(path: str) -> tuple[Pinhole, Pinhole, np.ndarray, np.ndarray]:
+    try:
+        body = json.loads(Path(path).read_text())
+        return (
+            Pinhole(**body["color"]), Pinhole(**body["depth"]),
+            np.array(body["rotation"], float).reshape(3, 3),
+            np.array(body["translation_m"], float).reshape(3),
+        )  # fmt: skip
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise BackendError(f"cannot read the camera calibration {path}: {error!r}") from error
 
 
 class KortexCamera:
-    """The Gen3's wrist camera: RTSP colour and depth, depth registered to colour.
+    """The Gen3's wrist camera: RTSP colour and depth through GStreamer (gst.py), depth
+    registered to colour before it is published.
 
-    The calibration (both sensors' intrinsics and the depth-to-colour extrinsics) is read
-    once from the vision module through Kortex (its device id from DeviceManager), or, if
-    that fails, Kinova's published defaults are used with a warning (registration.py).
+    The calibration (both sensors' intrinsics and the depth-to-colour extrinsics) is
+    ``--kortex-calibration``'s, or read once from the vision module through Kortex (its
+    device id from DeviceManager), or, when neither can be had, Kinova's published defaults
+    with a warning (registration.py).
     """
 
-    def __init__(self, config: KortexConfig) -> None:
+    stamps_on_receipt = True  # RTSP frames carry no clock of the camera's
+
+    def __init__(self, config: KortexCameraConfig) -> None:
+        self.url = f"rtsp://{config.ip}:{config.rtsp_port}"
+        self._streams: list[RtspStream] = []
+        self._color_size: tuple[int, int] | None = None
+        self._session: KortexSession | None = None
+        load_gstreamer()  # fail at start-up, not in the first frame
+        if config.calibration:
+            self.color_k, self.depth_k, self.rotation, self.translation = read_calibration(
+                config.calibration
+            )
+            log.info("camera calibration from %s", config.calibration)
+            return
         try:
             from kortex_api.autogen.client_stubs.DeviceManagerClientRpc import (
                 DeviceManagerClient,
             )
             from kortex_api.autogen.client_stubs.VisionConfigClientRpc import VisionConfigClient
             from kortex_api.autogen.messages import Common_pb2, VisionConfig_pb2
-        except ImportError as error:
-            raise BackendError(KORTEX_INSTALL) from error
-        self.ip = config.ip
+        except ImportError:
+            log.warning("kortex_api is missing: %s", KORTEX_INSTALL)
+            self.color_k, self.depth_k = GEN3_COLOR, GEN3_DEPTH
+            self.rotation, self.translation = GEN3_DEPTH_TO_COLOR
+            log.warning("the camera is registered with Kinova's published calibration")
+            return
         self._session = KortexSession(config, 10000)
         self._vision = VisionConfigClient(self._session.router)
         self._vision_pb2 = VisionConfig_pb2
-        self._stop = threading.Event()
-        self._threads: list[threading.Thread] = []
-        self._color_size: tuple[int, int] | None = None
         self.color_k, self.depth_k, self.rotation, self.translation = self._calibration(
             DeviceManagerClient(self._session.router), Common_pb2.VISION
         )
@@ -191,30 +231,10 @@ class KortexCamera:
             if registered is not None:
                 on_depth(stamp, registered)
 
-        def stream(url: str, handler: FrameHandler, is_depth: bool) -> None:
-            import cv2
-
-            capture = cv2.VideoCapture(url, cv2.CAP_FFMPEG)
-            if is_depth:
-                capture.set(cv2.CAP_PROP_CONVERT_RGB, 0)  # keep 16-bit depth as it comes
-            while not self._stop.is_set():
-                ok, frame = capture.read()
-                stamp = time.time_ns() - RTSP_LATENCY_NS
-                if not ok:
-                    on_bad(url, "no frame")
-                    self._stop.wait(0.5)
-                    capture.open(url, cv2.CAP_FFMPEG)
-                    continue
-                handler(stamp, frame if is_depth else frame[..., ::-1])  # OpenCV gives BGR
-            capture.release()
-
-        for url, handler, is_depth in (
-            (f"rtsp://{self.ip}/color", color, False),
-            (f"rtsp://{self.ip}/depth", depth, True),
-        ):
-            thread = threading.Thread(target=stream, args=(url, handler, is_depth), daemon=True)
-            thread.start()
-            self._threads.append(thread)
+        self._streams = [
+            RtspStream(f"{self.url}/color", "color", color, on_bad),
+            RtspStream(f"{self.url}/depth", "depth", depth, on_bad),
+        ]
 
     def intrinsics(self) -> dict[str, float] | None:
         """The colour sensor's, at the size its frames come in (registered depth shares it)."""
@@ -232,10 +252,10 @@ class KortexCamera:
         }
 
     def close(self) -> None:
-        self._stop.set()
-        for thread in self._threads:
-            thread.join(timeout=2)
-        self._session.close()
+        for stream in self._streams:
+            stream.close()
+        if self._session is not None:
+            self._session.close()
 
 
 class NoCamera:
@@ -260,10 +280,9 @@ CAMERAS.register(
 )
 CAMERAS.register(
     "kortex",
-    "the Gen3's wrist vision module (RTSP, VisionConfig on TCP 10000)",
-    KortexConfig,
+    "the Gen3's wrist vision module (RTSP through GStreamer, VisionConfig on TCP 10000)",
+    KortexCameraConfig,
     lambda config, _context: KortexCamera(config),
-    check_kortex_available,
 )
 CAMERAS.register(
     "none",
