@@ -4,8 +4,8 @@
 (raw GRAY16_LE millimetres over ``rtpgstpay``), through gst-rtsp-server, in the formats
 the real module sends (HARDWARE.md §3). The world renders depth registered to its colour
 camera; a real module's depth comes from a sensor of its own beside the colour one, so the
-emulator re-projects it into such a sensor (``DEPTH_OFFSET_M`` in colour's optical frame,
-``--depth-size``), and writes the calibration a lab would read from the arm
+emulator re-projects it into such a sensor (``DEPTH_OFFSET_M`` in colour's optical frame, the
+colour lens at ``--depth-size``), and writes the calibration a lab would read from the arm
 (``--calibration PATH``, JSON: both sensors' intrinsics and the depth-to-colour
 extrinsics), for the bridge's ``--kortex-calibration``.
 """
@@ -41,7 +41,12 @@ def calibration(color: Pinhole, depth: Pinhole) -> dict[str, Any]:
 
 class Gen3VisionEmulator:
     def __init__(
-        self, frames: Frames, color: Pinhole, depth_size: tuple[int, int], port: int = 8554
+        self,
+        frames: Frames,
+        color: Pinhole,
+        depth_size: tuple[int, int],
+        port: int = 8554,
+        host: str = "127.0.0.1",
     ) -> None:
         self.Gst = load_gstreamer()
         import gi
@@ -56,6 +61,7 @@ class Gen3VisionEmulator:
         self._sources: dict[str, list[Any]] = {"color": [], "depth": []}
         self._lock = threading.Lock()
         self.server = GstRtspServer.RTSPServer()
+        self.server.set_address(host)
         self.server.set_service(str(port))
         mounts = self.server.get_mount_points()
         for kind, launch in (

@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _serve_vision(args: argparse.Namespace, session: Any, stop: threading.Event) -> int:
-    if not args.on.startswith("tcp:"):
+    if not args.on.startswith("tcp:") or not args.on.rpartition(":")[2].isdigit():
         print("handover emulate: gen3-vision serves RTSP on tcp:HOST:PORT", file=sys.stderr)
         exit_unless_closed(close_session(session), 2)
         return 2
@@ -156,9 +156,9 @@ def _serve_vision(args: argparse.Namespace, session: Any, stop: threading.Event)
         int(intrinsics["width"]), int(intrinsics["height"]), intrinsics["fx"],
         intrinsics["fy"], intrinsics["cx"], intrinsics["cy"],
     )  # fmt: skip
-    port = int(args.on.rpartition(":")[2])
+    host, _, port = args.on[4:].rpartition(":")
     try:
-        emulator = Gen3VisionEmulator(frames, color, args.depth_size, port)
+        emulator = Gen3VisionEmulator(frames, color, args.depth_size, int(port), host)
     except BackendError as error:
         print(f"handover emulate: {error}", file=sys.stderr)
         exit_unless_closed(close_session(session), 2)

@@ -161,6 +161,9 @@ class DsaconTactile:
                 self._stream(link, reader)
             except (LinkError, DsaconError) as error:
                 self._note(str(error))
+            except Exception as error:  # a bug must not end the thread: the pads go stale
+                log.exception("tactile: the link's thread failed")
+                self._note(f"the tactile thread failed: {error!r}")
             finally:
                 if self._stop.is_set():
                     # As SDHLibrary closes: the controller stops sending.
