@@ -156,12 +156,20 @@ def closing() -> Iterator[list]:
         thing.close()
 
 
-@pytest.mark.parametrize("endpoint", ["tcp:127.0.0.1:0", "pty"])
-def test_the_client_reads_the_pads_the_controller_sends(pads, closing, endpoint) -> None:
-    served = _serve(pads, endpoint)
+def _client(
+    pads: np.ndarray, endpoint: str, closing: list, **emulator: object
+) -> tuple[Served, DsaconTactile]:
+    """An emulator serving ``pads`` and the client reading it, both closed after the test."""
+    served = _serve(pads, endpoint, **emulator)
     closing.append(served)
     tactile = DsaconTactile(served.path)
     closing.append(tactile)
+    return served, tactile
+
+
+@pytest.mark.parametrize("endpoint", ["tcp:127.0.0.1:0", "pty"])
+def test_the_client_reads_the_pads_the_controller_sends(pads, closing, endpoint) -> None:
+    served, tactile = _client(pads, endpoint, closing)
     assert np.array_equal(_first_frame(tactile), pads)
     time.sleep(1.0)
     status = tactile.status()
@@ -176,10 +184,7 @@ def test_the_client_reads_the_pads_the_controller_sends(pads, closing, endpoint)
 
 
 def test_pads_reported_at_another_size_come_out_at_the_schemas(pads, closing) -> None:
-    served = _serve(pads, "tcp:127.0.0.1:0", cells=(6, 14))
-    closing.append(served)
-    tactile = DsaconTactile(served.path)
-    closing.append(tactile)
+    _, tactile = _client(pads, "tcp:127.0.0.1:0", closing, cells=(6, 14))
     got = _first_frame(tactile)
     assert tactile.status()["pads"] == ["6x14"] * 6
     expected = dsacon.to_pads(
@@ -202,10 +207,7 @@ def test_a_slow_start_up_is_waited_out_and_stale_until_then(pads, closing) -> No
 
 
 def test_frames_with_a_bad_crc_are_counted_and_the_rest_read(pads, closing) -> None:
-    served = _serve(pads, "pty", corrupt_every=3)
-    closing.append(served)
-    tactile = DsaconTactile(served.path)
-    closing.append(tactile)
+    _, tactile = _client(pads, "pty", closing, corrupt_every=3)
     assert np.array_equal(_first_frame(tactile), pads)
     time.sleep(1.0)
     status = tactile.status()

@@ -146,9 +146,9 @@ def _serve_vision(args: argparse.Namespace, session: Any, stop: threading.Event)
             return None  # one instant's pair only
         return color[1], depth[1]
 
-    intrinsics = None
-    while intrinsics is None and not stop.is_set():
-        intrinsics = camera.intrinsics()  # the world may still be starting
+    intrinsics = camera.intrinsics()
+    while intrinsics is None and not stop.wait(0.5):  # the world may still be starting
+        intrinsics = camera.intrinsics()
     if intrinsics is None:
         exit_unless_closed(close_session(session))
         return 0

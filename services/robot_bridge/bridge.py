@@ -42,6 +42,7 @@ class RobotBridge(Service):
         # The arm's stamps against their receipt, over its last 50 samples: a simulated
         # world's clock may run at half the host's, so the estimate must follow it closely.
         self.robot_clock = ClockMap(window=50)
+        self._camera_on_receipt = False
         self._lock = threading.Lock()
         self._intrinsics: dict[str, float] | None = None
         self._last_frame_stamp: int | None = None
@@ -58,6 +59,8 @@ class RobotBridge(Service):
         context = SourceContext(self.session, self.robot, self.rate_hz)
         self.arm = ARMS.create(self.arm_name, self.arm_settings, context)
         self.camera = CAMERAS.create(self.camera_name, self.camera_settings, context)
+        # Only a camera without a clock needs the arm's: nothing is tracked for the others.
+        self._camera_on_receipt = bool(getattr(self.camera, "stamps_on_receipt", False))
         self.arm.start(self._on_feedback, self._on_bad)
         self.camera.start(self._on_color, self._on_depth, self._on_bad)
         # Intrinsics are a request to the device: asked from a thread of our own, never
@@ -71,7 +74,8 @@ class RobotBridge(Service):
 
     def _on_feedback(self, stamp_ns: int, actuators: list[Any]) -> None:
         self.counters.count_received()
-        self.robot_clock.stamp(stamp_ns, time.time_ns())
+        if self._camera_on_receipt:
+            self.robot_clock.stamp(stamp_ns, time.time_ns())
         with self._lock:
             if not self.limiter.admit(stamp_ns):
                 return
@@ -91,7 +95,7 @@ class RobotBridge(Service):
         moves; a simulated world's clock lags the host's on a loaded machine).
         """
         offset = self.robot_clock.offset_ns()
-        if not getattr(self.camera, "stamps_on_receipt", False) or offset is None:
+        if not self._camera_on_receipt or offset is None:
             return stamp_ns
         return stamp_ns - offset
 
