@@ -1,4 +1,5 @@
-"""``handover emulate sdh|dsacon|gen3-vision``: real devices' protocols over the simulated world.
+"""``handover emulate sdh|dsacon|gen3-vision|ros2-arm``: real devices' protocols over the
+simulated world.
 
 Each serves one device of the real SDH on a pseudo-terminal (``--on pty``, the default; its
 device path is printed, and linked at ``--link PATH`` if given) or on TCP (``--on
@@ -17,10 +18,15 @@ Zenoh router this connects to):
   port; sim/gen3_vision.py): ``/color`` as H.264, ``/depth`` as GRAY16_LE from a depth
   sensor of its own beside the colour one (``--depth-size``), and its calibration written
   to ``--calibration PATH``.
+- ``ros2-arm``: the arm as a ROS 2 arm (a Gen3 under ros2_kortex): its joint states as
+  ``sensor_msgs/JointState`` on rmw_zenoh's keys (sim/ros2_arm.py), ``--ros-domain``,
+  ``--ros-topic``, ``--ros-joints`` and ``--rate`` as the driver's, on the ROS router of
+  ``--ros-connect`` (or on the world's).
 
 Then the real paths run against them: ``handover gripper --hand sdh --port PATH
 --tactile-port PATH``; ``handover robot_bridge --camera kortex --kortex-ip HOST
---kortex-rtsp-port PORT --kortex-calibration PATH``. Runs until SIGTERM or Ctrl-C.
+--kortex-rtsp-port PORT --kortex-calibration PATH``; ``handover robot_bridge --arm ros2``.
+Runs until SIGTERM or Ctrl-C.
 """
 
 import argparse
@@ -33,8 +39,10 @@ import numpy as np
 
 from common.logs import add_logging_arguments, setup_logging
 from common.registry import BackendError
+from common.schemas import JOINT_NAMES
 from common.service import install_stop_signals, wait_for_stop
 from common.session import (
+    ZenohSettings,
     add_zenoh_arguments,
     close_session,
     exit_unless_closed,
@@ -46,6 +54,7 @@ from services.robot_bridge.cameras import SimCamera
 from services.robot_bridge.registration import Pinhole
 from sim.emulators import DsaconEmulator, Emulator, SdhLineEmulator, Served
 from sim.gen3_vision import Gen3VisionEmulator
+from sim.ros2_arm import Ros2ArmEmulator
 
 
 def _size(text: str, most: int) -> tuple[int, int]:
@@ -65,7 +74,7 @@ def _pixels(text: str) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="handover emulate", description=__doc__)
-    parser.add_argument("device", choices=("sdh", "dsacon", "gen3-vision"))
+    parser.add_argument("device", choices=("sdh", "dsacon", "gen3-vision", "ros2-arm"))
     parser.add_argument("--robot", default="gen3", help="the simulated world's robot")
     parser.add_argument("--on", default="pty", help="pty, or tcp:HOST:PORT")
     parser.add_argument("--link", type=Path, help="a symlink to the pty's device (with --on pty)")
@@ -76,6 +85,13 @@ def main(argv: list[str] | None = None) -> int:
         "--depth-size", type=_pixels, default=(480, 270), help="gen3-vision: WxH of its depth"
     )
     parser.add_argument("--calibration", type=Path, help="gen3-vision: write it here (JSON)")
+    parser.add_argument("--ros-domain", type=int, default=0, help="ros2-arm: the domain id")
+    parser.add_argument("--ros-topic", default="/joint_states", help="ros2-arm: the topic")
+    parser.add_argument(
+        "--ros-joints", default=",".join(JOINT_NAMES), help="ros2-arm: joint_1 … joint_7's names"
+    )
+    parser.add_argument("--ros-connect", default="", help="ros2-arm: the ROS router (tcp/H:P)")
+    parser.add_argument("--rate", type=float, default=100.0, help="ros2-arm: joint states (Hz)")
     add_zenoh_arguments(parser)
     add_logging_arguments(parser)
     args = parser.parse_args(argv)
@@ -89,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as error:
         print(f"handover emulate: {error}", file=sys.stderr)
         return 2
+    if args.device == "ros2-arm":
+        return _serve_ros2_arm(args, session, stop)
     world = SdhClient(ZenohLineTransport(session, args.robot))
 
     def exchange(line: str) -> str | None:
@@ -123,6 +141,28 @@ def main(argv: list[str] | None = None) -> int:
     served.close()
     if args.link is not None:
         args.link.unlink(missing_ok=True)
+    exit_unless_closed(close_session(session))
+    return 0
+
+
+def _serve_ros2_arm(args: argparse.Namespace, session: Any, stop: threading.Event) -> int:
+    names = [name.strip() for name in args.ros_joints.split(",") if name.strip()]
+    ros = session
+    try:
+        if args.ros_connect:
+            ros = open_session(ZenohSettings(connect=[args.ros_connect], connect_timeout_s=30))
+        emulator = Ros2ArmEmulator(
+            session, ros, args.robot, args.ros_domain, args.ros_topic, names, args.rate
+        )
+    except (ConnectionError, ValueError) as error:
+        print(f"handover emulate: {error}", file=sys.stderr)
+        exit_unless_closed(close_session(session), 2)
+        return 2
+    print(f"emulating the ros2-arm of {args.robot} on {emulator.publisher.key}", flush=True)
+    wait_for_stop(stop)
+    emulator.close()
+    if ros is not session:
+        close_session(ros)
     exit_unless_closed(close_session(session))
     return 0
 

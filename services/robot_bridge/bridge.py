@@ -48,6 +48,7 @@ class RobotBridge(Service):
         self._last_frame_stamp: int | None = None
         self._info_thread: threading.Thread | None = None
         self.frames = {"color": 0, "depth": 0}
+        self.wrenches = 0
         self.arm: ArmSource | None = None
         self.camera: CameraSource | None = None
 
@@ -62,6 +63,9 @@ class RobotBridge(Service):
         # Only a camera without a clock needs the arm's: nothing is tracked for the others.
         self._camera_on_receipt = bool(getattr(self.camera, "stamps_on_receipt", False))
         self.arm.start(self._on_feedback, self._on_bad)
+        if getattr(self.arm, "has_wrench", False):  # a wrist F/T sensor beside the joints
+            self.wrench = self.publisher(self.robot, "wrench")
+            self.arm.start_wrench(self._on_wrench, self._on_bad)  # type: ignore[attr-defined]
         self.camera.start(self._on_color, self._on_depth, self._on_bad)
         # Intrinsics are a request to the device: asked from a thread of our own, never
         # from inside a data callback.
@@ -85,6 +89,16 @@ class RobotBridge(Service):
             self.reject("arm/feedback", "feedback", str(error))
             return
         self.joints.publish(stamp_ns=stamp_ns, **fields)
+
+    def _on_wrench(self, stamp_ns: int, force: np.ndarray, moment: np.ndarray) -> None:
+        self.counters.count_received()
+        self.wrench.publish(
+            stamp_ns=stamp_ns,
+            force=[float(v) for v in force],
+            torque=[float(v) for v in moment],
+            source="ft_sensor",
+        )
+        self.wrenches += 1
 
     def _robot_time(self, stamp_ns: int) -> int:
         """A camera frame's stamp on the robot's clock (PROTOCOL.md's ``stamp_ns``).
@@ -171,4 +185,5 @@ class RobotBridge(Service):
             "camera": self.camera_name,
             "rate_hz": self.rate_hz,
             "frames": dict(self.frames),
+            "wrenches": self.wrenches,
         }
