@@ -165,3 +165,78 @@ def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
     keys = {message.key for message in read_recording(files[-1])}
     assert "handover/gen3/decision" in keys and "handover/gen3/joint_states" in keys
     assert sorted((recordings / "study").rglob("*.mcap")), "the trials service recorded no trial"
+
+
+# compose.hardware.yaml as a lab runs it, with the simulated lab's emulators for the devices.
+EMULATED = [
+    "--env-file", "compose.emulated.env",
+    "-f", "compose.yaml", "-f", "compose.hardware.yaml", "-f", "compose.emulated.yaml",
+]  # fmt: skip
+
+
+def test_the_hardware_profile_hands_over_through_the_emulated_devices(tmp_path: Path) -> None:
+    """The SDH and its DSACON32m on TCP, the Gen3's camera as RTSP, the arm as a ROS 2 arm:
+    the real backends' code in the image, a release decided and the hand opened."""
+    built = _run(["bash", "scripts/docker-build"], {**os.environ, "HANDOVER_IMAGE": IMAGE}, 900)
+    assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
+    port = free_port()
+    recordings = tmp_path / "recordings"
+    recordings.mkdir()
+    env = {
+        key: value
+        for key, value in os.environ.items()
+        if key not in ("COMPOSE_PROFILES", "HANDOVER_SUBJECTS")  # the env file's, not ours
+    }
+    env.update(
+        HANDOVER_IMAGE=IMAGE,
+        HANDOVER_PORT=str(port),
+        HANDOVER_RECORDINGS=str(recordings),
+        COMPOSE_PROJECT_NAME=f"handover-hw-test-{os.getpid()}",
+    )
+    compose = [*_compose(), *EMULATED]
+    up = _run([*compose, "up", "-d"], env, 300)
+    assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
+    decisions: list[schemas.ReleaseDecision] = []
+    states: list[schemas.GripperState] = []
+    try:
+        session = open_session(
+            ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=120)
+        )
+        try:
+            session.declare_subscriber(
+                "handover/gen3/decision",
+                lambda s: decisions.append(schemas.decode(s.payload.to_bytes())),
+            )
+            session.declare_subscriber(
+                "handover/gen3/gripper/state",
+                lambda s: states.append(schemas.decode(s.payload.to_bytes())),
+            )
+            deadline = time.monotonic() + 600
+            while time.monotonic() < deadline and not any(d.release for d in decisions):
+                time.sleep(0.2)
+            at_release = len(states)
+            bridge, gripper = (
+                _statuses(session, STATUS_KEYS[name]) for name in ("robot_bridge", "gripper")
+            )
+            logs = _run([*compose, "logs", "--tail", "20"], env, 60)
+            assert any(d.release for d in decisions), logs.stdout[-8000:]
+            assert bridge and bridge[0]["arm"] == "ros2" and bridge[0]["camera"] == "kortex", bridge
+            assert bridge[0]["frames"]["depth"] > 0, bridge
+            assert gripper and gripper[0]["hand"] == "sdh", gripper
+            assert gripper[0]["tactile_link"]["frames"] > 0, gripper
+            # The SDH held the object until the release was decided, and opened after it.
+            held = [i for i, state in enumerate(states[:at_release]) if state.holding]
+            assert held, states[-5:]
+
+            def opened() -> bool:
+                return any(not state.holding for state in states[held[-1] :])
+
+            wait_deadline = time.monotonic() + 30
+            while time.monotonic() < wait_deadline and not opened():
+                time.sleep(0.5)
+            assert opened(), states[-5:]
+        finally:
+            session.close()
+    finally:
+        down = _run([*compose, "down", "--volumes", "--timeout", "20"], env, 180)
+    assert down.returncode == 0, down.stderr[-2000:]

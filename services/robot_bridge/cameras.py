@@ -103,11 +103,12 @@ class SimCamera:
 class KortexCameraConfig(KortexConfig):
     """The arm's address and login, and what only its camera needs."""
 
-    rtsp_port: int = setting(554, "the vision module's RTSP port")
+    rtsp_port: int = setting(554, "the vision module's RTSP port", env="KORTEX_RTSP_PORT")
     calibration: str = setting(
         "",
         "a JSON calibration (colour and depth intrinsics, depth-to-colour extrinsics) to use "
         "instead of the arm's own",
+        env="KORTEX_CALIBRATION",
     )
 
     def __post_init__(self) -> None:
