@@ -30,7 +30,12 @@ TOOLS: dict[str, tuple[str, str]] = {
     "actions": ("tools.actions", "varied-lab trials: training windows, scored evaluations"),
     "emulate": (
         "tools.emulate",
-        "the SDH and its DSACON32m, byte for byte on a pty or TCP, over the simulated world",
+        "real devices' protocols over the simulated world: the SDH, its DSACON32m, the Gen3's "
+        "camera, a ROS 2 arm",
+    ),
+    "ros2-publish": (
+        "tools.ros2_publish",
+        "republish decisions and gripper commands as ROS 2 messages (rmw_zenoh)",
     ),
     "scenarios": (
         "tools.scenarios",
