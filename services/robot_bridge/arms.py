@@ -91,6 +91,18 @@ class KortexConfig:
             raise ValueError("the kortex user must not be empty")
 
 
+def prepare_kortex_import() -> None:
+    """kortex_api 2.6 (on protobuf 3.20) uses ``collections.MutableMapping`` and
+    ``MutableSequence``, which Python 3.10 removed: Kinova's examples put the aliases back
+    before importing it, and so does this."""
+    import collections
+    import collections.abc
+
+    for name in ("MutableMapping", "MutableSequence"):
+        if not hasattr(collections, name):
+            setattr(collections, name, getattr(collections.abc, name))
+
+
 def check_kortex_available() -> None:
     """Fail early, before any connection, when kortex_api is missing."""
     if importlib.util.find_spec("kortex_api") is None:
@@ -101,6 +113,7 @@ class KortexSession:
     """A logged-in Kortex session over TCP 10000 (configuration) or UDP 10001 (cyclic)."""
 
     def __init__(self, config: KortexConfig, port: int) -> None:
+        prepare_kortex_import()
         try:
             from kortex_api.autogen.messages import Session_pb2
             from kortex_api.RouterClient import RouterClient
@@ -128,6 +141,7 @@ class KortexArm:
     """A real Gen3's BaseCyclic feedback, polled at the bridge's rate (at least 100 Hz)."""
 
     def __init__(self, config: KortexConfig, rate_hz: float) -> None:
+        prepare_kortex_import()
         try:
             from kortex_api.autogen.client_stubs.BaseCyclicClientRpc import BaseCyclicClient
         except ImportError as error:

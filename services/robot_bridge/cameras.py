@@ -5,7 +5,8 @@ A :class:`CameraSource` calls ``on_color(stamp_ns, rgb)`` (H×W×3 uint8) and
 for what it could not read, and answers ``intrinsics()`` (a dict of width, height, fx,
 fy, cx, cy, depth_scale, or None while unknown). Backends: ``none`` (no camera), ``sim``
 (the simulated lab's ``simhw/{robot}/camera/…``), ``kortex`` (the Gen3's wrist vision
-module: RTSP colour and depth through OpenCV, intrinsics through Kortex's VisionConfig) and
+module: RTSP colour and depth through GStreamer, its calibration through Kortex's
+VisionConfig) and
 ``realsense`` (:mod:`.realsense`).
 """
 
@@ -27,6 +28,7 @@ from services.robot_bridge.arms import (
     BadHandler,
     KortexConfig,
     KortexSession,
+    prepare_kortex_import,
 )
 from services.robot_bridge.gst import RtspStream, load_gstreamer
 from services.robot_bridge.realsense import (
@@ -129,6 +131,51 @@ def read_calibration(path: str) -> tuple[Pinhole, Pinhole, np.ndarray, np.ndarra
         raise BackendError(f"cannot read the camera calibration {path}: {error!r}") from error
 
 
+def _size_of(found: Any, pb2: Any) -> tuple[int, int]:
+    """An IntrinsicParameters' image size: its ``resolution`` (the API's 2.x enum), or the
+    ``width`` and ``height`` that older releases of the message carried."""
+    if getattr(found, "width", 0) and getattr(found, "height", 0):
+        return int(found.width), int(found.height)
+    name = pb2.Resolution.Name(found.resolution)  # RESOLUTION_1280x720
+    width, _, height = name.removeprefix("RESOLUTION_").partition("x")
+    if not (width.isdigit() and height.isdigit()):
+        raise BackendError(f"the vision module reports no resolution ({name})")
+    return int(width), int(height)
+
+
+def vision_calibration(
+    devices: Any, vision: Any, pb2: Any, vision_type: int
+) -> tuple[Pinhole, Pinhole, np.ndarray, np.ndarray]:
+    """(colour, depth, rotation, translation m) from a Gen3's vision module, as Kinova's
+    examples read them (500-Gen3_vision_configuration): the module's device id from
+    DeviceManager's ``ReadAllDevices``, then each sensor's ``GetIntrinsicParameters`` and
+    the depth-to-colour ``GetExtrinsicParameters``, each with that id."""
+    handles = devices.ReadAllDevices().device_handle
+    ids = [h.device_identifier for h in handles if h.device_type == vision_type]
+    if not ids:
+        raise BackendError("no vision module among the arm's devices")
+    device_id = ids[0]
+
+    def pinhole(sensor_kind: int) -> Pinhole:
+        sensor = pb2.SensorIdentifier()
+        sensor.sensor = sensor_kind
+        found = vision.GetIntrinsicParameters(sensor, device_id)
+        width, height = _size_of(found, pb2)
+        return Pinhole(
+            width, height, float(found.focal_length_x), float(found.focal_length_y),
+            float(found.principal_point_x), float(found.principal_point_y),
+        )  # fmt: skip
+
+    color, depth = pinhole(pb2.SENSOR_COLOR), pinhole(pb2.SENSOR_DEPTH)
+    extrinsics = vision.GetExtrinsicParameters(device_id)
+    rows = (extrinsics.rotation.row1, extrinsics.rotation.row2, extrinsics.rotation.row3)
+    rotation = np.array([[r.column1, r.column2, r.column3] for r in rows], float)
+    move = extrinsics.translation
+    translation = np.array([move.t_x, move.t_y, move.t_z], float)
+    log.info("vision module %d: colour %s, depth %s, t %s m", device_id, color, depth, translation)
+    return color, depth, rotation, translation
+
+
 class KortexCamera:
     """The Gen3's wrist camera: RTSP colour and depth through GStreamer (gst.py), depth
     registered to colour before it is published.
@@ -153,12 +200,13 @@ class KortexCamera:
             )
             log.info("camera calibration from %s", config.calibration)
             return
+        prepare_kortex_import()
         try:
             from kortex_api.autogen.client_stubs.DeviceManagerClientRpc import (
                 DeviceManagerClient,
             )
             from kortex_api.autogen.client_stubs.VisionConfigClientRpc import VisionConfigClient
-            from kortex_api.autogen.messages import Common_pb2, VisionConfig_pb2
+            from kortex_api.autogen.messages import DeviceConfig_pb2, VisionConfig_pb2
         except ImportError:
             log.warning("kortex_api is missing: %s", KORTEX_INSTALL)
             self.color_k, self.depth_k = GEN3_COLOR, GEN3_DEPTH
@@ -166,52 +214,21 @@ class KortexCamera:
             log.warning("the camera is registered with Kinova's published calibration")
             return
         self._session = KortexSession(config, 10000)
-        self._vision = VisionConfigClient(self._session.router)
-        self._vision_pb2 = VisionConfig_pb2
-        self.color_k, self.depth_k, self.rotation, self.translation = self._calibration(
-            DeviceManagerClient(self._session.router), Common_pb2.VISION
-        )
-
-    def _calibration(self, devices: Any, vision_type: int) -> tuple[Any, Any, Any, Any]:
         try:
-            handles = devices.ReadAllDevices().device_handle
-            ids = [h.device_identifier for h in handles if h.device_type == vision_type]
-            if not ids:
-                raise BackendError("no vision module among the arm's devices")
-            device_id = ids[0]
-            pb2 = self._vision_pb2
-            color = self._pinhole(pb2.SENSOR_COLOR, device_id)
-            depth = self._pinhole(pb2.SENSOR_DEPTH, device_id)
-            extrinsics = self._vision.GetExtrinsicParameters(device_id)
-            rows = (extrinsics.rotation.row1, extrinsics.rotation.row2, extrinsics.rotation.row3)
-            rotation = np.array([[r.column1, r.column2, r.column3] for r in rows])
-            move = extrinsics.translation
-            translation = np.array([move.t_x, move.t_y, move.t_z])
-            log.info(
-                "vision module %d: colour %s, depth %s, t %s m",
-                device_id,
-                color,
-                depth,
-                translation,
+            found = vision_calibration(
+                DeviceManagerClient(self._session.router),
+                VisionConfigClient(self._session.router),
+                VisionConfig_pb2,
+                DeviceConfig_pb2.VISION,
             )
-            return color, depth, rotation, translation
         except Exception as error:  # any failure of the device's calls: the defaults
             log.warning(
                 "the vision module's calibration could not be read (%r): Kinova's published "
                 "defaults are used, and depth registered with them",
                 error,
             )
-            return GEN3_COLOR, GEN3_DEPTH, *GEN3_DEPTH_TO_COLOR
-
-    def _pinhole(self, sensor_kind: int, device_id: int) -> Pinhole:
-        sensor = self._vision_pb2.SensorIdentifier()
-        sensor.sensor = sensor_kind
-        found = self._vision.GetIntrinsicParameters(sensor, device_id)
-        return Pinhole(
-            int(found.width), int(found.height), float(found.focal_length_x),
-            float(found.focal_length_y), float(found.principal_point_x),
-            float(found.principal_point_y),
-        )  # fmt: skip
+            found = (GEN3_COLOR, GEN3_DEPTH, *GEN3_DEPTH_TO_COLOR)
+        self.color_k, self.depth_k, self.rotation, self.translation = found
 
     def register(self, depth_mm: np.ndarray) -> np.ndarray | None:
         """A depth frame in the colour frame's geometry (None until a colour frame came)."""
