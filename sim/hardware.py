@@ -5,7 +5,10 @@ of recordings), and mirror the real devices closely enough that a bridge's sim b
 its real backend share everything but the transport:
 
 - ``simhw/{robot}/arm/feedback``, like Kortex ``BaseCyclic.Feedback`` (1 kHz UDP): msgpack
-  ``{frame_id, stamp_ns, actuators: [{position °, velocity °/s, torque N·m, …}]}``;
+  ``{frame_id, stamp_ns, actuators: [{position °, velocity °/s, torque N·m, …}]}``, and
+  ``wrist_wrench: {force N, torque N·m}``, a wrist F/T sensor at the flange in the tool
+  frame's axes, the wrench the hand side applies to it (a Gen3 has none: this stands in for
+  a ROS 2 arm's, ``handover emulate ros2-arm``);
 - ``simhw/{robot}/camera/color``, the wrist camera's colour stream: msgpack
   ``{stamp_ns, width, height, encoding: "rgb8", data}``;
 - ``simhw/{robot}/camera/depth``, its depth stream: the same with ``"16UC1"`` millimetres;
@@ -46,10 +49,22 @@ def key(robot: str, name: str) -> str:
 
 
 def kortex_feedback(
-    frame_id: int, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, torque: np.ndarray
+    frame_id: int,
+    stamp_ns: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    torque: np.ndarray,
+    wrist: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict:
-    """The arm's state as Kortex reports it: degrees in [0, 360), degrees per second."""
-    return {
+    """The arm's state as Kortex reports it: degrees in [0, 360), degrees per second; and,
+    given ``wrist``, a wrist F/T sensor's reading (which a Gen3 does not have)."""
+    extra = {}
+    if wrist is not None:
+        extra["wrist_wrench"] = {
+            "force": [float(v) for v in wrist[0]],
+            "torque": [float(v) for v in wrist[1]],
+        }
+    return extra | {
         "frame_id": frame_id,
         "stamp_ns": stamp_ns,
         "actuators": [

@@ -31,6 +31,8 @@ from sim.scene import (
 RECEIVER_TIP_NAMES = ("thumb", "finger1", "finger2", "finger3", "finger4")
 
 TORQUE_NOISE_NM = (0.06, 0.06, 0.05, 0.05, 0.02, 0.02, 0.02)
+# A wrist F/T sensor's noise (an ATI Axia80's order: 0.1 N, 5 mN·m).
+WRIST_FORCE_NOISE_N, WRIST_TORQUE_NOISE_NM = 0.1, 0.005
 TORQUE_BIAS_NM = (0.25, 0.25, 0.2, 0.2, 0.06, 0.06, 0.06)  # bias drift amplitude
 TORQUE_BIAS_PERIOD_S = (70.0, 90.0)
 TAXEL_ROWS, TAXEL_COLS = 13, 6
@@ -125,6 +127,7 @@ class Lab:
         self.renderer: mujoco.Renderer | None = None
         self.camera_size = camera_size
         self._tool_body = m.body("tool").id
+        self._wrist_adr = [int(m.sensor(name).adr[0]) for name in ("wrist_force", "wrist_torque")]
         self._tool_at_handover: np.ndarray | None = None
         self.reset()
 
@@ -135,6 +138,8 @@ class Lab:
         self._phase = self.rng.uniform(0, 2 * math.pi, (7, 2))
         self._periods = self.rng.uniform(*TORQUE_BIAS_PERIOD_S, (7, 2))
         self._bias_scale = self.rng.uniform(0.3, 1.0, 7) * np.asarray(TORQUE_BIAS_NM)
+        # A stream of its own: the F/T's noise leaves the torques' readings as they were.
+        self.wrist_rng = np.random.default_rng([seed, 1])
 
     # ---- state ------------------------------------------------------------------------------
     def reset(
@@ -362,6 +367,18 @@ class Lab:
             torque += self._bias_scale * drift / 1.5
             torque += self.rng.normal(0.0, TORQUE_NOISE_NM)
         return torque
+
+    def wrist_wrench(self, noisy: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """A wrist F/T sensor at the flange (the tool frame's origin and axes): the force and
+        moment the hand side applies to it. MuJoCo's sensor gives the parent's on the child,
+        so the sign is turned."""
+        data, (at_force, at_torque) = self.data.sensordata, self._wrist_adr
+        force = -data[at_force : at_force + 3]
+        torque = -data[at_torque : at_torque + 3]
+        if noisy:
+            force += self.wrist_rng.normal(0.0, WRIST_FORCE_NOISE_N, 3)
+            torque += self.wrist_rng.normal(0.0, WRIST_TORQUE_NOISE_NM, 3)
+        return force, torque
 
     def joint_positions(self) -> np.ndarray:
         return self.data.qpos[self.arm_qpos].copy()

@@ -7,7 +7,10 @@ one JointState in ROS's (radians in (−π, π], rad/s, N·m), named ``joint_1``
 ros2_kortex names them (or ``names``), stamped in its header with the world's acquisition
 time, at most ``rate_hz`` a second. It goes out with the key, the CDR and the 33-byte
 attachment a ROS 2 subscriber needs (common/ros2.py), on the session given: the ROS
-router's, or the world's own.
+router's, or the world's own. The world's wrist F/T sensor (``wrist_wrench``, sim/lab.py)
+goes out beside each as ``geometry_msgs/WrenchStamped`` on ``wrench_topic``, in the tool
+frame's axes, as ros2_control's force_torque_sensor_broadcaster publishes one (its default
+topic), unless ``wrench_topic`` is empty.
 """
 
 import logging
@@ -24,6 +27,8 @@ from common.schemas import JOINT_NAMES
 from sim import hardware
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
+WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
+WRENCH_TOPIC = "/force_torque_sensor_broadcaster/wrench"
 log = logging.getLogger("handover.emulate")
 
 
@@ -42,6 +47,16 @@ def joint_state(types: Any, feedback: dict, names: list[str]) -> Any:
     )
 
 
+def wrench_stamped(types: Any, stamp_ns: int, wrist: dict) -> Any:
+    """The feedback's ``wrist_wrench`` as a WrenchStamped in the tool frame."""
+    vector = types["geometry_msgs/msg/Vector3"]
+    force, torque = (vector(*map(float, wrist[part])) for part in ("force", "torque"))
+    return types[WRENCH_STAMPED](
+        header=header(stamp_ns, "tool_frame"),
+        wrench=types["geometry_msgs/msg/Wrench"](force=force, torque=torque),
+    )
+
+
 class Ros2ArmEmulator:
     """Republishes the simulated arm's feedback as a ROS 2 arm's joint states."""
 
@@ -54,12 +69,16 @@ class Ros2ArmEmulator:
         topic: str = "/joint_states",
         names: list[str] | None = None,
         rate_hz: float = 100.0,
+        wrench_topic: str = WRENCH_TOPIC,
     ) -> None:
         if not 0 < rate_hz <= 1000:
             raise ValueError(f"the joint states' rate is (0, 1000] Hz, not {rate_hz}")
         self.names = list(names or JOINT_NAMES)
         self.period_ns = int(1e9 / rate_hz)
         self.publisher = Ros2Publisher(ros, domain, topic, JOINT_STATE)
+        self.wrench_publisher = (
+            Ros2Publisher(ros, domain, wrench_topic, WRENCH_STAMPED) if wrench_topic else None
+        )
         self.published = 0
         self.bad = 0
         self._next_ns = 0
@@ -77,15 +96,24 @@ class Ros2ArmEmulator:
                 if self._next_ns - self.period_ns <= stamp_ns < self._next_ns:
                     return
                 self._next_ns = stamp_ns + self.period_ns
-            message = joint_state(self.publisher.store.types, feedback, self.names)
+            types = self.publisher.store.types
+            message = joint_state(types, feedback, self.names)
+            wrist = feedback.get("wrist_wrench")
+            wrench = None
+            if wrist is not None and self.wrench_publisher is not None:
+                wrench = wrench_stamped(types, stamp_ns, wrist)
         except (ValueError, KeyError, TypeError, msgpack.UnpackException) as error:
             self.bad += 1
             if self.bad == 1:  # one line, not a thousand a second
                 log.warning("arm feedback not republished: %r", error)
             return
         self.publisher.put(message)
+        if wrench is not None and self.wrench_publisher is not None:
+            self.wrench_publisher.put(wrench)
         self.published += 1
 
     def close(self) -> None:
         self._subscriber.undeclare()
         self.publisher.close()
+        if self.wrench_publisher is not None:
+            self.wrench_publisher.close()

@@ -391,6 +391,12 @@ def lab_xml(
     <weld name="receiver_left_grasp" body1="receiver_left" body2="bottle" active="false" solref="0.004 1"/>
     <joint name="sdh_rotation_coupling" joint1="sdh_rotation_f3" joint2="sdh_rotation"/>
   </equality>
+  <sensor>
+    <!-- A wrist force/torque sensor at the flange (the tool frame's origin): what the hand,
+         the fingers and what they hold load the arm with. -->
+    <force name="wrist_force" site="tool"/>
+    <torque name="wrist_torque" site="tool"/>
+  </sensor>
   <actuator>
     {"".join(f'<position name="{j.name}" joint="{j.name}" kp="{kp}" kv="{kv}" forcerange="{-j.effort} {j.effort}"/>' for j, kp, kv in zip(gen3.JOINTS, ARM_KP, ARM_KV, strict=True))}
     {"".join(f'<position name="{name}" joint="{name}" kp="8" kv="0.3" forcerange="-4 4"/>' for name in SDH_JOINTS)}

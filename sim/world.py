@@ -295,6 +295,7 @@ class World(Service):
             lab.joint_positions(),
             lab.joint_velocities(),
             lab.joint_torques(),
+            lab.wrist_wrench(),
         )
         self.frame_id += 1
         self.feedback_pub.put(msgpack.packb(feedback))

@@ -293,3 +293,41 @@ def test_the_simulated_arm_reads_through_the_ros_2_path_as_the_world_has_it(
         assert state.effort == pytest.approx([a["torque"] for a in actuators])
     gaps = np.diff([state.stamp_ns for state in states[-20:]]) / 1e6
     assert np.median(gaps) == pytest.approx(25.0, abs=5.0)  # the bridge's 40 Hz of 100 Hz
+
+
+def test_the_simulated_wrist_sensor_reads_the_receivers_pull_at_the_object(
+    router, client, spawn
+) -> None:
+    """The world's F/T sensor (MuJoCo's, at the flange) through ``emulate ros2-arm`` and
+    ``--ros-wrench-topic``: at rest the tare leaves nothing, and a pull reads as the force
+    the world applies at the bottle, toward the receiver (world +x), its peak within 15 %."""
+    spawn("world", "--connect", router, "--camera", "none")
+    wait_for(lambda: alive_tokens(client, "handover/gen3/alive/world"), 20)
+    spawn("emulate", "ros2-arm", "--connect", router, "--rate", "100")
+    spawn(
+        "robot_bridge", "--connect", router, "--arm", "ros2", "--camera", "none",
+        "--ros-wrench-topic", "/force_torque_sensor_broadcaster/wrench",
+    )  # fmt: skip
+    wrenches: list[schemas.Wrench] = []
+    client.declare_subscriber(
+        "handover/gen3/wrench", lambda s: wrenches.append(schemas.decode(s.payload.to_bytes()))
+    )
+    wait_for(lambda: len(wrenches) >= 30, 60)
+    at_rest = np.array([w.force for w in wrenches[-20:]])
+    assert np.abs(at_rest.mean(axis=0)) == pytest.approx(np.zeros(3), abs=0.3)
+    before = len(wrenches)
+    started = query_json(client, "handover/gen3/sim/trial?subject=s01;action=pull;index=0")
+    assert started and started["ok"], started
+    wait_for(
+        lambda: (r := query_json(client, "handover/gen3/sim/result")) and r["phase"] == "done", 30
+    )
+    result = query_json(client, "handover/gen3/sim/result")
+    assert result is not None and result["object"] == "robot"  # no one let go: it was pulled
+    forces = np.array([w.force for w in wrenches[before:]])
+    peak = forces[np.argmax(np.linalg.norm(forces, axis=1))]
+    print(f"RESULT wrist_peak_n={np.linalg.norm(peak):.3f} world_peak_n={result['peak_force_n']}")
+    assert np.linalg.norm(peak) == pytest.approx(result["peak_force_n"], rel=0.15), (
+        peak,
+        result["peak_force_n"],
+    )
+    assert peak[0] > 0.8 * np.linalg.norm(peak)  # toward the receiver

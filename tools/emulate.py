@@ -20,8 +20,9 @@ Zenoh router this connects to):
   to ``--calibration PATH``.
 - ``ros2-arm``: the arm as a ROS 2 arm (a Gen3 under ros2_kortex): its joint states as
   ``sensor_msgs/JointState`` on rmw_zenoh's keys (sim/ros2_arm.py), ``--ros-domain``,
-  ``--ros-topic``, ``--ros-joints`` and ``--rate`` as the driver's, on the ROS router of
-  ``--ros-connect`` (or on the world's).
+  ``--ros-topic``, ``--ros-joints`` and ``--rate`` as the driver's, and the world's wrist
+  F/T sensor as ``geometry_msgs/WrenchStamped`` on ``--ros-wrench-topic``, on the ROS
+  router of ``--ros-connect`` (or on the world's).
 
 Then the real paths run against them: ``handover gripper --hand sdh --port PATH
 --tactile-port PATH``; ``handover robot_bridge --camera kortex --kortex-ip HOST
@@ -54,7 +55,7 @@ from services.robot_bridge.cameras import SimCamera
 from services.robot_bridge.registration import Pinhole
 from sim.emulators import DsaconEmulator, Emulator, SdhLineEmulator, Served
 from sim.gen3_vision import Gen3VisionEmulator
-from sim.ros2_arm import Ros2ArmEmulator
+from sim.ros2_arm import WRENCH_TOPIC, Ros2ArmEmulator
 
 
 def _size(text: str, most: int) -> tuple[int, int]:
@@ -92,6 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--ros-connect", default="", help="ros2-arm: the ROS router (tcp/H:P)")
     parser.add_argument("--rate", type=float, default=100.0, help="ros2-arm: joint states (Hz)")
+    parser.add_argument(
+        "--ros-wrench-topic",
+        default=WRENCH_TOPIC,
+        help="ros2-arm: the wrist F/T sensor's WrenchStamped topic (empty: none)",
+    )
     add_zenoh_arguments(parser)
     add_logging_arguments(parser)
     args = parser.parse_args(argv)
@@ -152,8 +158,9 @@ def _serve_ros2_arm(args: argparse.Namespace, session: Any, stop: threading.Even
         if args.ros_connect:
             ros = open_session(ZenohSettings(connect=[args.ros_connect], connect_timeout_s=30))
         emulator = Ros2ArmEmulator(
-            session, ros, args.robot, args.ros_domain, args.ros_topic, names, args.rate
-        )
+            session, ros, args.robot, args.ros_domain, args.ros_topic, names, args.rate,
+            args.ros_wrench_topic,
+        )  # fmt: skip
     except (ConnectionError, ValueError) as error:
         print(f"handover emulate: {error}", file=sys.stderr)
         exit_unless_closed(close_session(session), 2)
