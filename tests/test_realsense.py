@@ -187,3 +187,45 @@ def test_the_depth_scale_is_the_frames(world_frame) -> None:
     )  # fmt: skip
     intrinsics = backend.intrinsics()
     assert intrinsics is not None and intrinsics["depth_scale"] == pytest.approx(0.0001)
+
+
+class _Frame:
+    """What ``stamp`` reads of a frame: its timestamp (ms) and the clock it is on."""
+
+    def __init__(self, stamp_ms: float, domain: Any) -> None:
+        self.stamp_ms, self.domain = stamp_ms, domain
+
+    def get_timestamp(self) -> float:
+        return self.stamp_ms
+
+    def get_frame_timestamp_domain(self) -> Any:
+        return self.domain
+
+
+def test_a_hardware_clock_frame_is_put_on_the_hosts_clock_by_its_fastest_arrival(
+    monkeypatch,
+) -> None:
+    """The camera's own clock (ms since it powered up) is mapped onto the host's by the
+    smallest arrival delay seen (common/clockmap.py): a frame acquired at host time T comes
+    out at T plus that delay, whatever its own delay; global time passes as it came."""
+    import services.robot_bridge.realsense as realsense
+
+    camera = RealSenseCamera(RealSenseConfig(), frames=object())
+    rng = np.random.default_rng(3)
+    host_start_ns, device_start_ms = 1_750_000_000_000_000_000, 12_345.0
+    fastest_ms = 2.0
+    now = {"ns": 0}
+    monkeypatch.setattr(realsense.time, "time_ns", lambda: now["ns"])
+    errors = []
+    for k in range(90):  # 3 s at 30 frames a second
+        acquired_ns = host_start_ns + round(k * 1e9 / 30)
+        delay_ms = fastest_ms if k == 40 else rng.uniform(fastest_ms + 0.5, 12.0)
+        now["ns"] = acquired_ns + round(delay_ms * 1e6)
+        frame = _Frame(device_start_ms + k * 1000 / 30, rs.timestamp_domain.hardware_clock)
+        errors.append((camera.stamp(frame) - acquired_ns) / 1e6)
+    after_fastest = np.array(errors[40:])
+    assert after_fastest == pytest.approx(np.full(50, fastest_ms), abs=1e-3)
+    assert all(fastest_ms <= e <= 12.0 for e in errors[:40])  # never before acquisition
+    global_frame = _Frame(1_750_000_000_123.0, rs.timestamp_domain.global_time)
+    # A double's milliseconds hold a time of day to about 0.25 µs.
+    assert abs(camera.stamp(global_frame) - 1_750_000_000_123_000_000) < 1_000
