@@ -14,14 +14,14 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import msgpack
 import zenoh
 
 from common.flags import setting
 from common.registry import BackendError, NoSettings, Registry
-from services.robot_bridge.ros2 import Ros2Arm, Ros2Config
+from services.robot_bridge.ros2 import Ros2Arm, Ros2Config, WrenchHandler
 
 FeedbackHandler = Callable[[int, list[Any]], None]
 BadHandler = Callable[[str, str], None]
@@ -50,6 +50,16 @@ class SourceContext:
     session: zenoh.Session
     robot: str
     rate_hz: float
+
+
+@runtime_checkable
+class WrenchSource(Protocol):
+    """An arm source that may also read a wrist F/T sensor (``has_wrench`` when it does)."""
+
+    @property
+    def has_wrench(self) -> bool: ...
+
+    def start_wrench(self, on_wrench: WrenchHandler, on_bad: BadHandler) -> None: ...
 
 
 # ---- sim ------------------------------------------------------------------------------------

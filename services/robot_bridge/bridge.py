@@ -10,7 +10,7 @@ import numpy as np
 from common.clockmap import ClockMap
 from common.service import Service
 from common.session import ZenohSettings
-from services.robot_bridge.arms import ARMS, ArmSource, SourceContext
+from services.robot_bridge.arms import ARMS, ArmSource, SourceContext, WrenchSource
 from services.robot_bridge.cameras import CAMERAS, CameraSource
 from services.robot_bridge.feedback import FeedbackError, RateLimiter, joint_state_fields
 
@@ -63,9 +63,9 @@ class RobotBridge(Service):
         # Only a camera without a clock needs the arm's: nothing is tracked for the others.
         self._camera_on_receipt = bool(getattr(self.camera, "stamps_on_receipt", False))
         self.arm.start(self._on_feedback, self._on_bad)
-        if getattr(self.arm, "has_wrench", False):  # a wrist F/T sensor beside the joints
+        if isinstance(self.arm, WrenchSource) and self.arm.has_wrench:  # a wrist F/T sensor
             self.wrench = self.publisher(self.robot, "wrench")
-            self.arm.start_wrench(self._on_wrench, self._on_bad)  # type: ignore[attr-defined]
+            self.arm.start_wrench(self._on_wrench, self._on_bad)
         self.camera.start(self._on_color, self._on_depth, self._on_bad)
         # Intrinsics are a request to the device: asked from a thread of our own, never
         # from inside a data callback.
