@@ -48,5 +48,4 @@ services:
     # delivery keeps growing are queued on the link or behind fusion, not a slow simulated
     # clock. 0.001 s/s is twice the most NTP slews a clock (500 ppm); 0.05 let an overloaded
     # fusion release on evidence 1.6 s old (docs/reliability.md).
-    command: ["fusion", "--policy", "${HANDOVER_POLICY:-fusion}",
-              "--clock-drift", "${HANDOVER_CLOCK_DRIFT:-0.001}"]
+    command: ["fusion", "--policy", "${HANDOVER_POLICY:-fusion}", "--clock-drift", "${HANDOVER_CLOCK_DRIFT:-0.001}"]

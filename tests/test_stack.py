@@ -107,11 +107,11 @@ def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
         "COMPOSE_PROFILES": "sim",
     }
     compose = _compose()
-    up = _run([*compose, "up", "-d"], env, 300)
-    assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
     decisions: list[schemas.ReleaseDecision] = []
     lock = threading.Lock()
-    try:
+    try:  # a failed start still takes the stack down
+        up = _run([*compose, "up", "-d"], env, 300)
+        assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
         session = open_session(
             ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=120)
         )
@@ -194,11 +194,11 @@ def test_the_hardware_profile_hands_over_through_the_emulated_devices(tmp_path: 
         COMPOSE_PROJECT_NAME=f"handover-hw-test-{os.getpid()}",
     )
     compose = [*_compose(), *EMULATED]
-    up = _run([*compose, "up", "-d"], env, 300)
-    assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
     decisions: list[schemas.ReleaseDecision] = []
     states: list[schemas.GripperState] = []
-    try:
+    try:  # a failed start still takes the stack down
+        up = _run([*compose, "up", "-d"], env, 300)
+        assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
         session = open_session(
             ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=120)
         )
