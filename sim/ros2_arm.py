@@ -58,7 +58,8 @@ def wrench_stamped(types: Any, stamp_ns: int, wrist: dict) -> Any:
 
 
 class Ros2ArmEmulator:
-    """Republishes the simulated arm's feedback as a ROS 2 arm's joint states."""
+    """Republishes the simulated arm's feedback as a ROS 2 arm's joint states, and its wrist
+    F/T sensor's readings as WrenchStamped."""
 
     def __init__(
         self,

@@ -81,8 +81,10 @@ class Republisher:
                 raise KeySpaceError(f"robot id {parsed.robot!r} is not a valid ROS name")
             message = schemas.decode(payload, TOPICS[parsed.name])
         except (KeySpaceError, schemas.SchemaError) as error:
-            self.refused[type(error).__name__] += 1
-            if sum(self.refused.values()) == 1:
+            with self._lock:  # the two subscriptions' callbacks may run at once
+                self.refused[type(error).__name__] += 1
+                first = sum(self.refused.values()) == 1
+            if first:
                 print(f"handover ros2-publish: refused {key}: {error}", file=sys.stderr)
             return
         base = f"{self.namespace}/{parsed.robot}"
@@ -91,7 +93,8 @@ class Republisher:
         text.put(types[STRING](data=msgspec.json.encode(message).decode()))
         if isinstance(message, schemas.ReleaseDecision):
             self._publisher(f"{base}/release", BOOL).put(types[BOOL](data=message.release))
-        self.republished[parsed.name] += 1
+        with self._lock:
+            self.republished[parsed.name] += 1
 
     def close(self) -> None:
         for publisher in self._publishers.values():
