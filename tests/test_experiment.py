@@ -133,6 +133,16 @@ def test_replaying_a_trial_into_fusion_gives_its_decisions(study, router, client
     second = _replay_into_fusion(spawn, router, client, path)
     for token in tokens:
         token.undeclare()
+    # The gripper's state is stamped on its own clock and names the newest one fusion had: a
+    # replay's pacing can deliver one more of them (8 ms later here) before the decision. It must
+    # be a state the trial recorded; everything else of the decision must repeat exactly.
+    recorded = {
+        schemas.decode(m.payload, schemas.GripperState).stamp_ns
+        for m in read_recording(path)
+        if m.key == keys.topic_key(ROBOT, "gripper/state")
+    }
+    for decision in first + second:
+        assert decision["evidence_stamps"].pop("gripper/state") in recorded
     assert first == second
     assert [(d["release"], d["action"], d["grasped"], d["onset_ns"]) for d in first] == [
         (d.release, d.action, d.grasped, d.onset_ns) for d in live
