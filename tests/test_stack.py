@@ -198,7 +198,10 @@ def test_the_hardware_profile_hands_over_through_the_emulated_devices(tmp_path: 
     states: list[schemas.GripperState] = []
     try:  # a failed start still takes the stack down
         up = _run([*compose, "up", "-d"], env, 300)
-        assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
+        if up.returncode != 0:  # which service was unhealthy, and what it said
+            ps = _run([*compose, "ps"], env, 60).stdout
+            logs = _run([*compose, "logs", "--tail", "40"], env, 60).stdout
+            raise AssertionError(up.stderr[-3000:] + ps + logs[-12000:])
         session = open_session(
             ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=120)
         )
