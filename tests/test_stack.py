@@ -91,12 +91,17 @@ def _kill_and_wait_for_restart(
     return int(count.stdout), back_s
 
 
-def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
+def _built_image_and_recordings(tmp_path: Path) -> Path:
+    """The image built (cached layers make it quick after the first), and a recordings folder."""
     built = _run(["bash", "scripts/docker-build"], {**os.environ, "HANDOVER_IMAGE": IMAGE}, 900)
     assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
-    port = free_port()
     recordings = tmp_path / "recordings"
     recordings.mkdir()
+    return recordings
+
+
+def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
+    port, recordings = free_port(), _built_image_and_recordings(tmp_path)
     env = {
         **os.environ,
         "HANDOVER_IMAGE": IMAGE,
@@ -177,11 +182,7 @@ EMULATED = [
 def test_the_hardware_profile_hands_over_through_the_emulated_devices(tmp_path: Path) -> None:
     """The SDH and its DSACON32m on TCP, the Gen3's camera as RTSP, the arm as a ROS 2 arm:
     the real backends' code in the image, a release decided and the hand opened."""
-    built = _run(["bash", "scripts/docker-build"], {**os.environ, "HANDOVER_IMAGE": IMAGE}, 900)
-    assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
-    port = free_port()
-    recordings = tmp_path / "recordings"
-    recordings.mkdir()
+    port, recordings = free_port(), _built_image_and_recordings(tmp_path)
     env = {
         key: value
         for key, value in os.environ.items()
