@@ -10,6 +10,13 @@
 # the gripper and fusion are compose.hardware.yaml's. The one departure: the arm is the
 # ROS 2 path (`--arm ros2`, the Gen3 as ros2_kortex publishes it), since Kinova's own Kortex
 # protocol has no emulator here (kortex_api is not on PyPI, and its framing is Kinova's).
+#
+# The gripper exits when its SDH does not answer a connection, and the bridge when its
+# calibration file is not there, as they should with a device that is off; compose restarts
+# them. But Docker reports a container that exits as unhealthy, and compose then refuses to
+# start `trials` (it failed that way now and then). So the emulators have healthchecks, and
+# the gripper and the bridge start once their devices listen, as a lab powers the devices
+# first (docs/hardware.md).
 
 x-emulator: &emulator
   image: ${HANDOVER_IMAGE:-handover:latest}
@@ -22,6 +29,12 @@ x-emulator: &emulator
     router:
       condition: service_healthy
 
+x-listening: &listening
+  interval: 3s
+  timeout: 5s
+  retries: 30
+  start_period: 120s
+
 services:
   world:
     # 15 frames a second: H.264 encoding and decoding and the registration on top of the
@@ -31,11 +44,17 @@ services:
   sdh-emulator:
     <<: *emulator
     command: ["emulate", "sdh", "--on", "tcp:0.0.0.0:2300"]
+    healthcheck:
+      <<: *listening
+      test: ["CMD", "handover", "health", "listener", "--tcp", "127.0.0.1:2300"]
 
   dsacon-emulator:
     <<: *emulator
     # The controller's own start-up: it answers nothing for its first 8 s (HARDWARE.md §2).
     command: ["emulate", "dsacon", "--on", "tcp:0.0.0.0:13000", "--boot-s", "8"]
+    healthcheck:  # listening, not yet answering: the gripper waits out the start-up itself
+      <<: *listening
+      test: ["CMD", "handover", "health", "listener", "--tcp", "127.0.0.1:13000"]
 
   gen3-vision-emulator:
     <<: *emulator
@@ -43,6 +62,10 @@ services:
               "--calibration", "/calibration/gen3.json"]
     volumes:
       - calibration:/calibration
+    healthcheck:
+      <<: *listening
+      test: ["CMD", "handover", "health", "listener", "--tcp", "127.0.0.1:8554",
+             "--file", "/calibration/gen3.json"]
 
   ros2-arm-emulator:
     <<: *emulator
@@ -52,6 +75,13 @@ services:
     # The emulated module's calibration stands in for the Kortex API's (KORTEX_CALIBRATION).
     volumes:
       - calibration:/calibration:ro
+    depends_on:
+      gen3-vision-emulator: {condition: service_healthy}
+
+  gripper:
+    depends_on:
+      sdh-emulator: {condition: service_healthy}
+      dsacon-emulator: {condition: service_healthy}
 
 volumes:
   calibration: {}

@@ -3,6 +3,7 @@
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -96,3 +97,19 @@ def test_health_answers_for_healthchecks(router, spawn) -> None:
         "health", "router", "--connect", f"tcp/127.0.0.1:{free_port()}", "--timeout", "1"
     )
     assert closed.returncode == 1
+
+
+def test_health_of_a_listener_is_a_port_that_accepts_and_the_files_it_names(tmp_path) -> None:
+    calibration = tmp_path / "gen3.json"
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        endpoint = f"127.0.0.1:{server.getsockname()[1]}"
+        waiting = _handover("health", "listener", "--tcp", endpoint, "--file", str(calibration))
+        assert waiting.returncode == 1 and "no such file" in waiting.stderr
+        calibration.write_text("{}")
+        ready = _handover("health", "listener", "--tcp", endpoint, "--file", str(calibration))
+        assert ready.returncode == 0, ready.stderr
+    refused = _handover("health", "listener", "--tcp", endpoint, "--timeout", "1")
+    assert refused.returncode == 1 and endpoint in refused.stderr
+    assert _handover("health", "listener").returncode == 2  # nothing to check is a usage error

@@ -4,24 +4,32 @@ For container healthchecks and scripts. A service is healthy when its status que
 (``handover/{robot}/status/{service}``, the recorder's ``handover/recorder/status``)
 answers within ``--timeout``; ``router`` is healthy when a client session opens on its
 endpoint. ``--require KEY=VALUE`` also checks a field of the status (e.g. ``policy=fusion``).
-Only Zenoh is imported, so a check costs a fraction of a second of CPU.
+
+``listener`` opens no Zenoh session: it is healthy when every ``--tcp HOST:PORT`` accepts a
+connection and every ``--file PATH`` exists. It is for what a service opens at start-up
+and exits without (a device's TCP link, a calibration file), so that compose starts the
+service once it is there (compose.emulated.yaml's emulators). It imports nothing but the
+standard library (about 30 ms of CPU, where the others import Zenoh: about 0.3 s), since a
+healthcheck that polls every few seconds pays that each time.
 """
 
 import argparse
 import json
 import os
+import socket
 import sys
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import zenoh
-
-from common import keys
-from common.session import add_zenoh_arguments, open_session, settings_from_args
+if TYPE_CHECKING:
+    import zenoh
 
 
 def check(
-    session: zenoh.Session, robot: str, service: str, timeout_s: float
+    session: "zenoh.Session", robot: str, service: str, timeout_s: float
 ) -> dict[str, Any] | None:
+    from common import keys
+
     key = keys.RECORDER_STATUS if service == "recorder" else keys.status_key(robot, service)
     for reply in session.get(key, timeout=timeout_s):
         if reply.ok is not None:
@@ -32,9 +40,45 @@ def check(
     return None
 
 
+def listener_problems(tcp: list[str], files: list[str], timeout_s: float) -> list[str]:
+    """What is not there yet: each endpoint that refuses a connection, each missing file."""
+    problems = []
+    for endpoint in tcp:
+        host, _, port = endpoint.rpartition(":")
+        try:
+            with socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s):
+                pass
+        except (OSError, ValueError) as error:
+            problems.append(f"{endpoint}: {error}")
+    problems.extend(f"{path}: no such file" for path in files if not Path(path).exists())
+    return problems
+
+
+def listener_main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="handover health listener", description=__doc__)
+    parser.add_argument("--tcp", action="append", default=[], metavar="HOST:PORT")
+    parser.add_argument("--file", action="append", default=[], metavar="PATH")
+    parser.add_argument("--timeout", type=float, default=3.0)
+    args = parser.parse_args(argv)
+    if not args.tcp and not args.file:
+        parser.error("listener needs --tcp HOST:PORT or --file PATH")
+    problems = listener_problems(args.tcp, args.file, args.timeout)
+    for problem in problems:
+        print(f"unhealthy: {problem}", file=sys.stderr)
+    if not problems:
+        print("healthy: listening")
+    return 1 if problems else 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["listener"]:
+        return listener_main(argv[1:])
+    from common import keys
+    from common.session import add_zenoh_arguments, open_session, settings_from_args
+
     parser = argparse.ArgumentParser(prog="handover health", description=__doc__)
-    parser.add_argument("service", help="a service name, recorder, or router")
+    parser.add_argument("service", help="a service name, recorder, router, or listener")
     parser.add_argument("--robot", default=None, help="robot id (HANDOVER_ROBOT; default gen3)")
     parser.add_argument("--timeout", type=float, default=3.0)
     parser.add_argument("--require", action="append", default=[], metavar="KEY=VALUE")
