@@ -14,10 +14,15 @@ with the real fingertip detector on the rendered frames, one robot in real time:
 (2 of each scenario) by default, the sealed report in
 ``docs/study/scenarios-real-sealed-<commit>/``.
 
+``--wrist-sensor`` (played detector) gives the arm a wrist F/T sensor too, the world's, and
+fusion's push guard reads it (``--push-guard-source wrench``); its sealed report goes to
+``docs/study/scenarios-wrist-sealed-<commit>/``. A sealed round run with and without it,
+at one commit, spends the round once.
+
 Targets (issue 18): no false release in ≥ 500 runs; ≥ 99 % of receiving acts released.
 
 Run: .venv/bin/python -m bench.bench_scenarios --population dev|sealed [--runs 520]
-     [--robots 16] [--detector played|real] [--out DIR]
+     [--robots 16] [--detector played|real] [--wrist-sensor] [--out DIR]
 """
 
 import argparse
@@ -35,11 +40,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int)
     parser.add_argument("--robots", type=int, default=16)
     parser.add_argument("--detector", choices=("played", "real"), default="played")
+    parser.add_argument("--wrist-sensor", action="store_true")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
     real = args.detector == "real"
     runs = args.runs or (26 if real else 520)
-    kind = "scenarios-real" if real else "scenarios"
+    kind = "scenarios-real" if real else "scenarios-wrist" if args.wrist_sensor else "scenarios"
     out = args.out or ROOT / f"build/{kind}-dev"
     if args.population == "sealed":
         if runs < (26 if real else 500):
@@ -49,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         _, out = sealed_commit(kind)
     command = [
         "--runs", str(runs), "--robots", str(args.robots), "--detector", args.detector,
-        "--out", str(out),
+        "--out", str(out), *(["--wrist-sensor"] if args.wrist_sensor else []),
     ]  # fmt: skip
     status = scenarios.run_population(command, args.population)
     if status != 0:
@@ -59,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     result(
         population=args.population,
         detector=args.detector,
+        wrist_sensor=args.wrist_sensor,
         runs=summary["runs"],
         false_releases=false["count"],
         false_release_wilson_high=false["wilson95"][1],

@@ -57,13 +57,21 @@ class Rig:
         state = schemas.GripperState(**self._head(), joints=[0.0] * 7, grasp=grasp, holding=holding)
         self.decisions += self.machine.gripper(state, self.arrival)
 
-    def advance(self, ms: float, effort: list[float] | None = None) -> None:
-        """Time passes: joint states at 40 Hz and gripper states at 50 Hz keep coming."""
+    def advance(
+        self, ms: float, effort: list[float] | None = None, wrench: list[float] | None = None
+    ) -> None:
+        """Time passes: joint states at 40 Hz and gripper states at 50 Hz keep coming (and
+        a wrist sensor's force at the object, base axes, with each joint state if given)."""
         steps = max(1, round(ms / 25))
         for _ in range(steps):
             self.t += 25 * MS
             self.arrival += 25 * MS
             self.joint(effort)
+            if wrench is not None:
+                message = schemas.Wrench(
+                    **self._head(), force=wrench, torque=[0.0] * 3, source="ft_sensor"
+                )
+                self.decisions += self.machine.wrench(message, self.arrival)
             if self.machine.gripper_state is not None:
                 last = self.machine.gripper_state
                 self.gripper(last.grasp, last.holding)
@@ -633,6 +641,29 @@ def test_an_early_hold_estimate_waits_for_a_full_span_of_the_hold_and_says_so() 
     rig.frame(True)
     [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig)) if d.action]
     assert not decision.release and "not held yet: a hold is weighed over 250 ms" in decision.reason
+
+
+def test_with_a_wrist_sensor_a_hold_is_weighed_on_the_force_it_measures_not_the_torques() -> None:
+    rig = Rig("fusion", push_guard_source="wrench").holding()
+    rig.advance(400, wrench=[0.0, 0.0, 0.0])  # untouched: the baseline fills
+    carried = _pushed_torques((0.2, 0.3, 1.2))  # torques that would bear a hold out
+    rig.advance(300, effort=carried, wrench=[0.05, 0.0, 0.1])  # the sensor: a touch
+    rig.frame(True)
+    [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig) - 100) if d.action]
+    assert not decision.release and "not held: the force at the object" in decision.reason
+    rig.advance(300, wrench=[0.2, 0.3, 1.2])  # the sensor: the bottle carried
+    rig.frame(True)
+    [decision] = [d for d in rig.action("hold", onset_ms=rig_onset(rig) - 100) if d.action]
+    assert decision.release, decision.reason
+
+
+def test_with_a_wrist_sensor_that_sends_nothing_no_estimate_releases() -> None:
+    rig = Rig("torque", push_guard_source="wrench").holding()
+    rig.advance(300, effort=_pushed_torques((5.0, 0.0, 1.0)))
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig))
+    assert not decision.release and "missing: no force at the object from the wrist" in (
+        decision.reason
+    )
 
 
 def test_the_push_guard_can_be_turned_off_and_never_guards_the_force_or_vision_policies() -> None:

@@ -205,3 +205,56 @@ def test_bad_settings_are_refused() -> None:
         PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_n=-1.0)
     with pytest.raises(ValueError):
         PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_span_ms=0.0)
+
+
+def sensed(
+    force: tuple[float, float, float], torques: np.ndarray = TAU0, load_ms: int = 300
+) -> tuple[PushGuard, int]:
+    """A guard reading a wrist F/T sensor: untouched for 800 ms, then the sensor reads
+    ``force`` (handover frame, given to the guard in base axes as Wrench/1 has it) for
+    ``load_ms``, while the joint torques read ``torques`` throughout."""
+    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), 1.0, 0.45, source="wrench")
+    guard.set_grasp("pinch")
+    turn = gen3.Gen3Kinematics(grasp="pinch").handover_rotation(Q)
+    rest = np.array([0.02, -0.01, 0.03])  # what the tare leaves
+    t = 0
+    for k in range(800 // 25 + load_ms // 25):
+        reading = rest + (turn @ np.asarray(force) if k >= 800 // 25 else 0.0)
+        guard.push(t, Q, torques)
+        guard.push_wrench(t, reading.tolist())
+        t += 25 * MS
+    return guard, t - 25 * MS
+
+
+def test_with_a_wrist_sensor_the_force_is_the_sensors_in_the_handover_frame() -> None:
+    guard, now = sensed((-6.0, 0.5, -1.0))
+    np.testing.assert_allclose(guard.mean_force(now), [-6.0, 0.5, -1.0], atol=1e-9)
+    problem = guard.problem(now, "pull-up", ONSET)
+    assert problem is not None and problem.startswith("pushed"), problem
+
+
+def test_with_a_wrist_sensor_the_joint_torques_say_nothing_of_the_force() -> None:
+    pushing = torques_for(np.array([-8.0, 0.0, -2.0]))  # torques of a push; the sensor: a hold
+    guard, now = sensed((0.0, 0.0, 0.5), torques=pushing)
+    assert guard.problem(now, "hold", ONSET) is None
+    touch, now = sensed((0.0, 0.0, 0.4), torques=torques_for(np.array([0.0, 0.0, 3.0])))
+    problem = touch.problem(now, "hold", ONSET)
+    assert problem is not None and problem.startswith("not held"), problem
+
+
+def test_with_a_wrist_sensor_whose_wrenches_stop_a_release_waits() -> None:
+    guard, now = sensed((4.0, 0.0, 0.5))
+    assert guard.problem(now, "pull", ONSET) is None
+    later = now + 500 * MS
+    guard.push(later, Q, TAU0)  # joint states go on; the sensor is silent
+    problem = guard.problem(later, "pull", ONSET)
+    assert problem is not None and problem.startswith("missing"), problem
+
+
+def test_a_wrench_before_any_joint_state_waits_for_the_pose() -> None:
+    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), source="wrench")
+    for k in range(40):
+        guard.push_wrench(k * 25 * MS, [-6.0, 0.0, 0.0])
+    assert guard.mean_force(39 * 25 * MS) is None
+    with pytest.raises(ValueError, match="source"):
+        PushGuard.for_gen3(3.0, 100.0, ForceConfig(), source="vision")

@@ -173,6 +173,60 @@ def test_the_played_arm_reports_its_own_pose_so_a_wrist_a_push_overpowers_shows_
     assert lost.object_lost_s is not None and 2.3 < lost.object_lost_s < 3.0
 
 
+def test_the_played_wrist_sensor_reads_the_force_at_the_object_as_the_bridge_publishes_it() -> None:
+    """--wrist-sensor: the world's F/T sensor at the flange, read with each joint state and
+    turned into Wrench/1's force by the bridge's code, after its tare; the joint states are
+    the same as without it (the sensor's noise is a stream of its own)."""
+    from tools.scenario_play import JOINT_PERIOD_S, PRE_S, TARE_SAMPLES, simulate_joint_states
+
+    scenario = plan_scenario("grasp-let-go", "sc05", 1)  # a touch: under 0.4 N, no load
+    [plain] = simulate_joint_states([scenario], seed=11)
+    [sensed] = simulate_joint_states([scenario], seed=11, wrist_sensor=True)
+    assert plain.wrench is None and sensed.wrench is not None
+    np.testing.assert_array_equal(plain.effort, sensed.effort)
+    np.testing.assert_array_equal(plain.position, sensed.position)
+    wrench = sensed.wrench
+    assert np.isnan(wrench[:TARE_SAMPLES]).all() and not np.isnan(wrench[TARE_SAMPLES:]).any()
+    rest = round(PRE_S / JOINT_PERIOD_S)
+    assert np.abs(wrench[TARE_SAMPLES:rest]).max() < 0.35  # the tare leaves the noise
+    times = np.arange(len(wrench)) * JOINT_PERIOD_S - PRE_S
+    applied = np.array([scenario.force(t) if t >= 0 else np.zeros(3) for t in times])
+    # Over the push guard's 250 ms (10 samples), as it weighs a hold: within 0.2 N.
+    means = [
+        np.linalg.norm(wrench[k - 9 : k + 1].mean(0) - applied[k - 9 : k + 1].mean(0))
+        for k in range(rest + 10, len(wrench))
+    ]
+    assert max(means) < 0.2, max(means)
+
+
+def test_the_suite_with_a_wrist_sensor_gives_fusion_its_wrenches(tmp_path) -> None:
+    out = tmp_path / "wrist"
+    done = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "scenarios", "--wrist-sensor", "--workers", "1",
+         "--scenarios", "push-held,grasp-let-go,hold", "--runs", "3", "--robots", "3",
+         "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["wrist_sensor"] is True and summary["runs"] == 3
+    assert summary["scenarios"]["push-held"]["outcomes"] == {"kept": 1}
+    assert "a wrist F/T sensor read by the push guard" in (out / "REPORT.md").read_text()
+    runs = (out / "runs.csv").read_text()
+    assert "keep: action push" in runs  # the push was classified and weighed…
+    assert "from the wrist sensor" not in runs  # …and the guard had the sensor's force
+    assert "Traceback" not in done.stderr
+    refused = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "scenarios", "--wrist-sensor", "--detector", "real"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert refused.returncode == 2 and "needs --detector played" in refused.stderr
+
+
 def test_a_scenario_plays_in_the_world_through_the_whole_pipeline(tmp_path) -> None:
     """--detector real: world, bridge, gripper, classifier, the real detector and fusion."""
     out = tmp_path / "world"

@@ -29,6 +29,7 @@ from common import keys, schemas
 from sim.scenarios import KEEP, Scenario
 
 if TYPE_CHECKING:
+    from services.robot_bridge.ft_sensor import WristWrench
     from sim.lab import Lab
 
 JOINT_PERIOD_S = 0.025
@@ -38,6 +39,7 @@ GAP_S = 0.5  # the hand is open between handovers (fusion is idle)
 PRE_S = 2.0  # rest before each scenario's own timeline: the gap, then the grasp settles
 AFTER_RELEASE_S = 0.3  # a run goes on this long after its release, the hand opening
 PLAYED_SERVICES = ("robot_bridge", "gripper", "fingertip_detector")
+TARE_SAMPLES = 60  # 1.5 s of the first scenario's rest (the bridge's own default is 100)
 M = TypeVar("M", schemas.ActionEstimate, schemas.ReleaseDecision)
 
 
@@ -51,47 +53,67 @@ class JointSeries:
     # When the simulated grasp lost the object (scenario time, s): the pads' force fell
     # under the grasp's minimum, as in a swing of a wrist that a push overpowered.
     object_lost_s: float | None = None
+    # A wrist F/T sensor's force at the object with each joint state (N × 3, base axes), as
+    # the bridge publishes it (Wrench/1): only when simulated with ``wrist_sensor``.
+    wrench: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.effort)
 
 
-def simulate_joint_states(scenarios: list[Scenario], seed: int) -> list[JointSeries]:
+def simulate_joint_states(
+    scenarios: list[Scenario], seed: int, wrist_sensor: bool = False
+) -> list[JointSeries]:
     """The joint states of each scenario in turn, ``PRE_S`` of rest first.
 
     Positions and velocities are the simulated arm's own, as a driver reports them: a
     push strong enough to overpower the wrist (9 N·m) swings it, and the swing back when
     the push lets go shows in the velocities, which the classifier's motion rule reads.
+
+    ``wrist_sensor``: also the world's F/T sensor at the flange (sim/lab.py, on a noise
+    stream of its own, so the joint states are the same either way), read with each joint
+    state and turned into ``Wrench/1``'s force by the bridge's own code
+    (services/robot_bridge/ft_sensor.py). Its tare is taken as the bridge takes it at
+    start-up, on readings at rest: the first scenario's first ``TARE_SAMPLES`` (its rest
+    is ``PRE_S``), which carry no wrench (NaN), as the bridge publishes none before its tare.
     """
+    from services.robot_bridge.ft_sensor import WristWrench
     from sim.lab import Lab
     from sim.trial import TICK_S
 
     lab = Lab(camera_size=None, seed=seed)
+    wrist = WristWrench(grasp="pinch", tare_samples=TARE_SAMPLES) if wrist_sensor else None
     out = []
     for scenario in scenarios:
         lab.reset(grasp="pinch")
-        samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        samples: list[tuple[np.ndarray, ...]] = []
         for _ in range(round(PRE_S / JOINT_PERIOD_S)):
-            samples.append(_joint_state(lab))
+            samples.append(_joint_state(lab, wrist))
             lab.step(JOINT_PERIOD_S)
         start, next_sample = lab.time, 0.0
         lost: float | None = None
         while (t := lab.time - start) < scenario.duration_s - 1e-9:
             if t >= next_sample - 1e-9:
-                samples.append(_joint_state(lab))
+                samples.append(_joint_state(lab, wrist))
                 next_sample += JOINT_PERIOD_S
             lab.receiver_force[:] = scenario.force(t)
             lab.receiver_holding = scenario.holding(t)
             lab.step(TICK_S)
             if lost is None and lab.object_holder != "robot":
                 lost = round(t, 3)
-        position, velocity, effort = (np.asarray(column) for column in zip(*samples, strict=True))
-        out.append(JointSeries(position, velocity, effort, lost))
+        columns = [np.asarray(column) for column in zip(*samples, strict=True)]
+        wrench = columns[3] if wrist is not None else None
+        out.append(JointSeries(columns[0], columns[1], columns[2], lost, wrench))
     return out
 
 
-def _joint_state(lab: "Lab") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return lab.joint_positions(), lab.joint_velocities(), lab.joint_torques()
+def _joint_state(lab: "Lab", wrist: "WristWrench | None") -> tuple[np.ndarray, ...]:
+    position = lab.joint_positions()
+    state = (position, lab.joint_velocities(), lab.joint_torques())
+    if wrist is None:
+        return state
+    wrench = wrist(position, *lab.wrist_wrench())
+    return (*state, np.full(3, np.nan) if wrench is None else wrench[0])
 
 
 def simulate_torques(scenarios: list[Scenario], seed: int) -> list[np.ndarray]:
@@ -99,7 +121,7 @@ def simulate_torques(scenarios: list[Scenario], seed: int) -> list[np.ndarray]:
     return [series.effort for series in simulate_joint_states(scenarios, seed)]
 
 
-def _simulate_job(job: tuple[list[Scenario], int]) -> list[JointSeries]:
+def _simulate_job(job: tuple[list[Scenario], int, bool]) -> list[JointSeries]:
     return simulate_joint_states(*job)
 
 
@@ -308,15 +330,22 @@ class Player:
             if onset is not None and run.onset_wall_ns is None and due >= PRE_S + onset - 1e-9:
                 with self.lock:
                     run.onset_wall_ns = time.time_ns()
+            stamp = time.time_ns()
             self._put(
                 play,
                 "joint_states",
                 schemas.JointState,
+                stamp_ns=stamp,
                 name=list(schemas.JOINT_NAMES),
                 position=run.states.position[play.sample].tolist(),
                 velocity=run.states.velocity[play.sample].tolist(),
                 effort=run.states.effort[play.sample].tolist(),
             )
+            wrench = run.states.wrench
+            if wrench is not None and not np.isnan(wrench[play.sample, 0]):
+                self._put(play, "wrench", schemas.Wrench, stamp_ns=stamp,
+                          force=wrench[play.sample].tolist(), torque=[0.0] * 3,
+                          source="ft_sensor")  # fmt: skip
             play.sample += 1
 
     def _next_run(self, play: RobotPlay, now: float) -> None:

@@ -99,11 +99,13 @@ def _wait_up(session: zenoh.Session, robots: list[str], timeout_s: float) -> lis
     return missing
 
 
-def simulate(scenarios: list[Scenario], robots: list[str], workers: int) -> list[RobotPlay]:
-    """The robots' runs, scenario k to robot k mod N, their joint states simulated in
-    parallel."""
+def simulate(
+    scenarios: list[Scenario], robots: list[str], workers: int, wrist_sensor: bool = False
+) -> list[RobotPlay]:
+    """The robots' runs, scenario k to robot k mod N, their joint states (and wrist sensor
+    readings) simulated in parallel."""
     shares = [scenarios[i :: len(robots)] for i in range(len(robots))]
-    jobs = [(share, 7919 * (i + 1)) for i, share in enumerate(shares)]
+    jobs = [(share, 7919 * (i + 1), wrist_sensor) for i, share in enumerate(shares)]
     if workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             states = pool.map(_simulate_job, jobs)
@@ -204,6 +206,7 @@ def report(summary: dict[str, Any]) -> str:
         f"policy **{summary['policy']}**, "
         f"{summary['runs']} runs on {summary['robots']} robot(s), at {summary['commit']}"
         + (f", fusion given `{' '.join(summary['fusion_args'])}`" if summary["fusion_args"] else "")
+        + (", a wrist F/T sensor read by the push guard" if summary.get("wrist_sensor") else "")
         + f". {seen}",
         "",
         f"- **False releases:** {false['count']} of {false['of']} runs "
@@ -316,10 +319,11 @@ def run_suite(args: argparse.Namespace, scenarios: list[Scenario]) -> tuple[list
         return runs, {"late_samples": None}
     robots = [f"sc{i:03d}" for i in range(1, args.robots + 1)]
     started = time.monotonic()
-    plays = simulate(scenarios, robots, args.workers)
+    plays = simulate(scenarios, robots, args.workers, args.wrist_sensor)
     log.info("simulated %d scenario runs in %.0f s", len(scenarios), time.monotonic() - started)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    extra = {"fusion": ["--policy", args.policy, *args.fusion_arg]}
+    sensor = ["--push-guard-source", "wrench"] if args.wrist_sensor else []
+    extra = {"fusion": ["--policy", args.policy, *sensor, *args.fusion_arg]}
     children = plan_children(
         ",".join(robots), endpoint, endpoint, services=list(SERVICES), extra=extra
     )
@@ -372,6 +376,12 @@ def run_population(argv: list[str] | None, population: str | None) -> int:
         metavar="ARG",
         help="passed on to fusion, e.g. --fusion-arg=--push-guard-pull-n=1",
     )
+    parser.add_argument(
+        "--wrist-sensor",
+        action="store_true",
+        help="played detector: the arm has a wrist F/T sensor too (the world's, published as "
+        "the bridge does), and fusion's push guard reads it (--push-guard-source wrench)",
+    )
     parser.add_argument("--workers", type=int, default=2, help="processes simulating torques")
     parser.add_argument("--startup-timeout", type=float, default=60.0)
     parser.add_argument("--out", type=Path, default=Path("build/scenarios"))
@@ -385,6 +395,8 @@ def run_population(argv: list[str] | None, population: str | None) -> int:
         parser.error(f"unknown scenarios {unknown}; known: {', '.join(NAMES)}")
     if args.runs < 1 or args.robots < 1:
         parser.error("--runs and --robots must be positive")
+    if args.wrist_sensor and args.detector == "real":
+        parser.error("--wrist-sensor plays the arm: it needs --detector played")
     return execute(args, plan(args.runs, args.population, names))
 
 
@@ -400,6 +412,7 @@ def execute(args: argparse.Namespace, scenarios: list[Scenario]) -> int:
         policy=args.policy,
         robots=1 if args.detector == "real" else args.robots,
         fusion_args=args.fusion_arg,
+        wrist_sensor=args.wrist_sensor,
         detector=args.detector,
         commit=commit(),
     )

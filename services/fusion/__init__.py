@@ -26,4 +26,10 @@ by one function of :mod:`services.fusion.evidence`; the state machine
 (:mod:`services.fusion.machine`) only sequences inputs and combines the evidence. The
 settings are :mod:`services.fusion.config` (every field is also a flag), the force estimate
 :mod:`services.fusion.force`; all are pure and tested directly.
+
+The action policies' push guard (:mod:`services.fusion.push_guard`) refuses a release on an
+action estimate while the force at the object says the receiver pushes, or does not bear a
+pull or a hold out. It reads that force from the joint torques, or, with
+``--push-guard-source wrench``, from a wrist F/T sensor's ``wrench`` (``Wrench/1``, as
+robot_bridge publishes it); then a silent sensor keeps the object held.
 """

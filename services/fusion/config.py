@@ -10,6 +10,7 @@ from common.flags import setting
 from common.motion import INSTANT_RAD_S, SETTLE_S, SPAN_S, THRESHOLD_RAD_S, MotionRule
 from common.vocabulary import POLICIES, Policy
 from services.fusion.force import ForceConfig
+from services.fusion.push_guard import SOURCES
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,11 @@ class FusionConfig:
     push_guard_hold_span_ms: float = setting(
         250.0, "…and a hold's force this long, once this much of the hold is in (ms)"
     )
+    push_guard_source: str = setting(
+        "torques",
+        "where the push guard reads the force at the object: torques (the joint torques, "
+        "LAB.md §1) or wrench (handover/{robot}/wrench, a wrist F/T sensor's Wrench/1)",
+    )
     force: ForceConfig = field(default_factory=ForceConfig)
 
     def __post_init__(self) -> None:
@@ -88,6 +94,8 @@ class FusionConfig:
             raise ValueError("push_guard_n must be at least 0 and push_guard_span_ms positive")
         if self.push_guard_hold_span_ms <= 0:
             raise ValueError("push_guard_hold_span_ms must be positive")
+        if self.push_guard_source not in SOURCES:
+            raise ValueError(f"push_guard_source must be one of {', '.join(SOURCES)}")
         if not 0 <= self.clock_drift <= 1 or self.stall_gap_ms < 0:
             raise ValueError("clock_drift must lie in [0, 1] and stall_gap_ms be at least 0")
 

@@ -84,6 +84,7 @@ class ReleaseMachine:
                 config.push_guard_pull_n,
                 config.push_guard_hold_n,
                 config.push_guard_hold_span_ms,
+                config.push_guard_source,
             )
             if self.row.trigger == "action" and config.push_guard_n > 0
             else None
@@ -152,6 +153,12 @@ class ReleaseMachine:
             self.push_guard.push(state.stamp_ns, state.position, state.effort)
         decisions += self._expire(arrival_ns)
         return decisions
+
+    def wrench(self, wrench: schemas.Wrench, arrival_ns: int) -> list[Decision]:
+        """A wrist sensor's wrench: the push guard's force, where it reads one."""
+        if self.push_guard is not None and self.state in ENGAGED:
+            self.push_guard.push_wrench(wrench.stamp_ns, wrench.force)
+        return []
 
     def action(self, action: schemas.ActionEstimate, arrival_ns: int) -> list[Decision]:
         if not self.row.uses("action"):

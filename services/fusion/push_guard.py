@@ -37,6 +37,14 @@ Those two checks apply only once the handover's joint torques have changed at al
 client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
 that is not a real arm) bears nothing out, and must not be refused for it.
 
+**A wrist F/T sensor** (``source="wrench"``, fusion's ``--push-guard-source wrench``): the
+same rules on the force that the sensor measures (``handover/{robot}/wrench``, ``Wrench/1``:
+base axes, the weight of hand and object taken off), turned into the handover frame at the
+arm's pose. The sensor sees the load itself, where the joint torques see it through the
+arm's dynamics and seven sensors' noise: the 0.45 N between a touch and a gentle hold is
+thin for the estimate (the sealed rounds above), not for a sensor. The joint states then
+give only the pose, and a guard whose wrench stops coming refuses ("missing").
+
 The estimate needs the arm's kinematics (the Gen3's, common/gen3.py); the force map
 (−(Jᵀ)⁺, turned into the handover frame) is computed again only when a joint moves by more
 than ``REMAP_RAD``, so a still arm costs a 3 × 7 product per sample: about 7 µs a joint
@@ -58,14 +66,24 @@ SNAPSHOT_NS = 100_000_000  # the baseline is kept this often, to be had as of an
 SNAPSHOTS_NS = 3_000_000_000  # for this long (an estimate comes within 1 s of its onset)
 
 
+SOURCES = ("torques", "wrench")
+
+
 class CachedForceMap:
-    """The map from Δτ to the force at the object in the handover frame (−Rᵀ (Jᵀ)⁺), kept
-    while no joint has moved by more than ``REMAP_RAD``."""
+    """The map from Δτ to the force at the object in the handover frame (−Rᵀ (Jᵀ)⁺), and Rᵀ
+    (base axes to the handover frame), kept while no joint has moved by more than
+    ``REMAP_RAD``."""
 
     def __init__(self, kinematics: Gen3Kinematics) -> None:
         self.kinematics = kinematics
         self._q: list[float] | None = None
         self._map = np.zeros((3, 7))
+        self._turn = np.eye(3)
+
+    def turn_map(self, position: Sequence[float]) -> np.ndarray:
+        """Rᵀ at ``position``: a force in base axes → the handover frame."""
+        self.frame_map(position)
+        return self._turn
 
     def frame_map(self, position: Sequence[float]) -> np.ndarray:
         # Per joint state and robot: a plain loop over seven floats beats numpy's overhead.
@@ -82,12 +100,13 @@ class CachedForceMap:
             frame = self.kinematics.handover_rotation(q)
         except ValueError:  # the tool axis is vertical: the base frame stands in
             frame = np.eye(3)
-        self._q, self._map = list(values), frame.T @ force_map
+        self._q, self._map, self._turn = list(values), frame.T @ force_map, frame.T
         return self._map
 
 
 class PushGuard:
-    """Feed joint states in stamp order; :meth:`problem` says why a release must wait."""
+    """Feed joint states (and, with ``source="wrench"``, the wrist sensor's wrenches) in
+    stamp order; :meth:`problem` says why a release must wait."""
 
     def __init__(
         self,
@@ -98,11 +117,15 @@ class PushGuard:
         pull_n: float = 0.0,
         hold_n: float = 0.0,
         hold_span_ms: float = 250.0,
+        source: str = "torques",
     ) -> None:
+        if source not in SOURCES:
+            raise ValueError(f"the push guard's source {source!r} must be one of {SOURCES}")
         if threshold_n <= 0 or span_ms <= 0 or hold_span_ms <= 0 or pull_n < 0 or hold_n < 0:
             raise ValueError(
                 "the push guard's threshold and spans must be positive, pull_n and hold_n ≥ 0"
             )
+        self.source = source
         self.threshold_n = threshold_n
         self.pull_n = pull_n
         self.hold_n = hold_n
@@ -117,11 +140,13 @@ class PushGuard:
         self.quiet_n2 = force.quiet_n**2
         self.baseline = QuietBaseline(force.baseline_ms, force.baseline_gap_ms)
         self.active_since: int | None = None
-        self.recent: deque[tuple[int, np.ndarray, np.ndarray]] = deque()  # stamp, force, τ
+        # stamp, force, the input (τ, or the sensor's force in base axes)
+        self.recent: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
         self.snapshots: deque[tuple[int, np.ndarray]] = deque()  # stamp, baseline then
-        self.live = False  # the joint torques changed since the handover began
-        self._last_effort: Sequence[float] | None = None
-        self._last_position: Sequence[float] = ()
+        self.live = False  # the input changed since the handover began
+        self._last_input: Sequence[float] | None = None
+        self._last_position: Sequence[float] | None = None
+        self._last_map = np.zeros((3, 7 if source == "torques" else 3))
 
     @classmethod
     def for_gen3(
@@ -132,9 +157,10 @@ class PushGuard:
         pull_n: float = 0.0,
         hold_n: float = 0.0,
         hold_span_ms: float = 250.0,
+        source: str = "torques",
     ) -> "PushGuard":
         maps = {str(g): CachedForceMap(Gen3Kinematics(grasp=g)) for g in HOLDING_GRASPS}
-        return cls(threshold_n, span_ms, force, maps, pull_n, hold_n, hold_span_ms)
+        return cls(threshold_n, span_ms, force, maps, pull_n, hold_n, hold_span_ms, source)
 
     def set_grasp(self, grasp: str) -> None:
         if grasp in self.maps and grasp != self.grasp:
@@ -147,16 +173,28 @@ class PushGuard:
         self.recent.clear()
         self.snapshots.clear()
         self.live = False
-        self._last_effort = None
+        self._last_input = None
 
     def push(self, stamp_ns: int, position: Sequence[float], effort: Sequence[float]) -> None:
-        # Per joint state and robot: as few numpy calls as the rule allows.
+        """A joint state: the pose, and (source torques) the force from its torques."""
         self._last_position = position
-        force_map = self.maps[self.grasp].frame_map(position)
+        if self.source == "torques":
+            self._add(stamp_ns, effort, self.maps[self.grasp].frame_map(position))
+
+    def push_wrench(self, stamp_ns: int, force: Sequence[float]) -> None:
+        """A wrist sensor's force at the object, base axes (source wrench; else ignored).
+        Before any joint state there is no pose to turn it by, and it waits for one."""
+        if self.source == "wrench" and self._last_position is not None:
+            self._add(stamp_ns, force, self.maps[self.grasp].turn_map(self._last_position))
+
+    def _add(self, stamp_ns: int, values: Sequence[float], force_map: np.ndarray) -> None:
+        # Per sample and robot: as few numpy calls as the rule allows.
+        self._last_map = force_map
         if not self.live:
-            self.live = self._last_effort is not None and list(effort) != list(self._last_effort)
-            self._last_effort = effort
-        tau = np.asarray(effort, dtype=float)
+            last = self._last_input
+            self.live = last is not None and list(values) != list(last)
+            self._last_input = values
+        tau = np.asarray(values, dtype=float)
         reference = stamp_ns if self.active_since is None else self.active_since
         baseline = self.baseline.at(reference)
         if baseline is None:
@@ -197,8 +235,7 @@ class PushGuard:
             if stamp > onset_ns:
                 break
             baseline = kept
-        force_map = self.maps[self.grasp].frame_map(self._last_position)
-        return force_map @ (np.mean(taus, axis=0) - baseline)
+        return self._last_map @ (np.mean(taus, axis=0) - baseline)
 
     def problem(
         self, now_ns: int, label: str | None = None, onset_ns: int | None = None
@@ -217,6 +254,12 @@ class PushGuard:
         """:meth:`problem` and, where there is none, :meth:`bearing`: the force is taken once."""
         force = self.mean_force(now_ns)
         if force is None:
+            if self.source == "wrench":
+                return (
+                    f"missing: no force at the object from the wrist sensor in the last "
+                    f"{self.span_ns / 1e6:g} ms (or its baseline is being learnt)",
+                    None,
+                )
             return (
                 "missing: no estimate of the force at the object yet "
                 "(its baseline is being learnt)",

@@ -35,6 +35,10 @@ class Fusion(Service):
         self.overhead_ms = RollingStats()  # publication − newest evidence stamp (wall clock)
         self.processing_ms = RollingStats()  # publication − arrival of the input that decided
         self.streams = set(row.topics)
+        if config.push_guard_source == "wrench" and any(
+            m.push_guard for m in self.machines.values()
+        ):
+            self.streams.add("wrench")
 
     def setup(self) -> None:
         self.decision_pubs = {r: self.publisher(r, "decision") for r in self.robots}
@@ -44,6 +48,7 @@ class Fusion(Service):
             "joint_states": "joint_state",
             "action": "action",
             "fingertips": "fingertips",
+            "wrench": "wrench",
         }
         for topic in sorted(self.streams):
             handlers = {
