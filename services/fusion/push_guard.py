@@ -40,10 +40,14 @@ that is not a real arm) bears nothing out, and must not be refused for it.
 **A wrist F/T sensor** (``source="wrench"``, fusion's ``--push-guard-source wrench``): the
 same rules on the force that the sensor measures (``handover/{robot}/wrench``, ``Wrench/1``:
 base axes, the weight of hand and object taken off), turned into the handover frame at the
-arm's pose. The sensor sees the load itself, where the joint torques see it through the
-arm's dynamics and seven sensors' noise: the 0.45 N between a touch and a gentle hold is
-thin for the estimate (the sealed rounds above), not for a sensor. The joint states then
-give only the pose, and a guard whose wrench stops coming refuses ("missing").
+arm's pose. The joint states then give only the pose, and a guard whose wrench stops
+coming refuses ("missing"). The sensor was added to test whether one that sees the load
+opens the 0.45 N between a touch and a gentle hold. In the simulated lab it barely does:
+its error over 250 ms is about the estimate's (p95 0.07–0.17 N against 0.08–0.17 N,
+bench/bench_hold_margin.py), since most of either is the hand's and the bottle's dynamics
+between the receiver and the wrist, and sealed round 10 released 1 touch of 40 with it
+against 2 without. A real arm's torque sensors, with friction and model error the
+simulated ones lack, may make the difference larger there; that is not measured.
 
 The estimate needs the arm's kinematics (the Gen3's, common/gen3.py); the force map
 (−(Jᵀ)⁺, turned into the handover frame) is computed again only when a joint moves by more
