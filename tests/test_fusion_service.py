@@ -175,6 +175,24 @@ def test_without_the_detector_alive_it_keeps_and_says_why(router, client, spawn)
         token.undeclare()
 
 
+def test_a_push_guard_on_a_wrist_sensor_that_sends_nothing_keeps_and_says_why(
+    router, client, spawn
+) -> None:
+    start_fusion(spawn, router, client, "--policy", "fusion", "--push-guard-source", "wrench")
+    live = tokens(client, ALL)
+    listener = Listener(client)
+    time.sleep(0.3)
+    publish(client, scripted_handover(time.time_ns()))  # joint states, no wrench
+    wait_for(lambda: listener.decisions, 5)
+    time.sleep(0.3)
+    assert not listener.commands and not any(d.release for d in listener.decisions)
+    assert "no force at the object from the wrist sensor" in listener.decisions[0].reason
+    status = query_json(client, keys.status_key(ROBOT, "fusion"))
+    assert status["push_guard_source"] == "wrench"
+    for token in live:
+        token.undeclare()
+
+
 def test_a_malformed_action_is_refused_counted_and_explained(router, client, spawn) -> None:
     start_fusion(spawn, router, client, "--policy", "torque")
     live = tokens(client, ALL)

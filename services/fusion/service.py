@@ -124,6 +124,7 @@ class Fusion(Service):
     def status_extra(self) -> dict[str, Any]:
         return {
             "policy": self.config.policy,
+            "push_guard_source": self.config.push_guard_source,
             "state": {r: m.state for r, m in self.machines.items()},
             "handover": {r: m.handover for r, m in self.machines.items()},
             "decisions": {r: dict(m.counts) for r, m in self.machines.items()},
