@@ -6,7 +6,9 @@ committed wrench and early models: resampling, the onset rule, the motion rule, 
 wrench) and fusion's :class:`ReleaseMachine` (policy fusion, holding, with and without the
 push guard) are fed 4000 joint states of an arm at rest, as the live services receive
 them; the figure is the mean wall time per joint state over ``--rounds`` rounds, the best
-round reported (the others are the machine's noise).
+round reported (the others are the machine's noise). ``fusion_wrench_us``: the push guard
+on a wrist F/T sensor (``--push-guard-source wrench``), a ``Wrench/1`` beside each joint
+state; the figure is per joint state and its wrench together.
 
 Run: .venv/bin/python -m bench.bench_per_sample [--rounds 3]
 """
@@ -43,10 +45,11 @@ def classifier_us() -> float:
     return (time.perf_counter() - started) / SAMPLES * 1e6
 
 
-def fusion_us(push_guard_n: float) -> float:
+def fusion_us(push_guard_n: float, source: str = "torques") -> float:
     from services.fusion.machine import FusionConfig, ReleaseMachine
 
-    machine = ReleaseMachine(FusionConfig(policy="fusion", push_guard_n=push_guard_n))
+    config = FusionConfig(policy="fusion", push_guard_n=push_guard_n, push_guard_source=source)
+    machine = ReleaseMachine(config)
     for service in ("robot_bridge", "gripper", "torque_classifier", "fingertip_detector"):
         machine.liveliness(service, True)
     states = [
@@ -66,9 +69,23 @@ def fusion_us(push_guard_n: float) -> float:
         stamp_ns=T0, seq=0, robot="gen3", joints=[0.0] * 7, grasp="pinch", holding=True
     )
     machine.gripper(grasp, 0)
+    noise = np.random.default_rng(1).normal(0.0, 0.1, (SAMPLES, 3))
+    wrenches = [
+        schemas.Wrench(
+            stamp_ns=s.stamp_ns,
+            seq=s.seq,
+            robot="gen3",
+            force=f.tolist(),
+            torque=[0.0] * 3,
+            source="ft_sensor",
+        )
+        for s, f in zip(states, noise, strict=True)
+    ]
     started = time.perf_counter()
     for k, state in enumerate(states[1:], 1):
         machine.joint_state(state, k * PERIOD_NS)
+        if source == "wrench":
+            machine.wrench(wrenches[k], k * PERIOD_NS)
     return (time.perf_counter() - started) / (SAMPLES - 1) * 1e6
 
 
@@ -80,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         "classifier_us": min(classifier_us() for _ in range(args.rounds)),
         "fusion_us": min(fusion_us(3.0) for _ in range(args.rounds)),
         "fusion_without_push_guard_us": min(fusion_us(0.0) for _ in range(args.rounds)),
+        "fusion_wrench_us": min(fusion_us(3.0, "wrench") for _ in range(args.rounds)),
     }
     result(bench="per_sample", **{k: round(v, 1) for k, v in figures.items()})
     return 0
