@@ -14,6 +14,10 @@
 #                         controller (/dev/ttyUSB0, /dev/ttyUSB1), passed into the container
 #                         as /dev/sdh and /dev/sdh-tactile
 #   HANDOVER_CLOCK_DRIFT  fusion's --clock-drift (0.001: a real arm's clock keeps real time)
+#   ROS_WRENCH_TOPIC      a ROS 2 arm's wrist F/T sensor's WrenchStamped topic (none), e.g.
+#                         /force_torque_sensor_broadcaster/wrench: published as Wrench/1
+#   HANDOVER_PUSH_GUARD_SOURCE   torques (the default), or wrench: fusion's push guard reads
+#                         that sensor (docs/hardware.md, step 4)
 #   SDH_LINK, SDH_TACTILE_LINK   what the gripper opens inside the container: those devices
 #                         (the default), or tcp:HOST:PORT for a serial-to-Ethernet bridge
 #
@@ -23,7 +27,8 @@
 
 services:
   robot_bridge:
-    command: ["robot_bridge", "--arm", "${HANDOVER_HW_ARM:-kortex}", "--camera", "kortex"]
+    command: ["robot_bridge", "--arm", "${HANDOVER_HW_ARM:-kortex}", "--camera", "kortex",
+              "--ros-wrench-topic", "${ROS_WRENCH_TOPIC:-}"]
     environment:
       HANDOVER_ROBOT: ${HANDOVER_ROBOT:-gen3}
       HANDOVER_CONNECT: ${HANDOVER_CONNECT:-tcp/router:7447}
@@ -48,4 +53,4 @@ services:
     # delivery keeps growing are queued on the link or behind fusion, not a slow simulated
     # clock. 0.001 s/s is twice the most NTP slews a clock (500 ppm); 0.05 let an overloaded
     # fusion release on evidence 1.6 s old (docs/reliability.md).
-    command: ["fusion", "--policy", "${HANDOVER_POLICY:-fusion}", "--clock-drift", "${HANDOVER_CLOCK_DRIFT:-0.001}"]
+    command: ["fusion", "--policy", "${HANDOVER_POLICY:-fusion}", "--clock-drift", "${HANDOVER_CLOCK_DRIFT:-0.001}", "--push-guard-source", "${HANDOVER_PUSH_GUARD_SOURCE:-torques}"]
