@@ -16,7 +16,9 @@
 # them. But Docker reports a container that exits as unhealthy, and compose then refuses to
 # start `trials` (it failed that way now and then). So the emulators have healthchecks, and
 # the gripper and the bridge start once their devices listen, as a lab powers the devices
-# first (docs/hardware.md).
+# first (docs/hardware.md). The checks look for the listening socket and connect to
+# nothing: the SDH and DSACON32m emulators serve one client at a time, as a serial line
+# does, and a probe's connections would queue up behind the gripper's.
 
 x-emulator: &emulator
   image: ${HANDOVER_IMAGE:-handover:latest}
@@ -46,7 +48,7 @@ services:
     command: ["emulate", "sdh", "--on", "tcp:0.0.0.0:2300"]
     healthcheck:
       <<: *listening
-      test: ["CMD", "handover", "health", "listener", "--tcp", "127.0.0.1:2300"]
+      test: ["CMD", "handover", "health", "listener", "--port", "2300"]
 
   dsacon-emulator:
     <<: *emulator
@@ -54,7 +56,7 @@ services:
     command: ["emulate", "dsacon", "--on", "tcp:0.0.0.0:13000", "--boot-s", "8"]
     healthcheck:  # listening, not yet answering: the gripper waits out the start-up itself
       <<: *listening
-      test: ["CMD", "handover", "health", "listener", "--tcp", "127.0.0.1:13000"]
+      test: ["CMD", "handover", "health", "listener", "--port", "13000"]
 
   gen3-vision-emulator:
     <<: *emulator
@@ -64,7 +66,7 @@ services:
       - calibration:/calibration
     healthcheck:
       <<: *listening
-      test: ["CMD", "handover", "health", "listener", "--tcp", "127.0.0.1:8554",
+      test: ["CMD", "handover", "health", "listener", "--port", "8554",
              "--file", "/calibration/gen3.json"]
 
   ros2-arm-emulator:

@@ -8,6 +8,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from common import keys
 from common.session import ZenohSettings, open_session
 from tests.conftest import ROOT, alive_tokens, free_port, query_json, start_loadgen, wait_for
@@ -113,3 +115,19 @@ def test_health_of_a_listener_is_a_port_that_accepts_and_the_files_it_names(tmp_
     refused = _handover("health", "listener", "--tcp", endpoint, "--timeout", "1")
     assert refused.returncode == 1 and endpoint in refused.stderr
     assert _handover("health", "listener").returncode == 2  # nothing to check is a usage error
+
+
+def test_health_of_a_listening_port_connects_to_nothing() -> None:
+    """--port reads the kernel's table: a server that takes one client at a time (as the
+    SDH's emulator does) never finds a probe's connection queued behind its client."""
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(1)
+        port = str(server.getsockname()[1])
+        server.settimeout(0.5)
+        for _ in range(3):
+            assert _handover("health", "listener", "--port", port).returncode == 0
+        with pytest.raises(TimeoutError):
+            server.accept()  # no probe ever connected
+    closed = _handover("health", "listener", "--port", port)
+    assert closed.returncode == 1 and f"port {port}: nothing listens" in closed.stderr

@@ -5,12 +5,16 @@ For container healthchecks and scripts. A service is healthy when its status que
 answers within ``--timeout``; ``router`` is healthy when a client session opens on its
 endpoint. ``--require KEY=VALUE`` also checks a field of the status (e.g. ``policy=fusion``).
 
-``listener`` opens no Zenoh session: it is healthy when every ``--tcp HOST:PORT`` accepts a
-connection and every ``--file PATH`` exists. It is for what a service opens at start-up
-and exits without (a device's TCP link, a calibration file), so that compose starts the
-service once it is there (compose.emulated.yaml's emulators). It imports nothing but the
-standard library (about 30 ms of CPU, where the others import Zenoh: about 0.3 s), since a
-healthcheck that polls every few seconds pays that each time.
+``listener`` opens no Zenoh session: it is healthy when a socket of this machine listens
+on every ``--port PORT`` (read from /proc/net/tcp and tcp6, no connection made), every
+``--tcp HOST:PORT`` accepts a connection, and every ``--file PATH`` exists. It is for what
+a service opens at start-up and exits without (a device's TCP link, a calibration file),
+so that compose starts the service once it is there (compose.emulated.yaml's emulators).
+``--port`` is the one for a server that takes one client at a time, as a serial line's
+bridge does: a probe's connection would wait in its queue while the client it serves
+stays, and the queue would fill. It imports nothing but the standard library (about 30 ms
+of CPU, where the others import Zenoh: about 0.3 s), since a healthcheck that polls every
+few seconds pays that each time.
 """
 
 import argparse
@@ -40,9 +44,33 @@ def check(
     return None
 
 
-def listener_problems(tcp: list[str], files: list[str], timeout_s: float) -> list[str]:
-    """What is not there yet: each endpoint that refuses a connection, each missing file."""
-    problems = []
+TCP_LISTEN = "0A"  # the kernel's state code for a listening socket (include/net/tcp_states.h)
+
+
+def listening_ports(tables: tuple[str, ...] = ("/proc/net/tcp", "/proc/net/tcp6")) -> set[int]:
+    """The TCP ports a socket of this machine (this network namespace) listens on."""
+    ports = set()
+    for table in tables:
+        try:
+            rows = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            fields = row.split()
+            if len(fields) > 3 and fields[3] == TCP_LISTEN:
+                ports.add(int(fields[1].rpartition(":")[2], 16))
+    return ports
+
+
+def listener_problems(
+    tcp: list[str], files: list[str], timeout_s: float, ports: list[int] | None = None
+) -> list[str]:
+    """What is not there yet: each port no socket listens on, each endpoint that refuses a
+    connection, each missing file."""
+    problems: list[str] = []
+    if ports:
+        listening = listening_ports()
+        problems.extend(f"port {port}: nothing listens" for port in ports if port not in listening)
     for endpoint in tcp:
         host, _, port = endpoint.rpartition(":")
         try:
@@ -56,13 +84,14 @@ def listener_problems(tcp: list[str], files: list[str], timeout_s: float) -> lis
 
 def listener_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="handover health listener", description=__doc__)
+    parser.add_argument("--port", action="append", type=int, default=[], metavar="PORT")
     parser.add_argument("--tcp", action="append", default=[], metavar="HOST:PORT")
     parser.add_argument("--file", action="append", default=[], metavar="PATH")
     parser.add_argument("--timeout", type=float, default=3.0)
     args = parser.parse_args(argv)
-    if not args.tcp and not args.file:
-        parser.error("listener needs --tcp HOST:PORT or --file PATH")
-    problems = listener_problems(args.tcp, args.file, args.timeout)
+    if not args.port and not args.tcp and not args.file:
+        parser.error("listener needs --port PORT, --tcp HOST:PORT or --file PATH")
+    problems = listener_problems(args.tcp, args.file, args.timeout, args.port)
     for problem in problems:
         print(f"unhealthy: {problem}", file=sys.stderr)
     if not problems:
