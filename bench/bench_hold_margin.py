@@ -17,12 +17,12 @@ Run: .venv/bin/python -m bench.bench_hold_margin [--runs 120] [--workers 2]
 import argparse
 import multiprocessing
 import sys
+from dataclasses import replace
 
 import numpy as np
 
 from bench._harness import result
 from services.fusion.config import FusionConfig
-from services.fusion.force import ForceConfig
 from services.fusion.push_guard import SOURCES, PushGuard
 from sim.scenarios import Scenario
 from tools.scenario_play import JOINT_PERIOD_S, PRE_S, simulate_joint_states
@@ -37,18 +37,9 @@ Borne = dict[float, tuple[float, float, float]]
 
 
 def _guards() -> dict[str, PushGuard]:
-    config = FusionConfig()
+    """Fusion's own push guard (its defaults), one reading each source."""
     guards = {
-        source: PushGuard.for_gen3(
-            config.push_guard_n,
-            config.push_guard_span_ms,
-            ForceConfig(),
-            config.push_guard_pull_n,
-            config.push_guard_hold_n,
-            config.push_guard_hold_span_ms,
-            source,
-        )
-        for source in SOURCES
+        source: replace(FusionConfig(), push_guard_source=source).push_guard() for source in SOURCES
     }
     for guard in guards.values():
         guard.set_grasp("pinch")

@@ -12,6 +12,17 @@ from sim.receiver import DATASET_SUBJECTS, PEAK_RANGE, STUDY_SUBJECTS
 from sim.scenarios import CATALOGUE, KEEP, NAMES, RELEASE, plan_scenario
 from tools.scenarios import POPULATIONS, plan
 
+
+def run_scenarios(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:
+    """``handover scenarios ARGS`` in a process of its own, as a user runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "tools.cli", "scenarios", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
 PLANS = [
     plan_scenario(name, subject, i)
     for name in NAMES
@@ -88,25 +99,10 @@ def test_the_populations_are_disjoint_from_every_other_one() -> None:
 def test_the_suite_runs_through_the_real_classifier_and_fusion(tmp_path) -> None:
     """One run of each scenario, 13 robots at once: real router, classifier and fusion."""
     out = tmp_path / "suite"
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tools.cli",
-            "scenarios",
-            "--runs",
-            str(len(NAMES)),
-            "--robots",
-            str(len(NAMES)),
-            "--workers",
-            "1",
-            "--out",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    done = run_scenarios(
+        "--runs", str(len(NAMES)), "--robots", str(len(NAMES)), "--workers", "1",
+        "--out", str(out), timeout=300,
+    )  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"] == len(NAMES) and set(summary["scenarios"]) == set(NAMES)
@@ -201,13 +197,9 @@ def test_the_played_wrist_sensor_reads_the_force_at_the_object_as_the_bridge_pub
 
 def test_the_suite_with_a_wrist_sensor_gives_fusion_its_wrenches(tmp_path) -> None:
     out = tmp_path / "wrist"
-    done = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "scenarios", "--wrist-sensor", "--workers", "1",
-         "--scenarios", "push-held,grasp-let-go,hold", "--runs", "3", "--robots", "3",
-         "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    done = run_scenarios(
+        "--wrist-sensor", "--workers", "1", "--scenarios", "push-held,grasp-let-go,hold",
+        "--runs", "3", "--robots", "3", "--out", str(out), timeout=300,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -218,25 +210,24 @@ def test_the_suite_with_a_wrist_sensor_gives_fusion_its_wrenches(tmp_path) -> No
     assert "keep: action push" in runs  # the push was classified and weighed…
     assert "from the wrist sensor" not in runs  # …and the guard had the sensor's force
     assert "Traceback" not in done.stderr
-    refused = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "scenarios", "--wrist-sensor", "--detector", "real"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    refused = run_scenarios("--wrist-sensor", "--detector", "real", timeout=60)
     assert refused.returncode == 2 and "needs --detector played" in refused.stderr
 
 
 def test_a_scenario_plays_in_the_world_through_the_whole_pipeline(tmp_path) -> None:
     """--detector real: world, bridge, gripper, classifier, the real detector and fusion."""
     out = tmp_path / "world"
-    done = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "scenarios", "--detector", "real",
-         "--scenarios", "nothing,pull", "--runs", "2", "--out", str(out)],
-        capture_output=True,
-        text=True,
+    done = run_scenarios(
+        "--detector",
+        "real",
+        "--scenarios",
+        "nothing,pull",
+        "--runs",
+        "2",
+        "--out",
+        str(out),
         timeout=400,
-    )  # fmt: skip
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["detector"] == "real" and summary["runs"] == 2

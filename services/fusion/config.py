@@ -10,7 +10,7 @@ from common.flags import setting
 from common.motion import INSTANT_RAD_S, SETTLE_S, SPAN_S, THRESHOLD_RAD_S, MotionRule
 from common.vocabulary import POLICIES, Policy
 from services.fusion.force import ForceConfig
-from services.fusion.push_guard import SOURCES
+from services.fusion.push_guard import SOURCES, PushGuard
 
 
 @dataclass(frozen=True)
@@ -105,4 +105,16 @@ class FusionConfig:
             self.motion_span_ms / 1e3,
             self.motion_settle_ms / 1e3,
             self.motion_instant_rad_s,
+        )
+
+    def push_guard(self) -> PushGuard:
+        """The push guard these settings describe (the Gen3's kinematics)."""
+        return PushGuard.for_gen3(
+            self.push_guard_n,
+            self.push_guard_span_ms,
+            self.force,
+            self.push_guard_pull_n,
+            self.push_guard_hold_n,
+            self.push_guard_hold_span_ms,
+            self.push_guard_source,
         )

@@ -44,7 +44,6 @@ from services.fusion.evidence import (
 )
 from services.fusion.force import ForceMonitor
 from services.fusion.policies import MODALITIES, POLICY_TABLE, required_services
-from services.fusion.push_guard import PushGuard
 
 __all__ = ["FusionConfig", "FusionState", "ReleaseMachine", "required_services"]
 
@@ -77,15 +76,7 @@ class ReleaseMachine:
         # Action-triggered policies only: the force policies trigger on the force itself,
         # and the vision policy is the thesis's baseline, which a push fools by design.
         self.push_guard = (
-            PushGuard.for_gen3(
-                config.push_guard_n,
-                config.push_guard_span_ms,
-                config.force,
-                config.push_guard_pull_n,
-                config.push_guard_hold_n,
-                config.push_guard_hold_span_ms,
-                config.push_guard_source,
-            )
+            config.push_guard()
             if self.row.trigger == "action" and config.push_guard_n > 0
             else None
         )
