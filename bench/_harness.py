@@ -1,9 +1,11 @@
 """Shared by the benchmarks: real routers and handover processes on loopback."""
 
+import json
 import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -48,6 +50,86 @@ def router() -> Iterator[str]:
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def cpu_times() -> tuple[int, int]:
+    """The machine's CPU time so far, (stolen, all), in clock ticks (from /proc/stat).
+
+    Stolen time is time the hypervisor gave this virtual machine's CPUs to others: the
+    processes were ready to run and did not (``man 5 proc``, the "steal" column).
+    """
+    fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+    return fields[7], sum(fields)
+
+
+class HostMeter:
+    """What the machine itself did to latency while it runs: stolen CPU time and wake-ups.
+
+    On a shared virtual machine the tail of a latency can be the host's rather than the
+    code's: a second in which 40 % of the CPU time was stolen stretches every pause in it.
+    Two figures tell them apart: the share of CPU time stolen (overall and in the worst
+    second), and how late a process that does nothing else wakes from a 1 ms sleep (p99 and
+    max; a separate process, so that no GIL of ours is in it): the floor that any service
+    on this machine, at that moment, stands on.
+    """
+
+    def __init__(self, seconds: float, period_s: float = 1.0) -> None:
+        self.seconds = seconds
+        self.period_s = period_s
+        self.shares: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="host-meter", daemon=True)
+        self._wake: dict[str, float] = {}
+
+    def __enter__(self) -> "HostMeter":
+        self._first = cpu_times()
+        self._thread.start()
+        self._probe = subprocess.Popen(
+            [sys.executable, "-c", f"from bench._harness import wake_lateness; "
+             f"wake_lateness({self.seconds!r})"],
+            cwd=ROOT, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._last = cpu_times()
+        try:
+            out, _ = self._probe.communicate(timeout=self.seconds + 30)
+            self._wake = json.loads(out)
+        except (subprocess.TimeoutExpired, ValueError):
+            self._probe.kill()
+            self._probe.wait()
+
+    def _run(self) -> None:
+        before = cpu_times()
+        while not self._stop.wait(self.period_s):
+            now = cpu_times()
+            if now[1] > before[1]:
+                self.shares.append((now[0] - before[0]) / (now[1] - before[1]))
+            before = now
+
+    def summary(self) -> dict[str, float | None]:
+        all_ticks = self._last[1] - self._first[1]
+        stolen = (self._last[0] - self._first[0]) / all_ticks if all_ticks else 0.0
+        return {
+            "steal": round(stolen, 3),
+            "steal_max_1s": round(max(self.shares, default=0.0), 3),
+            "wake_late_ms_p99": self._wake.get("p99"),
+            "wake_late_ms_max": self._wake.get("max"),
+        }
+
+
+def wake_lateness(seconds: float) -> None:
+    """Sleep 1 ms over and over for ``seconds``; print how late each wake-up came (JSON)."""
+    late: list[float] = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        before = time.perf_counter()
+        time.sleep(0.001)
+        late.append((time.perf_counter() - before - 0.001) * 1e3)
+    print(json.dumps({"p99": round(percentile(late, 99), 2), "max": round(max(late), 2)}))
 
 
 def percentile(values: list[float], q: float) -> float:

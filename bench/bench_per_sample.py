@@ -8,7 +8,8 @@ push guard) are fed 4000 joint states of an arm at rest, as the live services re
 them; the figure is the mean wall time per joint state over ``--rounds`` rounds, the best
 round reported (the others are the machine's noise). ``fusion_wrench_us``: the push guard
 on a wrist F/T sensor (``--push-guard-source wrench``), a ``Wrench/1`` beside each joint
-state; the figure is per joint state and its wrench together.
+state; the figure is per joint state and its wrench together. ``classifier_warmup_us``: the
+classifier over the first 2 s of a stream that restarts (the onset rule's warm-up in it).
 
 Run: .venv/bin/python -m bench.bench_per_sample [--rounds 3]
 """
@@ -43,6 +44,28 @@ def classifier_us() -> float:
     for k, effort in enumerate(efforts):
         pipeline.push(T0 + k * PERIOD_NS, position, velocity, effort)
     return (time.perf_counter() - started) / SAMPLES * 1e6
+
+
+def classifier_warmup_us(restarts: int = 40) -> float:
+    """The first 2 s of a stream that (re)starts, per joint state: the onset rule learns the
+    noise in its first second (a stream restarts at a gap over MAX_GAP_S; the scale bench's
+    fleet pauses between trials, so its streams restart at each one)."""
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.pipeline import RobotPipeline
+    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+
+    pipeline = RobotPipeline(Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL))
+    position, velocity = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
+    efforts = _efforts()[:80]
+    elapsed = 0.0
+    for restart in range(restarts):
+        pipeline.restart()
+        t0 = T0 + restart * 10 * 1_000_000_000
+        started = time.perf_counter()
+        for k, effort in enumerate(efforts):
+            pipeline.push(t0 + k * PERIOD_NS, position, velocity, effort)
+        elapsed += time.perf_counter() - started
+    return elapsed / (restarts * len(efforts)) * 1e6
 
 
 def fusion_us(push_guard_n: float, source: str = "torques") -> float:
@@ -95,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     figures = {
         "classifier_us": min(classifier_us() for _ in range(args.rounds)),
+        "classifier_warmup_us": min(classifier_warmup_us() for _ in range(args.rounds)),
         "fusion_us": min(fusion_us(3.0) for _ in range(args.rounds)),
         "fusion_without_push_guard_us": min(fusion_us(0.0) for _ in range(args.rounds)),
         "fusion_wrench_us": min(fusion_us(3.0, "wrench") for _ in range(args.rounds)),

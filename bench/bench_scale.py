@@ -13,7 +13,10 @@ estimate 250 ms after each true onset, a full one at 1 s), so that fusion alone 
 robots. Target: ≥ 100 robots.
 
 Everything, the fleet included, shares this machine's cores: the figures are for the
-whole pipeline on them.
+whole pipeline on them. ``host``: what the machine did to latency during the step, so that
+a tail can be told the host's or ours: the share of its CPU time that the hypervisor gave to
+others (``steal``, and in the worst second), and how late a process doing nothing but sleep
+1 ms woke (``wake_late_ms_p99``, ``_max``; ``bench/_harness.py``, ``HostMeter``).
 
 ``--baseline DIR`` runs every step twice, in turn: the services from the checkout in DIR
 (``git worktree add DIR <commit>``), then from this one, the fleet the same, so that a
@@ -33,7 +36,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench._harness import free_port, handover, percentile, result
+from bench._harness import HostMeter, free_port, handover, percentile, result
 from bench.fleet import FUSION_FLAGS, RECEIVE, Fleet, cpu_s, rss_mb, simulate_acts
 from common import keys
 from common.session import ZenohSettings, open_session
@@ -79,7 +82,8 @@ def run_step(
         cpu_before = {name: cpu_s(proc.pid) for name, proc in procs.items()}
         cpu_before["fleet"] = cpu_s(os.getpid())
         started = time.monotonic()
-        fleet.run(seconds)
+        with HostMeter(seconds) as host:
+            fleet.run(seconds)
         elapsed = time.monotonic() - started
         cpu_after = {name: cpu_s(proc.pid) for name, proc in procs.items()}
         cpu_after["fleet"] = cpu_s(os.getpid())
@@ -108,6 +112,8 @@ def run_step(
             "inference_ms_p99"
         ),
         "fleet_late_ticks": fleet.late_ticks,
+        # What the machine did to latency: CPU time its hypervisor took, a bare wake-up's lateness.
+        "host": host.summary(),
         "rss_mb": {k: round(v, 1) for k, v in memory.items() if v is not None},
         # Each process's share of one core while the fleet ran (the fleet is this one).
         "cores": {
@@ -152,6 +158,7 @@ def _result(part: str, robots: int, step: dict[str, Any], code: str) -> None:
         overhead_ms_p50=step["overhead_ms_p50"],
         overhead_ms_p99=step["overhead_ms_p99"],
         fleet_late_ticks=step["fleet_late_ticks"],
+        **{f"host_{name}": value for name, value in step["host"].items()},
     )
 
 

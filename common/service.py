@@ -11,6 +11,7 @@ service cleanly (the session is closed, tokens vanish) well inside 2 s.
 
 import argparse
 import functools
+import gc
 import json
 import logging
 import os
@@ -263,6 +264,11 @@ class Service:
         for key in self.status_keys():
             self.queryable(key, functools.partial(self._on_status, key=key))
         self.setup()
+        # What is alive once set up (the imports, torch and its models: about 175 000
+        # objects in the classifier) stays so: frozen, the collector no longer walks it.
+        # Walked, a full collection took the classifier about 100 ms and fusion 15-50 ms,
+        # a pause in which no sample is taken (docs/measured.md, "Scale, a fifth look").
+        gc.freeze()
         if self._sample_drain is not None:
             self._sample_drain.start()
         # Liveliness last: a peer that sees the token can rely on the service being ready.

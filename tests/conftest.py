@@ -1,5 +1,6 @@
 """Real things for tests: a Zenoh router on a free loopback port, handover processes."""
 
+import gc
 import json
 import os
 import signal
@@ -18,6 +19,14 @@ from common.session import ZenohSettings, open_session
 from tools.launcher import free_port as free_port  # the tests import it from here
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(autouse=True)
+def _collector_unfrozen() -> Iterator[None]:
+    """A service started in the test process freezes what is alive (Service.start): the
+    next test starts with the collector as it was, not with this one's objects frozen."""
+    yield
+    gc.unfreeze()
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float = 10.0, every: float = 0.05) -> Any:

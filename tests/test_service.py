@@ -1,5 +1,6 @@
 """A running service under good and bad input, through a real router."""
 
+import gc
 import math
 import os
 import threading
@@ -161,6 +162,29 @@ def test_a_publish_after_the_service_closed_is_dropped_not_raised(router, client
     time.sleep(0.3)
     assert len(got) == 1
     subscriber.undeclare()
+
+
+def test_what_a_service_holds_once_set_up_is_frozen_out_of_the_garbage_collector(router) -> None:
+    """A full collection walked every object alive (the classifier's torch and models: about
+    100 ms on this machine); what setup made stays alive, so it is frozen and not walked."""
+    from common.service import Service
+    from common.session import ZenohSettings
+
+    class Holding(Service):
+        def setup(self) -> None:
+            self.model = [[layer] for layer in range(10_000)]  # stands for a loaded network
+
+    gc.unfreeze()
+    service = Holding("holding", ["gen3"], ZenohSettings(connect=[router]))
+    service.start()
+    try:
+        assert gc.get_freeze_count() >= 10_000
+        assert all(tracked is not service.model for tracked in gc.get_objects())
+        gc.collect()
+        assert gc.get_freeze_count() >= 10_000  # a collection leaves them frozen
+    finally:
+        service.close()
+        gc.unfreeze()
 
 
 def test_a_service_of_several_robots_takes_each_topic_on_one_subscription(router, client) -> None:

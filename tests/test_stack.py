@@ -92,9 +92,19 @@ def _kill_and_wait_for_restart(
 
 
 def _built_image_and_recordings(tmp_path: Path) -> Path:
-    """The image built (cached layers make it quick after the first), and a recordings folder."""
-    built = _run(["bash", "scripts/docker-build"], {**os.environ, "HANDOVER_IMAGE": IMAGE}, 900)
+    """The image built (cached layers make it quick after the first), and a recordings folder;
+    a rebuild that changed the image removes the one it replaced (no dangling images)."""
+    env = {**os.environ, "HANDOVER_IMAGE": IMAGE}
+    replaced = ""
+    if shutil.which("docker"):  # on a fresh machine docker-build installs it
+        before = _run(["docker", "image", "inspect", "-f", "{{.Id}}", IMAGE], env, 60)
+        replaced = before.stdout.strip() if before.returncode == 0 else ""
+    built = _run(["bash", "scripts/docker-build"], env, 900)
     assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
+    now = _run(["docker", "image", "inspect", "-f", "{{.Id}}", IMAGE], env, 60).stdout.strip()
+    if replaced and replaced != now:
+        gone = _run(["docker", "image", "inspect", replaced], env, 60)
+        assert gone.returncode != 0, f"{replaced} was left behind"
     recordings = tmp_path / "recordings"
     recordings.mkdir()
     return recordings
