@@ -25,9 +25,15 @@ from tests.conftest import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGE = "handover:latest"
+# A first build on a new machine installs Docker, debootstraps the base and builds every layer:
+# about 15 min on a boot whose host stole a fifth of the CPU (2026-12-21), past the 900 s this
+# allowed. The build's speed is not what these tests check; with cached layers it takes seconds.
+BUILD_TIMEOUT_S = 1800
+# The build, then the stack's own checks (about 6 min).
+TEST_TIMEOUT_S = BUILD_TIMEOUT_S + 900
 
 pytestmark = [
-    pytest.mark.timeout(1200),
+    pytest.mark.timeout(TEST_TIMEOUT_S),
     pytest.mark.skipif(
         os.environ.get("HANDOVER_SKIP_STACK") == "1"
         or os.geteuid() != 0
@@ -99,7 +105,7 @@ def _built_image_and_recordings(tmp_path: Path) -> Path:
     if shutil.which("docker"):  # on a fresh machine docker-build installs it
         before = _run(["docker", "image", "inspect", "-f", "{{.Id}}", IMAGE], env, 60)
         replaced = before.stdout.strip() if before.returncode == 0 else ""
-    built = _run(["bash", "scripts/docker-build"], env, 900)
+    built = _run(["bash", "scripts/docker-build"], env, BUILD_TIMEOUT_S)
     assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
     now = _run(["docker", "image", "inspect", "-f", "{{.Id}}", IMAGE], env, 60).stdout.strip()
     if replaced and replaced != now:
