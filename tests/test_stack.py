@@ -99,18 +99,27 @@ def _kill_and_wait_for_restart(
 
 def _built_image_and_recordings(tmp_path: Path) -> Path:
     """The image built (cached layers make it quick after the first), and a recordings folder;
-    a rebuild that changed the image removes the one it replaced (no dangling images)."""
+    a rebuild that changed the image or its build stage removes the one it replaced (no
+    dangling images)."""
     env = {**os.environ, "HANDOVER_IMAGE": IMAGE}
-    replaced = ""
-    if shutil.which("docker"):  # on a fresh machine docker-build installs it
-        before = _run(["docker", "image", "inspect", "-f", "{{.Id}}", IMAGE], env, 60)
-        replaced = before.stdout.strip() if before.returncode == 0 else ""
+
+    def image_ids() -> dict[str, str]:
+        """The image each tag (the image, its build stage) names, where there is one."""
+        if not shutil.which("docker"):  # on a fresh machine docker-build installs it
+            return {}
+        found = {tag: _run(["docker", "image", "inspect", "-f", "{{.Id}}", tag], env, 60)
+                 for tag in (IMAGE, f"{IMAGE}-build")}  # fmt: skip
+        return {tag: r.stdout.strip() for tag, r in found.items() if r.returncode == 0}
+
+    replaced = image_ids()
     built = _run(["bash", "scripts/docker-build"], env, BUILD_TIMEOUT_S)
     assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
-    now = _run(["docker", "image", "inspect", "-f", "{{.Id}}", IMAGE], env, 60).stdout.strip()
-    if replaced and replaced != now:
-        gone = _run(["docker", "image", "inspect", replaced], env, 60)
-        assert gone.returncode != 0, f"{replaced} was left behind"
+    now = image_ids()
+    assert set(now) == {IMAGE, f"{IMAGE}-build"}, now
+    for tag, before in replaced.items():
+        if before != now[tag]:
+            gone = _run(["docker", "image", "inspect", before], env, 60)
+            assert gone.returncode != 0, f"{tag}'s former image {before} was left behind"
     recordings = tmp_path / "recordings"
     recordings.mkdir()
     return recordings
