@@ -25,6 +25,7 @@ from tests.conftest import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGE = "handover:latest"
+STAGE = f"{IMAGE}-build"  # the build stage's tag (scripts/docker-build)
 # A first build on a new machine installs Docker, debootstraps the base and builds every layer:
 # about 15 min on a boot whose host stole a fifth of the CPU (2026-12-21), past the 900 s this
 # allowed. The build's speed is not what these tests check; with cached layers it takes seconds.
@@ -108,14 +109,14 @@ def _built_image_and_recordings(tmp_path: Path) -> Path:
         if not shutil.which("docker"):  # on a fresh machine docker-build installs it
             return {}
         found = {tag: _run(["docker", "image", "inspect", "-f", "{{.Id}}", tag], env, 60)
-                 for tag in (IMAGE, f"{IMAGE}-build")}  # fmt: skip
+                 for tag in (IMAGE, STAGE)}  # fmt: skip
         return {tag: r.stdout.strip() for tag, r in found.items() if r.returncode == 0}
 
     replaced = image_ids()
     built = _run(["bash", "scripts/docker-build"], env, BUILD_TIMEOUT_S)
     assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
     now = image_ids()
-    assert set(now) == {IMAGE, f"{IMAGE}-build"}, now
+    assert set(now) == {IMAGE, STAGE}, now
     for tag, before in replaced.items():
         if before != now[tag]:
             gone = _run(["docker", "image", "inspect", before], env, 60)
