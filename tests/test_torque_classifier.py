@@ -19,7 +19,7 @@ from services.torque_classifier.onset import (
     window_at,
 )
 from services.torque_classifier.outlast import outlasting_onset
-from services.torque_classifier.stream import ACT_S, MAX_GAP_S, RobotStream
+from services.torque_classifier.stream import ACT_S, MAX_GAP_S, REPHASE, RobotStream
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -122,7 +122,7 @@ class TestRobotStream:
             ready += stream.push(int(stamp), sample)
         return ready
 
-    @pytest.mark.parametrize("rate", [40.0, 1000.0])
+    @pytest.mark.parametrize("rate", [40.0, 60.0, 1000.0])
     def test_one_window_per_act_at_any_rate(self, rate: float) -> None:
         stamps = (1_000_000_000 + np.arange(int(4.5 * rate)) * 1e9 / rate).astype(np.int64)
         effort = np.zeros((len(stamps), 7))
@@ -131,18 +131,26 @@ class TestRobotStream:
         stamps = np.sort(stamps + np.where(rate > 100, jitter, 0))
         ready = self._feed(RobotStream(), stamps, effort)
         assert len(ready) == 1
-        # The first 75 ms span holding the step starts up to 3 samples before it.
-        assert 0 < 2_000_000_000 - ready[0].onset_ns <= 3 * 1e9 / RATE_HZ + 1e6
+        # The first 75 ms span holding the step starts up to 3 samples before it (and the
+        # grid's one move back, at 60 Hz: REPHASE).
+        moved_back = REPHASE * 25_000_000 if rate == 60.0 else 1e6
+        assert 0 < 2_000_000_000 - ready[0].onset_ns <= 3 * 1e9 / RATE_HZ + moved_back
         assert ready[0].window.shape == (7, WINDOW)
         assert ready[0].window[3, 0] == 0.0 and ready[0].window[3, -1] == pytest.approx(3.0)
+        # A second, less at most the grid's one move back to the source's phase (REPHASE).
+        span = ready[0].end_ns - ready[0].onset_ns
+        assert (WINDOW - 1 - REPHASE) * 25_000_000 <= span <= (WINDOW - 1) * 25_000_000
 
-    @pytest.mark.parametrize("early_ms, waits", [(0.0, False), (3.0, False), (10.0, True)])
-    def test_a_40_hz_sample_just_before_its_grid_point_completes_it_at_once(
-        self, early_ms: float, waits: bool
+    @pytest.mark.parametrize(
+        "early_ms, how", [(0.0, "own"), (3.0, "snap"), (10.0, "rephase"), (15.0, "wait")]
+    )
+    def test_a_40_hz_sample_before_its_grid_point_completes_it_at_once_up_to_half_a_period(
+        self, early_ms: float, how: str
     ) -> None:
-        # A 40 Hz driver whose samples come a little before the grid (set by its first
-        # sample): up to a quarter period early, each completes its own grid point; later
-        # ones wait for the sample after, to interpolate, as any sample did before.
+        # A 40 Hz driver whose samples come before the grid (set by its first sample, which
+        # came late): up to a quarter period early, each completes its own grid point; up to
+        # half a period, the first moves the grid back to the driver's phase, and the rest
+        # come on it; earlier ones wait for the sample after, to interpolate.
         period = 25_000_000
         stamps = 1_000_000_000 + np.arange(180) * period - round(early_ms * 1e6)
         stamps[0] = 1_000_000_000
@@ -154,10 +162,9 @@ class TestRobotStream:
         [(window, stamp)] = completed_by
         assert window.complete and window.window[3, -1] == pytest.approx(3.0)
         lag = stamp - window.end_ns  # how long after its end the window came out
-        if waits:
-            assert lag == period - round(early_ms * 1e6)
-        else:
-            assert lag == -round(early_ms * 1e6)
+        expected = {"own": 0, "snap": -round(early_ms * 1e6), "rephase": 0}
+        assert lag == expected.get(how, period - round(early_ms * 1e6))
+        assert stream.rephased == (how == "rephase")
 
     def _act_and_after(self, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A push (+3 N·m on joint_4 at 1.0 s, 40 Hz), then ``after`` from 2.1 s on."""

@@ -1,13 +1,16 @@
 """The torque_classifier service: joint states in, onset windows and actions out.
 
-Joint states are cut into windows on Zenoh's delivery thread, and the windows classified on
-a thread of the service's own (``classify``), in order: torch releases the GIL while it
-computes, so one robot's inference does not hold up the next robot's joint states (with one
-subscription per topic, all robots' arrive on one thread: common/service.py).
+Joint states are cut into windows, and the windows classified, on the thread that delivers
+them (with one subscription per topic, all robots' arrive on one thread: common/service.py,
+common/drain.py). There is no thread of its own for the network, on purpose: torch gives
+the GIL up in every operator and takes it back after, and beside a thread busy with joint
+states each taking back waited up to the switch interval. At 100 robots one inference took
+a median 0.8 ms on a classify thread, against 0.12 ms alone; its queue grew to 880 windows
+and estimates came up to 0.4 s late, while the joint states it held the GIL from backed up
+too (issue 18, docs/measured.md). On one thread the network's 0.6 ms is paid where it falls.
 """
 
 import functools
-import queue
 import threading
 import time
 from pathlib import Path
@@ -73,14 +76,8 @@ class TorqueClassifier(Service):
         self.holding = dict.fromkeys(robots, False)
         self.handovers = 0  # grasps that began a handover (each forgets the last act)
         self.inference_ms = RollingStats()
-        self.to_classify: queue.SimpleQueue[tuple[str, list[tuple[WindowReady, bool]]] | None]
-        self.to_classify = queue.SimpleQueue()
-        self.classifying = threading.Thread(
-            target=self._classify_loop, name="classify", daemon=True
-        )
 
     def setup(self) -> None:
-        self.classifying.start()
         self.window_pubs = {r: self.publisher(r, "torque/window") for r in self.robots}
         self.action_pubs = {r: self.publisher(r, "action") for r in self.robots}
 
@@ -126,22 +123,19 @@ class TorqueClassifier(Service):
                 np.asarray(state.effort),
             )
         if windows:
-            self.to_classify.put((robot, windows))
+            self._classify(robot, windows)
 
-    def _classify_loop(self) -> None:
-        while (item := self.to_classify.get()) is not None:
-            robot, windows = item
-            try:
-                for estimate in self.pipelines[robot].classify_all(windows):
-                    self._publish(robot, estimate)
-            except Exception as error:
-                self.counters.note_error(f"{robot}: classification failed: {error!r}")
-                self.log.exception("classification for %s failed", robot)
-
-    def teardown(self) -> None:
-        if self.classifying.is_alive():
-            self.to_classify.put(None)
-            self.classifying.join(5.0)
+    def _classify(self, robot: str, windows: list[tuple[WindowReady, bool]]) -> None:
+        """Classify and publish (outside the robot's lock: the gripper's handler, on its own
+        thread with one robot, only ever needs the stream)."""
+        try:
+            estimates = self.pipelines[robot].classify_all(windows)
+        except Exception as error:
+            self.counters.note_error(f"{robot}: classification failed: {error!r}")
+            self.log.exception("classification for %s failed", robot)
+            return
+        for estimate in estimates:
+            self._publish(robot, estimate)
 
     def _publish(self, robot: str, estimate: Estimate) -> None:
         ready, probabilities, labels = estimate.ready, estimate.probabilities, estimate.labels
@@ -189,6 +183,8 @@ class TorqueClassifier(Service):
             "handovers": self.handovers,
             "early_model": self.early is not None,
             "restarts": {r: p.stream.restarts for r, p in pipelines.items()},
+            # grid points moved back to a joint state that came early (stream.py's REPHASE)
+            "grid_rephased": {r: p.stream.rephased for r, p in pipelines.items()},
             # changes back towards the last act's baseline, not taken as onsets (stream.py)
             "onset_returns": {r: p.stream.returns for r, p in pipelines.items()},
             "onset_continuations": {r: p.stream.continuations for r, p in pipelines.items()},

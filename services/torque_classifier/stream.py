@@ -7,9 +7,11 @@ interpolation between its neighbours. A sample of a source at about the grid's o
 most one other in the period) that comes up to ``SNAP`` of a period before its grid point
 completes that point at once, as if it had come on it: interpolating would wait a whole
 period for the sample after it (a 40 Hz arm's estimates came a median 21.6 ms after their
-window's end so, docs/measured.md). A gap longer than ``MAX_GAP_S`` restarts the stream (no
-window spans a gap, and the onset rule starts afresh), so a pause or a restarted publisher never
-yields a window stitched from two pieces.
+window's end so, docs/measured.md). One that comes earlier, up to ``REPHASE`` of a period,
+moves the grid back to its stamp, so that the grid keeps to the source's phase (by that
+much in all, so that a faster source cannot pull the grid ever back). A gap longer than
+``MAX_GAP_S`` restarts the stream (no window spans a gap, and the onset rule starts afresh),
+so a pause or a restarted publisher never yields a window stitched from two pieces.
 
 Neither the end of an act nor its middle is a new act; the model was trained on windows
 that start at rest. For ``ACT_S`` after a window ends:
@@ -92,6 +94,15 @@ MAX_GAP_S = 0.25
 # taken as its grid point's value: a 40 Hz driver's stamps jitter by a few ms, and a
 # quarter period (6.25 ms) moves a value by at most a quarter of one step.
 SNAP = 0.25
+# One that comes earlier still, up to this, moves the grid back to its own stamp: the
+# source's phase is not where the grid's first sample put it (jitter caught that one late).
+# Waiting instead for the sample after it cost a whole period: with a fleet's stamps
+# jittering by 10 ms, one window in ten ended 17-25 ms before the joint state that
+# completed it, and its decision came that much later (issue 18, docs/measured.md). The
+# grid moves back by no more than this in all until the stream restarts: a jittering 40 Hz
+# source needs its jitter's range once, while a faster one (60 Hz) would otherwise pull the
+# grid back again and again, and its windows would span less than their second.
+REPHASE = 0.5
 ACT_S = 8.0  # a push may be held 6 s before it lets go (LAB.md §7's acts)
 AT_REST = 2.0
 PAST = 4.0
@@ -133,6 +144,7 @@ class RobotStream:
     tails: int = 0  # changes that end near the last act's baseline (a let-go's overshoot)
     unstill_samples: int = 0  # grid samples at which no onset was taken: the arm not still
     forgotten: int = 0  # acts forgotten at a new handover
+    rephased: int = 0  # grid points moved back to a sample that came early (REPHASE)
     outlasting: int = 0  # windows followed by one from an act that began inside them
     yielded: int = 0  # receiving acts found held once the arm stood still again (yielded.py)
 
@@ -150,6 +162,7 @@ class RobotStream:
         self.last_stamp: int | None = None
         self.last_effort: np.ndarray | None = None
         self.next_grid: int | None = None
+        self.grid_shift_ns = 0  # how far back REPHASE moved the grid since the restart
         # The raw samples since the last grid sample: two or more are averaged (a fast
         # sensor's noise comes down by the root of their count); fewer, interpolated.
         self.bin_sum: np.ndarray | None = None
@@ -219,8 +232,16 @@ class RobotStream:
         assert self.next_grid is not None and self.last_effort is not None
         binned = False
         reach = stamp_ns  # the grid points this sample completes lie at or before it
-        if self.bin_count <= 1 and 0 < self.next_grid - stamp_ns <= SNAP * self.period_ns:
-            reach = self.next_grid
+        early = self.next_grid - stamp_ns
+        if self.bin_count <= 1 and 0 < early <= REPHASE * self.period_ns:
+            if early > SNAP * self.period_ns:
+                if self.grid_shift_ns + early <= REPHASE * self.period_ns:
+                    self.next_grid = stamp_ns  # still after the last grid point: REPHASE < 1
+                    self.grid_shift_ns += early
+                    self.rephased += 1
+                    reach = stamp_ns
+            else:
+                reach = self.next_grid
         while self.next_grid <= reach:
             if reach == self.next_grid:
                 self._bin(effort)
