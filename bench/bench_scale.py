@@ -4,9 +4,12 @@
 robots, the fleet (``bench/fleet.py``) playing their arms at 40 Hz, grippers and detectors,
 continuous trials of all six actions. Per N: the decision overhead (a release decision's
 arrival − the newest evidence stamp it names: classification, transport and fusion), the
-receiving acts missed, the false releases, and each process's share of a core (``cores``:
-where the machine's two go). Target (issue 8): ≥ 50 robots with the
-overhead p99 ≤ 10 ms.
+same counted from when that evidence was sent (``added_ms``: the fleet's detector sends a
+frame 20 ms after its stamp, and a decision that waits for the frame it pairs with, since
+no frame within fusion's slop had come yet, waits on the detector, not on the pipeline;
+the overhead counts that wait, ``added_ms`` does not), the receiving acts missed, the
+false releases, and each process's share of a core (``cores``: where the machine's two
+go). Target (issue 8): ≥ 50 robots with the overhead p99 ≤ 10 ms.
 
 ``--part fusion``: the same without the classifier; the fleet also plays it (an early
 estimate 250 ms after each true onset, a full one at 1 s), so that fusion alone carries N
@@ -99,6 +102,7 @@ def run_step(
             proc.wait(60)
     trials = fleet.trials()
     overheads = [t.release_overhead_ms for t in trials if t.release_overhead_ms is not None]
+    added = [t.release_added_ms for t in trials if t.release_added_ms is not None]
     return {
         "robots": robots,
         "trials": len(trials),
@@ -107,6 +111,8 @@ def run_step(
         "false_releases": sum(t.act.action not in RECEIVE and t.released for t in trials),
         "overhead_ms_p50": round(percentile(overheads, 50), 2) if overheads else None,
         "overhead_ms_p99": round(percentile(overheads, 99), 2) if overheads else None,
+        "added_ms_p50": round(percentile(added, 50), 2) if added else None,
+        "added_ms_p99": round(percentile(added, 99), 2) if added else None,
         "fusion_processing_ms_p99": statuses["fusion"].get("processing_ms_p99"),
         "classifier_inference_ms_p99": statuses.get("torque_classifier", {}).get(
             "inference_ms_p99"
@@ -157,6 +163,8 @@ def _result(part: str, robots: int, step: dict[str, Any], code: str) -> None:
         false_releases=step["false_releases"],
         overhead_ms_p50=step["overhead_ms_p50"],
         overhead_ms_p99=step["overhead_ms_p99"],
+        added_ms_p50=step["added_ms_p50"],
+        added_ms_p99=step["added_ms_p99"],
         fleet_late_ticks=step["fleet_late_ticks"],
         **{f"host_{name}": value for name, value in step["host"].items()},
     )

@@ -101,6 +101,10 @@ class Trial:
     started_wall_ns: int
     released: bool = False
     release_overhead_ms: float | None = None  # decision arrival − newest evidence stamp
+    # Decision arrival − when its newest evidence was sent: a frame goes out 20 ms after its
+    # stamp (the detector's latency, which the fleet plays), so a decision that waited for
+    # its frame counts from the frame's sending, not from the instant it shows.
+    release_added_ms: float | None = None
 
     @property
     def correct(self) -> bool:
@@ -117,6 +121,7 @@ class RobotPlay:
     next_gripper: float = 0.0
     next_frame: float = 0.0
     estimates: int = 0  # action estimates sent this trial (when the fleet classifies)
+    frames_sent: dict[int, int] = field(default_factory=dict)  # this trial's: stamp → sent
     done: list[Trial] = field(default_factory=list)
     seq: dict[str, int] = field(default_factory=dict)
 
@@ -162,9 +167,13 @@ class Fleet:
             trial = play.trial if play else None
             if not decision.release or trial is None or trial.released:
                 return
-            evidence = [s for k, s in decision.evidence_stamps.items() if k != "gripper/state"]
+            evidence = {k: s for k, s in decision.evidence_stamps.items() if k != "gripper/state"}
             trial.released = True
-            trial.release_overhead_ms = (arrived - max(evidence)) / 1e6
+            trial.release_overhead_ms = (arrived - max(evidence.values())) / 1e6
+            sent = [
+                play.frames_sent.get(s, s) if k == "fingertips" else s for k, s in evidence.items()
+            ]
+            trial.release_added_ms = (arrived - max(sent)) / 1e6
 
     def _put(self, play: RobotPlay, topic: str, message_type: type, **fields: object) -> None:
         key = (play.robot, topic)
@@ -193,6 +202,7 @@ class Fleet:
                 play.phase, play.started, play.sample = "act", now, 0
                 play.next_gripper = play.next_frame = 0.0
                 play.estimates = 0
+                play.frames_sent = {}
                 self._gripper(play, "closing", True)
             elif elapsed >= play.next_gripper:
                 self._gripper(play, "released", False)
@@ -222,6 +232,7 @@ class Fleet:
                 grasped=grasped,
                 model="fleet",
             )
+            play.frames_sent[stamp] = time.time_ns()
             play.next_frame += FRAME_PERIOD_S
         if self.classify and play.estimates < 2:
             at = act.onset_s + (0.25 if play.estimates == 0 else 1.0)
