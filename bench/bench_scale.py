@@ -53,7 +53,13 @@ def _status(session, robot: str, service: str) -> dict[str, Any] | None:
 
 
 def run_step(
-    part: str, robots: int, seconds: float, pool, out: Path, tree: Path | None = None
+    part: str,
+    robots: int,
+    seconds: float,
+    pool,
+    out: Path,
+    tree: Path | None = None,
+    tick_s: float = 0.005,
 ) -> dict[str, Any]:
     names = [f"r{i:03d}" for i in range(1, robots + 1)]
     port = free_port()
@@ -81,7 +87,7 @@ def run_step(
             if all(_status(session, names[-1], s) for s in services):
                 break
             time.sleep(0.5)
-        fleet = Fleet(session, names, pool, classify=part == "fusion", tick_s=0.005)
+        fleet = Fleet(session, names, pool, classify=part == "fusion", tick_s=tick_s)
         cpu_before = {name: cpu_s(proc.pid) for name, proc in procs.items()}
         cpu_before["fleet"] = cpu_s(os.getpid())
         started = time.monotonic()
@@ -105,6 +111,7 @@ def run_step(
     added = [t.release_added_ms for t in trials if t.release_added_ms is not None]
     return {
         "robots": robots,
+        "tick_ms": tick_s * 1e3,
         "trials": len(trials),
         "receiving": sum(t.act.action in RECEIVE for t in trials),
         "missed": sum(t.act.action in RECEIVE and not t.released for t in trials),
@@ -136,6 +143,13 @@ def main() -> int:
     parser.add_argument("--robots", help="comma separated (default 10,25,50 | 25,50,100)")
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--baseline", type=Path, help="a checkout whose services run first")
+    parser.add_argument(
+        "--tick-ms",
+        type=float,
+        default=5.0,
+        help="the fleet's tick: each robot's samples go out at the first tick after they "
+        "are due, so all robots' samples of a tick go out together (default 5)",
+    )
     args = parser.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench-scale-"))
     print("simulating 36 acts …", flush=True)
@@ -146,7 +160,7 @@ def main() -> int:
         for robots in [int(n) for n in (args.robots or default).split(",")]:
             trees = [args.baseline, None] if args.baseline else [None]
             for tree in trees:
-                step = run_step(part, robots, args.seconds, pool, out, tree)
+                step = run_step(part, robots, args.seconds, pool, out, tree, args.tick_ms / 1e3)
                 print(json.dumps(step), flush=True)
                 _result(part, robots, step, "baseline" if tree else "current")
     print(f"logs: {out}")
@@ -158,6 +172,7 @@ def _result(part: str, robots: int, step: dict[str, Any], code: str) -> None:
         bench=f"scale_{part}",
         code=code,
         robots=robots,
+        tick_ms=step["tick_ms"],
         trials=step["trials"],
         missed=step["missed"],
         false_releases=step["false_releases"],
