@@ -11,6 +11,14 @@ the overhead counts that wait, ``added_ms`` does not), the receiving acts missed
 false releases, and each process's share of a core (``cores``: where the machine's two
 go). Target (issue 8): ≥ 50 robots with the overhead p99 ≤ 10 ms.
 
+``--spread``: when the robots' receivers act. ``herd`` (the default, and every figure
+before 2026-12-21): the first trials begin over half a second, and since trials differ
+little in length, every receiver acts within about a second of the others, every 4.5 s,
+and between those moments nothing happens; ``apart``: the first trials begin over a
+trial's cycle, so that the receivers act at independent moments, as those of robots in
+separate cells would. The herd is the worst case for a service of many robots (100
+receivers' windows at once); ``apart`` is the steady load.
+
 ``--part fusion``: the same without the classifier; the fleet also plays it (an early
 estimate 250 ms after each true onset, a full one at 1 s), so that fusion alone carries N
 robots. Target: ≥ 100 robots.
@@ -40,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from bench._harness import HostMeter, free_port, handover, percentile, result
-from bench.fleet import FUSION_FLAGS, RECEIVE, Fleet, cpu_s, rss_mb, simulate_acts
+from bench.fleet import FUSION_FLAGS, GAP_S, RECEIVE, Fleet, cpu_s, rss_mb, simulate_acts
 from common import keys
 from common.session import ZenohSettings, open_session
 
@@ -60,6 +68,7 @@ def run_step(
     out: Path,
     tree: Path | None = None,
     tick_s: float = 0.005,
+    spread: str = "herd",
 ) -> dict[str, Any]:
     names = [f"r{i:03d}" for i in range(1, robots + 1)]
     port = free_port()
@@ -92,7 +101,7 @@ def run_step(
         cpu_before["fleet"] = cpu_s(os.getpid())
         started = time.monotonic()
         with HostMeter(seconds) as host:
-            fleet.run(seconds)
+            fleet.run(seconds, fleet.cycle_s() if spread == "apart" else GAP_S)
         elapsed = time.monotonic() - started
         cpu_after = {name: cpu_s(proc.pid) for name, proc in procs.items()}
         cpu_after["fleet"] = cpu_s(os.getpid())
@@ -112,6 +121,7 @@ def run_step(
     return {
         "robots": robots,
         "tick_ms": tick_s * 1e3,
+        "spread": spread,
         "trials": len(trials),
         "receiving": sum(t.act.action in RECEIVE for t in trials),
         "missed": sum(t.act.action in RECEIVE and not t.released for t in trials),
@@ -150,6 +160,14 @@ def main() -> int:
         help="the fleet's tick: each robot's samples go out at the first tick after they "
         "are due, so all robots' samples of a tick go out together (default 5)",
     )
+    parser.add_argument(
+        "--spread",
+        choices=("herd", "apart"),
+        default="herd",
+        help="herd (default): every robot's receiver acts within half a second of the "
+        "others', trial after trial; apart: the robots' first trials spread over a "
+        "trial's cycle, so that they act at independent moments",
+    )
     args = parser.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench-scale-"))
     print("simulating 36 acts …", flush=True)
@@ -160,7 +178,9 @@ def main() -> int:
         for robots in [int(n) for n in (args.robots or default).split(",")]:
             trees = [args.baseline, None] if args.baseline else [None]
             for tree in trees:
-                step = run_step(part, robots, args.seconds, pool, out, tree, args.tick_ms / 1e3)
+                step = run_step(
+                    part, robots, args.seconds, pool, out, tree, args.tick_ms / 1e3, args.spread
+                )
                 print(json.dumps(step), flush=True)
                 _result(part, robots, step, "baseline" if tree else "current")
     print(f"logs: {out}")
@@ -173,6 +193,7 @@ def _result(part: str, robots: int, step: dict[str, Any], code: str) -> None:
         code=code,
         robots=robots,
         tick_ms=step["tick_ms"],
+        spread=step["spread"],
         trials=step["trials"],
         missed=step["missed"],
         false_releases=step["false_releases"],

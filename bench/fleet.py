@@ -279,10 +279,15 @@ class Fleet:
             latency_ms=0.0,
         )
 
-    def run(self, duration_s: float) -> None:
+    def run(self, duration_s: float, stagger_s: float = GAP_S) -> None:
+        """Play for ``duration_s``. The robots' first trials begin evenly over ``stagger_s``:
+        over half a second (the default), their receivers act within that of each other,
+        trial after trial, a herd (the trials' lengths differ too little to part them in a
+        minute); over a trial's cycle (:meth:`cycle_s`), at independent moments, as the
+        receivers of robots in separate cells would."""
         started = time.monotonic()
         for index, play in enumerate(self.plays.values()):  # staggered starts
-            play.started = started + index * GAP_S / len(self.plays)
+            play.started = started + index * stagger_s / len(self.plays)
         while not self.stop.is_set() and time.monotonic() - started < duration_s:
             now = time.monotonic()
             for play in self.plays.values():
@@ -296,6 +301,11 @@ class Fleet:
                 if play.phase == "act":
                     self._step(play, now)
             time.sleep(self.tick_s)
+
+    def cycle_s(self) -> float:
+        """A trial's mean length, gap included: the stagger at which robots act apart."""
+        act_s = float(np.mean([len(act.torques) for act in self.acts])) * JOINT_PERIOD_S
+        return GAP_S + act_s + 0.3  # the last sample, then 0.3 s for late decisions
 
     def trials(self) -> list[Trial]:
         return [t for p in self.plays.values() for t in p.done]
