@@ -13,7 +13,7 @@ go). Target (issue 8): ≥ 50 robots with the overhead p99 ≤ 10 ms.
 
 ``--spread``: when the robots' receivers act. ``herd`` (the default, and every figure
 before 2026-12-21): the first trials begin over half a second, and since trials differ
-little in length, every receiver acts within about a second of the others, every 4.5 s,
+little in length, every receiver acts within about 2 s of the others, every 4.5 s,
 and between those moments nothing happens; ``apart``: the first trials begin over a
 trial's cycle, so that the receivers act at independent moments, as those of robots in
 separate cells would. The herd is the worst case for a service of many robots (100

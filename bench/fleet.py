@@ -280,11 +280,12 @@ class Fleet:
         )
 
     def run(self, duration_s: float, stagger_s: float = GAP_S) -> None:
-        """Play for ``duration_s``. The robots' first trials begin evenly over ``stagger_s``:
-        over half a second (the default), their receivers act within that of each other,
-        trial after trial, a herd (the trials' lengths differ too little to part them in a
-        minute); over a trial's cycle (:meth:`cycle_s`), at independent moments, as the
-        receivers of robots in separate cells would."""
+        """Play for ``duration_s``. The robots' first trials begin evenly over ``stagger_s``.
+        Over half a second (the default), their receivers act within about 2 s of each
+        other (the acts' onsets differ), trial after trial: a herd, since the trials' lengths
+        differ too little to part them in a minute. Over a trial's cycle (:meth:`cycle_s`),
+        they act at independent moments, as the receivers of robots in separate cells
+        would."""
         started = time.monotonic()
         for index, play in enumerate(self.plays.values()):  # staggered starts
             play.started = started + index * stagger_s / len(self.plays)
