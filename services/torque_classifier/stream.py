@@ -233,15 +233,13 @@ class RobotStream:
         binned = False
         reach = stamp_ns  # the grid points this sample completes lie at or before it
         early = self.next_grid - stamp_ns
-        if self.bin_count <= 1 and 0 < early <= REPHASE * self.period_ns:
-            if early > SNAP * self.period_ns:
-                if self.grid_shift_ns + early <= REPHASE * self.period_ns:
-                    self.next_grid = stamp_ns  # still after the last grid point: REPHASE < 1
-                    self.grid_shift_ns += early
-                    self.rephased += 1
-                    reach = stamp_ns
-            else:
+        if self.bin_count <= 1 and early > 0:
+            if early <= SNAP * self.period_ns:
                 reach = self.next_grid
+            elif self.grid_shift_ns + early <= REPHASE * self.period_ns:
+                self.next_grid = stamp_ns  # still after the last grid point: REPHASE < 1
+                self.grid_shift_ns += early
+                self.rephased += 1
         while self.next_grid <= reach:
             if reach == self.next_grid:
                 self._bin(effort)
