@@ -1,5 +1,6 @@
 """The release state machine, path by path, fail-safes included (pure, no Zenoh)."""
 
+import gc
 import json
 import math
 import re
@@ -11,7 +12,7 @@ import pytest
 from common import gen3, schemas, vocabulary
 from services.fusion.__main__ import parse
 from services.fusion.force import ForceConfig, ForceMonitor
-from services.fusion.machine import FusionConfig, ReleaseMachine, required_services
+from services.fusion.machine import FusionConfig, ReleaseMachine, Stream, required_services
 
 T0 = 1_800_000_000_000_000_000
 MS = 1_000_000
@@ -373,6 +374,21 @@ def test_vision_releases_on_consecutive_grasped_frames_only() -> None:
     assert decision.action is None and decision.latency_ms == pytest.approx(
         50, abs=1
     )  # 3 frames, 25 ms apart
+
+
+def test_frames_waiting_for_a_trigger_are_kept_where_the_cycle_collector_never_walks() -> None:
+    rig = Rig().holding()
+    for _ in range(rig.machine.config.queue_size + 10):
+        rig.advance(33)
+        rig.frame(grasped=True, tips=5)
+    waiting = rig.machine.sync.pending(Stream.FRAME)
+    assert len(waiting) == rig.machine.config.queue_size
+    kept = [frame for _, frame in waiting] + [rig.machine.last_frame]
+    assert not any(gc.is_tracked(frame) for frame in kept)
+    assert {(frame.grasped, frame.tips) for frame in kept} == {(True, 5)}
+    # … and a frame so kept still pairs and says what it saw.
+    [decision] = rig.action("pull", onset_ms=(rig.t - T0) / MS - 300)
+    assert decision.release and "grasped (5 fingertips" in decision.reason
 
 
 def test_a_release_the_gripper_never_carried_out_times_out() -> None:

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
+import msgspec
+
 from common import schemas
 from common.vocabulary import RECEIVE_ACTIONS
 from services.fusion.config import FusionConfig
@@ -32,6 +34,27 @@ class TriggerKind(StrEnum):
 ROBOT_CLOCK_TRIGGERS = frozenset({TriggerKind.ACTION, TriggerKind.FORCE})
 
 
+class FrameSeen(msgspec.Struct, frozen=True, gc=False):
+    """What fusion keeps of a fingertips frame: its stamp, its verdict, its fingertips.
+
+    Frames wait in the synchroniser for a trigger to pair with, up to ``queue_size`` of them
+    a robot (64: about 2 s of a 30 Hz camera), so a fusion of 200 robots keeps thousands.
+    Kept whole, each frame is a Struct and 2 + 2n lists (its boxes and points), which
+    Python's cycle collector walks at every collection while they live: at 200 robots a
+    collection of its middle generation took 10 ms (p50, 46 in 45 s), a pause in which no
+    sample is taken (docs/measured.md, "the cycle collector"). This record holds scalars
+    only and is never tracked (``gc=False``: it refers to nothing a cycle could run through).
+    """
+
+    stamp_ns: int
+    grasped: bool
+    tips: int  # fingertips found (boxes)
+
+    @classmethod
+    def of(cls, frame: schemas.FingertipDetections) -> "FrameSeen":
+        return cls(frame.stamp_ns, frame.grasped, len(frame.boxes))
+
+
 @dataclass
 class Trigger:
     """What set a decision off: an action estimate, a force excursion, a grasp seen."""
@@ -41,7 +64,7 @@ class Trigger:
     onset_ns: int
     action: schemas.ActionEstimate | None = None
     force: ForceTrigger | None = None
-    frames: list[schemas.FingertipDetections] = field(default_factory=list)
+    frames: list[FrameSeen] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -49,9 +72,9 @@ class Weighing:
     """What a decision has at hand when it weighs each modality."""
 
     trigger: Trigger
-    frame: schemas.FingertipDetections | None  # the frame paired with the trigger, if any
+    frame: FrameSeen | None  # the frame paired with the trigger, if any
     unpaired: bool  # the trigger waited for its frame in vain
-    last_frame: schemas.FingertipDetections | None  # the newest frame received
+    last_frame: FrameSeen | None  # the newest frame received
     config: FusionConfig
 
 
@@ -124,10 +147,10 @@ def action_problem(action: schemas.ActionEstimate) -> str | None:
     return None
 
 
-def frame_problem(frame: schemas.FingertipDetections) -> str | None:
+def frame_problem(frame: FrameSeen) -> str | None:
     """A contradiction inside one fingertips frame, if any."""
-    if frame.grasped and len(frame.boxes) < 3:
-        return f"fingertips say grasped with {len(frame.boxes)} fingertips (the rule needs 3)"
+    if frame.grasped and frame.tips < 3:
+        return f"fingertips say grasped with {frame.tips} fingertips (the rule needs 3)"
     return None
 
 
@@ -183,7 +206,7 @@ def fingertips_evidence(weighing: Weighing) -> Evidence:
             missing += f" within {weighing.config.slop_ms:g} ms of the trigger ({near})"
         return Evidence("fingertips", None, None, problems=(f"missing: {missing}",))
     grasped = all(f.grasped for f in frames)
-    tips = len(frames[-1].boxes)
+    tips = frames[-1].tips
     finding = (
         f"{'grasped' if grasped else 'not grasped'} ({tips} fingertips"
         + (f", {len(frames)} frames" if len(frames) > 1 else "")

@@ -36,6 +36,7 @@ from services.fusion.evidence import (
     ROBOT_CLOCK_TRIGGERS,
     Decision,
     Evidence,
+    FrameSeen,
     Trigger,
     TriggerKind,
     Weighing,
@@ -94,9 +95,9 @@ class ReleaseMachine:
         )
         self.acting_onset_ns: int | None = None
         self.decided_onsets: set[int] = set()
-        self.vision_run: list[schemas.FingertipDetections] = []
+        self.vision_run: list[FrameSeen] = []
         self.vision_fired = False
-        self.last_frame: schemas.FingertipDetections | None = None
+        self.last_frame: FrameSeen | None = None
         self.released_at_ns: int | None = None
         self.malformed_noted: set[str] = set()
         self.counts: dict[str, int] = {
@@ -166,10 +167,12 @@ class ReleaseMachine:
         self.state, self.acting_onset_ns = FusionState.ACTING, action.onset_ns
         return self.triggered(trigger, arrival_ns)
 
-    def fingertips(self, frame: schemas.FingertipDetections, arrival_ns: int) -> list[Decision]:
+    def fingertips(
+        self, detections: schemas.FingertipDetections, arrival_ns: int
+    ) -> list[Decision]:
         if not self.row.uses("fingertips"):
             return []
-        self.last_frame = frame
+        frame = self.last_frame = FrameSeen.of(detections)
         if self.now_ns is not None and self.clock_arrival_ns is not None:
             robot_time = self.now_ns + (arrival_ns - self.clock_arrival_ns)
             self.camera_skew.note(frame.stamp_ns, robot_time)
@@ -217,7 +220,7 @@ class ReleaseMachine:
             FusionState.RELEASED: "releasing it already (one release per handover)",
         }.get(self.state, str(self.state))
 
-    def _vision_frame(self, frame: schemas.FingertipDetections, arrival_ns: int) -> list[Decision]:
+    def _vision_frame(self, frame: FrameSeen, arrival_ns: int) -> list[Decision]:
         if self.state not in ENGAGED:
             self.vision_run = []
             return []
@@ -284,7 +287,7 @@ class ReleaseMachine:
     def _decide(
         self,
         trigger: Trigger,
-        frame: schemas.FingertipDetections | None,
+        frame: FrameSeen | None,
         arrival_ns: int,
         *,
         unpaired: bool = False,
