@@ -8,7 +8,10 @@ about 90 µs of a core per sample, of which its own path was 37 µs (bench/bench
 docs/measured.md). A :class:`SampleDrain` keeps each subscription's samples in Zenoh's own
 FIFO channel and takes them on one thread: a burst of a topic, up to :data:`BATCH`, before
 the next topic, so that none waits behind another for long; idle, it looks again after
-:data:`IDLE_S`, and less often, down to every :data:`IDLE_MAX_S`, while nothing comes.
+:data:`IDLE_S`, and less often, down to every :data:`IDLE_MAX_S`, while nothing comes. A
+subscription made ``urgent`` (what a decision waits on: fusion's triggers and the frames
+they pair with) is taken up to :data:`URGENT_BATCH` a turn, so that it does not queue behind
+a busier topic's turns.
 
 A full channel holds up Zenoh's receiving of that session until the drain catches up (Zenoh
 then drops at the sending end, as it did for a callback that could not keep up). A service
@@ -26,6 +29,11 @@ import zenoh
 # of the drain that the service itself would not notice as stale input.
 CAPACITY = 16384
 BATCH = 8
+# Fusion at 200 robots: a turn round the topics took up to 2 ms (p99), in which 12 frames
+# come (6000 a second); at BATCH they queued behind the joint states' turns, router to
+# drain p50 2.5, p99 9.1 ms, and a decision waiting for its frame waited that long
+# (docs/measured.md, "the drain's turns"). Up to this many is the whole queue of a turn.
+URGENT_BATCH = 64
 IDLE_S = 0.0005  # how late an idle drain sees a sample: well inside a decision's budget
 # An input that has gone quiet is looked at less often, up to this (at 0.5 ms throughout,
 # an idle fusion of 16 robots kept 6 % of a core busy looking). The price: a sample that
@@ -48,16 +56,18 @@ class SampleDrain:
         self.session = session
         self.log = log
         self.note_error = note_error  # the status's last_error
-        self._channels: list[tuple[zenoh.Subscriber, Deliver]] = []
+        self._channels: list[tuple[zenoh.Subscriber, Deliver, int]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"{name}-drain", daemon=True)
 
-    def subscribe(self, key_expr: str, deliver: Deliver) -> None:
-        """Take ``key_expr``'s samples to ``deliver``; before :meth:`start` only."""
+    def subscribe(self, key_expr: str, deliver: Deliver, urgent: bool = False) -> None:
+        """Take ``key_expr``'s samples to ``deliver``, in turn with the other subscriptions
+        (``urgent``: up to :data:`URGENT_BATCH` a turn, not :data:`BATCH`); before
+        :meth:`start` only."""
         if self._thread.is_alive():
             raise RuntimeError("subscribe before the drain starts")
         subscriber = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(CAPACITY))
-        self._channels.append((subscriber, deliver))
+        self._channels.append((subscriber, deliver, URGENT_BATCH if urgent else BATCH))
 
     def start(self) -> None:
         if self._channels and not self._thread.is_alive():
@@ -68,17 +78,17 @@ class SampleDrain:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
-        for subscriber, _ in self._channels:
+        for subscriber, _, _ in self._channels:
             subscriber.undeclare()
         self._channels.clear()
 
     def _run(self) -> None:
-        channels = [(subscriber.handler, deliver) for subscriber, deliver in self._channels]
+        channels = [(sub.handler, deliver, batch) for sub, deliver, batch in self._channels]
         idle_s = IDLE_S
         while not self._stop.is_set():
             busy = False
-            for channel, deliver in channels:
-                for _ in range(BATCH):
+            for channel, deliver, batch in channels:
+                for _ in range(batch):
                     sample = channel.try_recv()
                     if sample is None:
                         break

@@ -401,9 +401,11 @@ class Service:
         handlers: Mapping[str, Handler],
         expected: type[M] | None = None,
         check_stamps: bool = True,
+        urgent: bool = False,
     ) -> None:
         """Deliver valid messages on ``handover/{robot}/{topic}``, for each robot of
-        ``handlers``, to that robot's ``handler(key, message)``.
+        ``handlers``, to that robot's ``handler(key, message)``; ``urgent``: a decision
+        waits on them, taken first in the drain's turns (``SampleDrain``).
 
         One robot: a subscription on its own key. Several: one on ``handover/*/{topic}``,
         whose samples of robots not served are dropped by their key, before decoding, and
@@ -435,7 +437,7 @@ class Service:
             self._sample_drain = self.declare(
                 SampleDrain(self.data_session, self.name, self.log, self.counters.note_error)
             )
-        self._sample_drain.subscribe(key_expr, on_sample)
+        self._sample_drain.subscribe(key_expr, on_sample, urgent)
         self.inputs.append(key_expr)
 
     def _deliver(

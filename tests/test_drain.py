@@ -7,7 +7,7 @@ import time
 import pytest
 import zenoh
 
-from common.drain import SampleDrain
+from common.drain import BATCH, SampleDrain
 from common.session import ZenohSettings, open_session
 from tests.conftest import wait_for
 
@@ -120,6 +120,33 @@ def test_a_drain_takes_no_subscription_once_started(router) -> None:
     try:
         with pytest.raises(RuntimeError, match="before the drain starts"):
             drain.subscribe("drain/f", lambda sample: None)
+    finally:
+        drain.undeclare()
+        session.close()
+
+
+def test_an_urgent_subscription_is_taken_whole_in_its_turn_not_behind_a_busy_one(
+    router, client
+) -> None:
+    """What a decision waits on (fusion's triggers and frames) does not queue behind the
+    joint states: a busy topic gets BATCH samples a turn, an urgent one its whole queue."""
+    session = _drain_session(router)
+    order: list[str] = []
+    drain = SampleDrain(session, "test", LOG, lambda text: None)
+    drain.subscribe("drain/busy", lambda sample: order.append("busy"))
+    drain.subscribe("drain/urgent", lambda sample: order.append("urgent"), urgent=True)
+    try:
+        time.sleep(0.5)
+        for _ in range(100):
+            _put(client, "drain/busy", b"x")
+        for _ in range(40):
+            _put(client, "drain/urgent", b"x")
+        time.sleep(1.0)  # all queued in the drain's channels before it starts
+        drain.start()
+        wait_for(lambda: len(order) == 140, 10)
+        assert order[:BATCH] == ["busy"] * BATCH
+        assert order[BATCH : BATCH + 40] == ["urgent"] * 40
+        assert order[BATCH + 40 :] == ["busy"] * (100 - BATCH)
     finally:
         drain.undeclare()
         session.close()

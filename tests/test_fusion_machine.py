@@ -13,6 +13,7 @@ from common import gen3, schemas, vocabulary
 from services.fusion.__main__ import parse
 from services.fusion.force import ForceConfig, ForceMonitor
 from services.fusion.machine import FusionConfig, ReleaseMachine, Stream, required_services
+from services.fusion.policies import POLICY_TABLE
 
 T0 = 1_800_000_000_000_000_000
 MS = 1_000_000
@@ -468,6 +469,17 @@ def test_each_policy_depends_on_its_own_services() -> None:
         FusionConfig(policy="magic")
     with pytest.raises(ValueError):
         ReleaseMachine(FusionConfig(policy="force"))
+
+
+def test_the_topics_a_decision_waits_on_are_its_triggers_and_its_pairs() -> None:
+    decisive = {policy: row.decisive_topics for policy, row in POLICY_TABLE.items()}
+    assert decisive == {
+        "torque": {"action"},
+        "vision": {"fingertips"},
+        "fusion": {"action", "fingertips"},
+        "force": {"joint_states"},
+        "force+vision": {"joint_states", "fingertips"},
+    }
 
 
 def test_an_early_keep_whose_full_window_never_comes_returns_to_holding() -> None:

@@ -65,6 +65,11 @@ class PolicyRow:
     def topics(self) -> frozenset[str]:
         return BASE_TOPICS | {MODALITIES[name].topic for name in self.weighs}
 
+    @property
+    def decisive_topics(self) -> frozenset[str]:
+        """The topics a decision waits on: its trigger's and its pair's."""
+        return frozenset(MODALITIES[name].topic for name in self.weighs)
+
 
 POLICY_TABLE: dict[Policy, PolicyRow] = {
     Policy.TORQUE: PolicyRow("action", None, BASE_SERVICES | {"torque_classifier"}),

@@ -21,7 +21,7 @@ class Fusion(Service):
     def __init__(self, robots: list[str], settings: ZenohSettings, config: FusionConfig) -> None:
         super().__init__("fusion", robots, settings)
         self.config = config
-        row = POLICY_TABLE[config.policy]
+        self.row = row = POLICY_TABLE[config.policy]
         self.machines = {
             robot: ReleaseMachine(
                 config,
@@ -55,7 +55,12 @@ class Fusion(Service):
                 robot: functools.partial(self._feed, robot, getattr(machine, inputs[topic]))
                 for robot, machine in self.machines.items()
             }
-            self.subscribe_topic(topic, handlers, check_stamps=topic != "joint_states")
+            self.subscribe_topic(
+                topic,
+                handlers,
+                check_stamps=topic != "joint_states",
+                urgent=topic in self.row.decisive_topics,
+            )
         for robot in self.robots:
             self.liveliness_subscriber(
                 f"{keys.robot_prefix(robot)}/alive/*",
