@@ -703,6 +703,27 @@ def test_the_committed_models_load_and_describe_themselves(
     assert full.probabilities(window).sum() == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("model", ["wrench.pt", "wrench-early.pt", "fcn.pt", "fcn-early.pt"])
+def test_inference_gives_the_networks_own_probabilities_bit_for_bit(model: str) -> None:
+    """The classifier infers through torch's functional operations, not the modules: the
+    same numbers as the trained network's forward, for every prefix an early model sees."""
+    import torch
+
+    from services.torque_classifier.model import MIN_PREFIX, Classifier, arrange
+    from services.torque_classifier.service import MODELS
+
+    classifier = Classifier.load(MODELS / model)
+    channels = len(classifier.config.joint_scale)
+    rng = np.random.default_rng(7)
+    for length in range(MIN_PREFIX, WINDOW + 1):
+        for count in (1, 16):
+            windows = rng.normal(0.0, 3.0, (count, channels, length))
+            with torch.no_grad():
+                logits = classifier.model(arrange(windows, classifier.config))
+                expected = torch.softmax(logits, dim=-1).numpy().astype(float)
+            assert np.array_equal(classifier.probabilities(windows), expected)
+
+
 def test_stamps_going_back_are_rejected_unless_the_stream_restarted() -> None:
     from common import schemas
     from common.session import ZenohSettings

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional
 
 from common.vocabulary import RECEIVE_ACTIONS
 
@@ -82,6 +83,22 @@ class FCN(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.features(x).mean(dim=-1))
 
+    def infer(self, x: torch.Tensor) -> torch.Tensor:
+        """``forward`` as the model in eval mode computes it, through torch's functional
+        operations on the same parameters: the same kernels in the same order, so the same
+        logits bit for bit, without the module calls around them. For an early model, which
+        classifies its prefix at every joint state of an act, the 13 module calls were about
+        a third of one window's inference (bench/bench_torque.py)."""
+        blocks = iter(self.features)
+        for conv, norm, _relu in zip(blocks, blocks, blocks, strict=True):
+            assert isinstance(conv, nn.Conv1d) and isinstance(norm, nn.BatchNorm1d)
+            x = functional.conv1d(x, conv.weight, conv.bias, padding=conv.padding)
+            x = functional.batch_norm(
+                x, norm.running_mean, norm.running_var, norm.weight, norm.bias, False, 0.0, norm.eps
+            )
+            x = functional.relu(x)
+        return functional.linear(x.mean(dim=-1), self.head.weight, self.head.bias)
+
 
 def arrange(windows: np.ndarray, config: ModelConfig) -> torch.Tensor:
     """(N, channels, L) baseline-free windows → the network's input for the configured layout."""
@@ -106,11 +123,12 @@ class Classifier:
         self.model = model.eval()
         self.config = config
 
-    @torch.no_grad()
     def probabilities(self, windows: np.ndarray) -> np.ndarray:
         """(N, 7, L) windows → (N, classes) probabilities."""
-        logits = self.model(arrange(windows, self.config))
-        return torch.softmax(logits, dim=-1).numpy().astype(float)
+        x = arrange(windows, self.config)
+        with torch.inference_mode():
+            logits = self.model.infer(x)
+            return torch.softmax(logits, dim=-1).numpy().astype(float)
 
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
