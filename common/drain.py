@@ -32,7 +32,8 @@ BATCH = 8
 # Fusion at 200 robots: a turn round the topics took up to 2 ms (p99), in which 12 frames
 # come (6000 a second); at BATCH they queued behind the joint states' turns, router to
 # drain p50 2.5, p99 9.1 ms, and a decision waiting for its frame waited that long
-# (docs/measured.md, "the drain's turns"). Up to this many is the whole queue of a turn.
+# (docs/measured.md, "the drain's turns"). 64 is more than a turn ever queued of them,
+# and still bounds how long the other topics wait for their turn.
 URGENT_BATCH = 64
 IDLE_S = 0.0005  # how late an idle drain sees a sample: well inside a decision's budget
 # An input that has gone quiet is looked at less often, up to this (at 0.5 ms throughout,

@@ -405,7 +405,8 @@ class Service:
     ) -> None:
         """Deliver valid messages on ``handover/{robot}/{topic}``, for each robot of
         ``handlers``, to that robot's ``handler(key, message)``; ``urgent``: a decision
-        waits on them, taken first in the drain's turns (``SampleDrain``).
+        waits on them, so the drain takes more of them a turn (``SampleDrain``; one robot's
+        subscription has no drain and no turns).
 
         One robot: a subscription on its own key. Several: one on ``handover/*/{topic}``,
         whose samples of robots not served are dropped by their key, before decoding, and
