@@ -62,13 +62,13 @@ class PolicyRow:
         return modality in self.weighs
 
     @property
-    def topics(self) -> frozenset[str]:
-        return BASE_TOPICS | {MODALITIES[name].topic for name in self.weighs}
-
-    @property
     def decisive_topics(self) -> frozenset[str]:
         """The topics a decision waits on: its trigger's and its pair's."""
         return frozenset(MODALITIES[name].topic for name in self.weighs)
+
+    @property
+    def topics(self) -> frozenset[str]:
+        return BASE_TOPICS | self.decisive_topics
 
 
 POLICY_TABLE: dict[Policy, PolicyRow] = {
