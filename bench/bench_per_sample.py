@@ -10,11 +10,15 @@ round reported (the others are the machine's noise). ``fusion_wrench_us``: the p
 on a wrist F/T sensor (``--push-guard-source wrench``), a ``Wrench/1`` beside each joint
 state; the figure is per joint state and its wrench together. ``classifier_warmup_us``: the
 classifier over the first 2 s of a stream that restarts (the onset rule's warm-up in it).
+``classifier_acts_us``: the classifier over the development scenarios' acts (one of each
+of the 13, ``sim/scenarios.py``, simulated once), where windows are cut and the early
+model classifies each act's prefixes: the work of a robot whose receiver acts.
 
 Run: .venv/bin/python -m bench.bench_per_sample [--rounds 3]
 """
 
 import argparse
+import functools
 import time
 
 import numpy as np
@@ -68,6 +72,33 @@ def classifier_warmup_us(restarts: int = 40) -> float:
     return elapsed / (restarts * len(efforts)) * 1e6
 
 
+def classifier_acts_us() -> float:
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.pipeline import RobotPipeline
+    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+
+    main, early = Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL)
+    position, velocity = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
+    elapsed, samples = 0.0, 0
+    for torques in _act_torques():
+        pipeline = RobotPipeline(main, early)
+        started = time.perf_counter()
+        for k, effort in enumerate(torques):
+            pipeline.push(T0 + k * PERIOD_NS, position, velocity, effort)
+        elapsed += time.perf_counter() - started
+        samples += len(torques)
+    return elapsed / samples * 1e6
+
+
+@functools.cache
+def _act_torques() -> tuple[np.ndarray, ...]:
+    from sim.scenarios import NAMES, plan_scenario
+    from tools.scenario_play import simulate_torques
+
+    plans = [plan_scenario(name, f"sc{k + 1:02d}", k) for k, name in enumerate(NAMES)]
+    return tuple(simulate_torques(plans, seed=17))
+
+
 def fusion_us(push_guard_n: float, source: str = "torques") -> float:
     from services.fusion.machine import FusionConfig, ReleaseMachine
 
@@ -119,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     figures = {
         "classifier_us": min(classifier_us() for _ in range(args.rounds)),
         "classifier_warmup_us": min(classifier_warmup_us() for _ in range(args.rounds)),
+        "classifier_acts_us": min(classifier_acts_us() for _ in range(args.rounds)),
         "fusion_us": min(fusion_us(3.0) for _ in range(args.rounds)),
         "fusion_without_push_guard_us": min(fusion_us(0.0) for _ in range(args.rounds)),
         "fusion_wrench_us": min(fusion_us(3.0, "wrench") for _ in range(args.rounds)),

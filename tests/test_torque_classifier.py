@@ -724,6 +724,80 @@ def test_inference_gives_the_networks_own_probabilities_bit_for_bit(model: str) 
             assert np.array_equal(classifier.probabilities(windows), expected)
 
 
+@pytest.mark.parametrize("model", ["wrench-early.pt", "fcn-early.pt"])
+def test_a_growing_prefix_gets_the_networks_probabilities_from_its_new_columns_alone(
+    model: str,
+) -> None:
+    """The early model on an act's prefix, one sample more at each joint state: only the
+    columns the new sample reaches are computed, and each prefix's probabilities are the
+    network's to float rounding. A prefix that does not extend the last (a new act, a
+    shorter one, a re-cut start) is computed whole, and is right too."""
+    from services.torque_classifier.model import MIN_PREFIX, Classifier
+    from services.torque_classifier.prefixes import GrowingPrefix
+    from services.torque_classifier.service import MODELS
+
+    classifier = Classifier.load(MODELS / model)
+    growing = GrowingPrefix(classifier, WINDOW)
+    rng = np.random.default_rng(5)
+    channels = len(classifier.config.joint_scale)
+    acts = []
+    for _ in range(6):
+        act = np.cumsum(rng.normal(0.0, 1.0, (channels, WINDOW)), axis=1)
+        acts.append(act - act[:, :1])
+    acts[3] = acts[2] + np.where(np.arange(WINDOW) >= 20, 0.5, 0.0)  # differs from column 20
+    prefixes = [act[:, :length] for act in acts for length in range(MIN_PREFIX, WINDOW + 1)]
+    prefixes += [acts[0][:, :10], acts[0][:, :11], acts[1][:, :30]]  # back, then on
+    for prefix in prefixes:
+        alone = classifier.probabilities(prefix[None])[0]
+        np.testing.assert_allclose(growing.probabilities(prefix), alone, atol=1e-5)
+    assert growing.whole == len(acts) + 2
+
+
+def test_a_growing_prefix_refuses_what_it_cannot_hold() -> None:
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.prefixes import GrowingPrefix
+    from services.torque_classifier.service import MODELS
+
+    early = Classifier.load(MODELS / "wrench-early.pt")
+    with pytest.raises(ValueError, match="a prefix of 41 samples"):
+        GrowingPrefix(early, WINDOW).probabilities(np.zeros((6, WINDOW + 1)))
+    early.config.layout = "thesis"
+    with pytest.raises(ValueError, match="channels layout"):
+        GrowingPrefix(early, WINDOW)
+
+
+def test_a_pipeline_with_a_growing_prefix_decides_as_the_network_does() -> None:
+    """Scenario streams through two pipelines, the early model's passes made whole through
+    torch in one and from the growing prefix in the other: the same estimates."""
+    from common import gen3
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.pipeline import RobotPipeline
+    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+    from sim.scenarios import plan_scenario
+    from tools.scenario_play import JOINT_PERIOD_S, simulate_torques
+
+    main, early = Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL)
+    names = ("pull", "bump-hold", "push-held", "bump-ringing-pull")
+    streams = simulate_torques([plan_scenario(n, "sc07", k) for k, n in enumerate(names)], 31)
+    position, still = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
+    period_ns = round(JOINT_PERIOD_S * 1e9)
+    growing, whole = RobotPipeline(main, early), RobotPipeline(main, early)
+    whole.growing = None
+    assert growing.growing is not None
+    for torques in streams:
+        for pipeline in (growing, whole):
+            pipeline.restart()
+        for k, effort in enumerate(torques):
+            args = (k * period_ns, position, still, effort)
+            got, expected = growing.push(*args), whole.push(*args)
+            assert [(e.label, e.ready.onset_ns, e.ready.complete) for e in got] == [
+                (e.label, e.ready.onset_ns, e.ready.complete) for e in expected
+            ]
+            for a, b in zip(got, expected, strict=True):
+                np.testing.assert_allclose(a.probabilities, b.probabilities, atol=1e-5)
+    assert growing.decided_early is not None  # early decisions among them
+
+
 def test_stamps_going_back_are_rejected_unless_the_stream_restarted() -> None:
     from common import schemas
     from common.session import ZenohSettings

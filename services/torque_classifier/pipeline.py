@@ -15,6 +15,8 @@ motion reads as a pull in the torques. Estimates of no-action, bump or push are 
 as usual.
 """
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +26,7 @@ from common.motion import ArmMotion, MotionRule
 from common.vocabulary import RECEIVE_ACTIONS
 from services.torque_classifier.model import MIN_PREFIX, Classifier, ModelConfig, confidence
 from services.torque_classifier.onset import DEFAULT_RULE, AdaptiveRule, OnsetRule, rule_from_dict
+from services.torque_classifier.prefixes import GrowingPrefix
 from services.torque_classifier.stream import RobotStream, WindowReady
 from services.torque_classifier.wrench import WrenchEstimator
 
@@ -87,6 +90,8 @@ class RobotPipeline:
     motion: ArmMotion = field(init=False)
     decided_early: int | None = None  # the onset decided early
     withheld_moving: int = 0  # receive estimates withheld: the arm was not still
+    # Told the milliseconds of each pass of a network (the service's inference figures).
+    on_inference: Callable[[float], None] | None = None
 
     def __post_init__(self) -> None:
         if self.early is not None:
@@ -99,6 +104,12 @@ class RobotPipeline:
         self.stream = make_stream(config, prefixes, self.onset_scale, self.wrench_topic)
         self.motion = ArmMotion(self.motion_rule)
         self.kinematics = gen3.Gen3Kinematics(grasp=config.grasp) if self.wrench_topic else None
+        # The early model on each act's prefix, its new columns only (prefixes.py).
+        self.growing = (
+            GrowingPrefix(self.early, config.window)
+            if self.early is not None and self.early.config.layout == "channels"
+            else None
+        )
         self.position: np.ndarray | None = None
 
     @property
@@ -177,20 +188,33 @@ class RobotPipeline:
             probabilities = np.array([1.0 if label == ready.label else 0.0 for label in labels])
             return Estimate(ready, probabilities, labels, ready.rule)
         if ready.complete:
-            return self._estimate(self.classifier, ready, self.model_name)
+            labels = self.classifier.config.labels
+            return self._estimate(_alone(self.classifier), labels, ready, self.model_name)
         assert self.early is not None and self.early.config.early_threshold is not None
         if self.decided_early == ready.onset_ns:
             return None
-        estimate = self._estimate(self.early, ready, self.early.config.name)
         config = self.early.config
+        network = _alone(self.early) if self.growing is None else self.growing.probabilities
+        estimate = self._estimate(network, config.labels, ready, config.name)
         sure = confidence(estimate.probabilities, config.labels, config.early_confidence)
         if sure < config.early_threshold:
             return None
         self.decided_early = ready.onset_ns
         return estimate
 
-    @staticmethod
-    def _estimate(classifier: Classifier, ready: WindowReady, model: str) -> Estimate:
-        probabilities = classifier.probabilities(ready.window[None])[0]
+    def _estimate(
+        self, network: "Network", labels: list[str], ready: WindowReady, model: str
+    ) -> Estimate:
+        started = time.perf_counter()
+        probabilities = network(ready.window)
+        if self.on_inference is not None:
+            self.on_inference((time.perf_counter() - started) * 1e3)
         probabilities = probabilities / probabilities.sum()  # sums to one exactly on the wire
-        return Estimate(ready, probabilities, classifier.config.labels, model)
+        return Estimate(ready, probabilities, labels, model)
+
+
+Network = Callable[[np.ndarray], np.ndarray]  # one (channels, L) window → its probabilities
+
+
+def _alone(classifier: Classifier) -> Network:
+    return lambda window: classifier.probabilities(window[None])[0]

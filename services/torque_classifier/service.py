@@ -8,6 +8,8 @@ states each taking back waited up to the switch interval. At 100 robots one infe
 a median 0.8 ms on a classify thread, against 0.12 ms alone; its queue grew to 880 windows
 and estimates came up to 0.4 s late, while the joint states it held the GIL from backed up
 too (issue 18, docs/measured.md). On one thread the network's 0.6 ms is paid where it falls.
+The early model, which classifies an act's prefix at every joint state until it is sure,
+computes each prefix's new columns only (prefixes.py): about a third of a whole pass.
 """
 
 import functools
@@ -59,13 +61,15 @@ class TorqueClassifier(Service):
         config = self.classifier.config
         self.model_name = f"{config.name}-{config.layout}"
         self.onset_rule = model_rule(config, onset_scale)
+        self.inference_ms = RollingStats()  # each pass of a network, prefixes' included
         self.pipelines = {
             robot: RobotPipeline(
-                _Timed(self.classifier, self),
-                _Timed(self.early, self) if self.early is not None else None,
+                self.classifier,
+                self.early,
                 onset_scale,
                 motion_rule or MotionRule(),
                 wrench_topic,
+                on_inference=self.inference_ms.add,
             )
             for robot in robots
         }
@@ -75,7 +79,6 @@ class TorqueClassifier(Service):
         self.early_decisions = 0
         self.holding = dict.fromkeys(robots, False)
         self.handovers = 0  # grasps that began a handover (each forgets the last act)
-        self.inference_ms = RollingStats()
 
     def setup(self) -> None:
         self.window_pubs = {r: self.publisher(r, "torque/window") for r in self.robots}
@@ -198,18 +201,3 @@ class TorqueClassifier(Service):
             "arm_moving": {r: p.motion.moving for r, p in pipelines.items()},
             "inference_ms_p99": self.inference_ms.percentile(0.99),
         }
-
-
-class _Timed(Classifier):
-    """A classifier whose every call is timed into the service's inference figures."""
-
-    def __init__(self, inner: Classifier, service: TorqueClassifier) -> None:
-        super().__init__(inner.model, inner.config)
-        self._service = service
-
-    def probabilities(self, windows: np.ndarray) -> np.ndarray:
-        started = time.perf_counter()
-        try:
-            return super().probabilities(windows)
-        finally:
-            self._service.inference_ms.add((time.perf_counter() - started) * 1e3)
