@@ -19,7 +19,13 @@ and the recorder, not the safety of a decision (docs/safety.md; ``handover scena
 does that). CI's minute (tests/test_soak.py) replays a pool of 12 acts: it checks the
 load, the memory and the recorder, and a fixed pool keeps its "nothing missed" exact.
 
+``--detector real``: the soak in the simulated world instead (bench/soak_world.py): one
+robot, the whole pipeline with the real detector on the world's rendered frames, the
+adversarial scenarios played one after another, each drawn fresh, recording on; its false
+releases are the detector's and the classifier's, not fixed by construction.
+
 Run: .venv/bin/python -m bench.bench_soak [--robots 10] [--minutes 30] [--warmup-minutes 3]
+     [--detector played|real]
 """
 
 import argparse
@@ -184,8 +190,11 @@ def main() -> int:
     parser.add_argument("--robots", type=int, default=10)
     parser.add_argument("--minutes", type=float, default=30.0)
     parser.add_argument("--warmup-minutes", type=float, default=3.0)
+    parser.add_argument("--detector", choices=("played", "real"), default="played")
     args = parser.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench-soak-"))
+    if args.detector == "real":
+        return world_soak(args.minutes * 60, args.warmup_minutes * 60, out)
     report = run_soak(args.robots, args.minutes * 60, args.warmup_minutes * 60, out)
     print(json.dumps(report, indent=1, default=str))
     worst = max((m["growth_pct"] for m in report["memory"].values()), default=None)
@@ -213,6 +222,33 @@ def main() -> int:
     )
     print(f"logs and recording: {out}")
     return 0 if ok else 1
+
+
+def world_soak(duration_s: float, warmup_s: float, out: Path) -> int:
+    from bench.soak_world import run_world_soak
+
+    report = run_world_soak(duration_s, warmup_s, out)
+    print(json.dumps(report, indent=1, default=str))
+    worst = max((m["growth_pct"] for m in report["memory"].values()), default=None)
+    released = report["receiving_released"]
+    result(
+        bench="soak_world",
+        detector="real",
+        robots=1,
+        minutes=round(duration_s / 60, 1),
+        runs=report["runs"],
+        false_releases=report["false_releases"],
+        receiving_released=f"{released['count']}/{released['of']}",
+        memory_growth_pct_max=worst,
+        recorder_dropped=report["recorder_dropped"],
+        mcap_messages=report["mcap_messages"],
+        mcap_mb=round(report["mcap_bytes"] / 1e6, 1),
+    )
+    for name, figures in report["memory"].items():
+        result(**{f"soak_world_rss_{name}_mb": figures["end_mb"]}, growth_pct=figures["growth_pct"])
+    print(f"scenario report, logs and recording: {out}")
+    ok = report["false_releases"] == 0 and report["recorder_dropped"] == 0
+    return 0 if ok and worst is not None and worst < 10 else 1
 
 
 if __name__ == "__main__":

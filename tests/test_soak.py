@@ -6,6 +6,7 @@ The full one (30 minutes) is ``bench/bench_soak.py``; the same code runs both.
 import pytest
 
 from bench.bench_soak import run_soak
+from sim.scenarios import NAMES
 
 
 @pytest.mark.timeout(600)
@@ -41,3 +42,23 @@ def test_the_host_meter_reads_stolen_cpu_time_and_how_late_a_bare_process_wakes(
     assert len(host.shares) >= 1
     p99, worst = figures["wake_late_ms_p99"], figures["wake_late_ms_max"]
     assert p99 is not None and worst is not None and 0.0 <= p99 <= worst
+
+
+@pytest.mark.timeout(400)
+def test_the_soak_in_the_world_plays_fresh_scenarios_to_the_real_detector_and_records(
+    tmp_path,
+) -> None:
+    """bench_soak --detector real, shortened: the whole pipeline and the real detector on
+    the world's frames, scenarios drawn fresh one after another, memory sampled, and the
+    recording read back whole."""
+    from bench.soak_world import run_world_soak
+
+    report = run_world_soak(duration_s=30, warmup_s=6, out=tmp_path, sample_s=3.0)
+    assert report["runs"] >= 2, report
+    names = [row.split(",")[0] for row in (tmp_path / "runs.csv").read_text().splitlines()[1:]]
+    assert names == list(NAMES[: len(names)]), names  # the catalogue in turn, none repeated
+    assert report["false_releases"] == 0, report
+    assert report["recorder_dropped"] == 0 and report["restarts"] == {}, report
+    assert report["mcap_files"] >= 1 and report["mcap_messages"] >= report["recorded"] > 1000
+    assert {"world", "fingertip_detector", "fusion", "recorder"} <= set(report["memory"])
+    assert (tmp_path / "REPORT.md").read_text().startswith("# Adversarial scenarios")

@@ -77,7 +77,7 @@ def plan_children(
         argv = handover_command("record", "--dir", record_dir, "--connect", connect)
         for key in record_keys or []:
             argv += ["--key", key]
-        children.append(Child("recorder", argv))
+        children.append(Child("recorder", argv + (extra or {}).get("recorder", [])))
     return children
 
 

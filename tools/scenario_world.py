@@ -16,13 +16,15 @@ a release scenario a release whose stamp is no earlier than the receiving act's 
 import logging
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from common import schemas
 from common.session import ZenohSettings, open_session
 from sim.scenarios import Scenario
 from tools.experiment import PIPELINE, Lab, wait_for_pipeline
-from tools.launcher import Supervisor, plan_children
+from tools.launcher import Child, Supervisor, plan_children
 from tools.scenario_play import Scored
 
 log = logging.getLogger("handover.scenarios")
@@ -80,14 +82,37 @@ def run_one(lab: Lab, scenario: Scenario, grasp: str = "pinch") -> WorldRun:
     return WorldRun(scenario, info, decisions)
 
 
+@dataclass
+class WorldHooks:
+    """What a longer run in the world (bench/soak_world.py) adds to the suite's."""
+
+    record_dir: str | None = None  # a recorder of handover/** too, a new file every 5 min
+    until: float | None = None  # time.monotonic(): no scenario starts after it
+    started: Callable[[list[Child]], None] | None = None  # the pipeline is up
+    finished: Callable[[], None] | None = None  # the runs are over, the pipeline still up
+
+
 def run_in_world(
-    scenarios: list[Scenario], policy: str, fusion_args: list[str], endpoint: str
+    scenarios: list[Scenario],
+    policy: str,
+    fusion_args: list[str],
+    endpoint: str,
+    hooks: WorldHooks | None = None,
 ) -> list[WorldRun]:
+    hooks = hooks or WorldHooks()
     extra = {
         "world": ["--looks", "random"],
         "fusion": ["--policy", policy, *fusion_args],
+        "recorder": ["--split-minutes", "5"],
     }
-    children = plan_children(ROBOT, endpoint, endpoint, services=[*PIPELINE, "fusion"], extra=extra)
+    children = plan_children(
+        ROBOT,
+        endpoint,
+        endpoint,
+        services=[*PIPELINE, "fusion"],
+        record_dir=hooks.record_dir,
+        extra=extra,
+    )
     supervisor = Supervisor(children, threading.Event())
     watcher = threading.Thread(target=supervisor.supervise, daemon=True)
     runs: list[WorldRun] = []
@@ -98,11 +123,17 @@ def run_in_world(
         lab = Lab(session, ROBOT)
         try:
             wait_for_pipeline(lab, 90.0, (*PIPELINE, "fusion"))
+            if hooks.started is not None:
+                hooks.started(children)
             for k, scenario in enumerate(scenarios, 1):
+                if hooks.until is not None and time.monotonic() >= hooks.until:
+                    break
                 run = run_one(lab, scenario)
                 runs.append(run)
                 log.info("%d/%d %s %s: %s", k, len(scenarios), scenario.name,
                          scenario.subject, run.outcome)  # fmt: skip
+            if hooks.finished is not None:
+                hooks.finished()
         finally:
             lab.close()
             session.close()
