@@ -8,7 +8,7 @@ each drawn fresh (the catalogue in turn, each by the population's next subject, 
 ``handover scenarios`` draws them), so the detector's verdicts on the world's frames, not a
 played "grasped", pair with the classifier's estimates. Each process's resident memory and
 the recorder's counts are sampled every ``sample_s``; at the end the recording is read back
-in full (CRCs, footers).
+in full (CRCs, footers); the samples are written to ``soak_series.json``.
 
 One robot: the world renders and simulates every frame and the detector runs its network on
 each, about 1.4 of the machine's two cores for one robot (40 s of a three-scenario run took
@@ -122,6 +122,18 @@ def run_world_soak(
     parts = sorted(recording.glob("*.mcap"))
     read_back = sum(1 for part in parts for _ in read_recording(part))  # CRCs, footers
     last = sampler.recorder[-1] if sampler.recorder else {}
+    series = {
+        "memory_mb": {
+            name: [[round(t, 1), round(v, 1)] for t, v in samples]
+            for name, samples in sampler.memory.items()
+        },
+        "recorder": [
+            {k: row.get(k) for k in ("t", "recorded_total", "pending", "dropped")}
+            for row in sampler.recorder
+        ],
+    }
+    (out / "soak_series.json").write_text(json.dumps(series) + "\n")
+    pending = [row.get("pending") or 0 for row in sampler.recorder]
     return {
         "detector": "real",
         "robots": 1,
@@ -141,6 +153,8 @@ def run_world_soak(
         "mcap_messages": read_back,
         "mcap_bytes": sum(part.stat().st_size for part in parts),
         "recorder_samples": len(sampler.recorder),
+        "recorder_pending_max": max(pending, default=None),  # samples queued for the disk
+        "recorder_pending_last": pending[-1] if pending else None,
     }
 
 
