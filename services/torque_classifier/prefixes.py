@@ -2,9 +2,9 @@
 
 An early-decision model classifies its act's prefix at every joint state from
 ``MIN_PREFIX`` samples on, until it is sure or the window is full: up to 36 passes of the
-network for one act. Each pass through torch cost about 0.17 ms, most of a window's
-per-sample work while an act was under way, and at 100 robots whose receivers act together
-the passes alone wanted over half a core (issue 18, docs/measured.md).
+network for one act. Each pass through torch cost about 0.17–0.24 ms, so 100 robots whose
+receivers act together would want over half a core for the passes alone (100 × 40 a second
+× 0.17 ms; issue 18, docs/measured.md).
 
 The prefix of the next joint state is the last one and one column more: the window is
 taken against the act's first sample, which stays. A ``same``-padded convolution's output
