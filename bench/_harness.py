@@ -10,6 +10,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from tools.launcher import free_port as free_port  # re-exported: the benchmarks import it here
 
@@ -158,3 +159,18 @@ def sealed_commit(kind: str) -> tuple[str, Path]:
     if out.exists():
         raise SystemExit(f"{out} exists: the sealed population has been run at this commit")
     return commit, out
+
+
+def memory_growth(memory: dict[str, list[tuple[float, float]]], warmup_s: float) -> dict[str, Any]:
+    """Each process's resident memory from the end of the warm-up to the end."""
+    out = {}
+    for name, samples in memory.items():
+        after = [value for t, value in samples if t >= warmup_s]
+        if len(after) >= 2:
+            out[name] = {
+                "at_warmup_mb": round(after[0], 1),
+                "end_mb": round(after[-1], 1),
+                "max_mb": round(max(after), 1),
+                "growth_pct": round((after[-1] - after[0]) / after[0] * 100, 2),
+            }
+    return out

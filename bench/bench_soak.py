@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench._harness import free_port, handover, percentile, result
+from bench._harness import free_port, handover, memory_growth, percentile, result
 from bench.fleet import FUSION_FLAGS, GAP_S, PRE_ROLL_S, RECEIVE, Fleet, rss_mb, simulate_acts
 from common import keys
 from common.mcap_io import read_recording
@@ -148,16 +148,6 @@ def run_soak(
     missed = [t for t in trials if t.act.action in RECEIVE and not t.released]
     false = [t for t in trials if t.act.action not in RECEIVE and t.released]
     overheads = [t.release_overhead_ms for t in trials if t.release_overhead_ms is not None]
-    growth = {}
-    for name, samples in memory.items():
-        after = [v for t, v in samples if t >= warmup_s]
-        if len(after) >= 2:
-            growth[name] = {
-                "at_warmup_mb": round(after[0], 1),
-                "end_mb": round(after[-1], 1),
-                "max_mb": round(max(after), 1),
-                "growth_pct": round((after[-1] - after[0]) / after[0] * 100, 2),
-            }
     parts = [recording, *sorted(out.glob("soak-*.mcap"))]
     # Every part complete: CRCs checked, the footer and summary required.
     read_back = sum(1 for part in parts for _ in read_recording(part))
@@ -174,7 +164,7 @@ def run_soak(
         "fleet_late_ticks": fleet.late_ticks,
         "overhead_ms_p50": round(percentile(overheads, 50), 2) if overheads else None,
         "overhead_ms_p99": round(percentile(overheads, 99), 2) if overheads else None,
-        "memory": growth,
+        "memory": memory_growth(memory, warmup_s),
         "recorder_dropped": recorder_status.get("dropped"),
         "recorded": recorder_status.get("recorded_total"),
         "mcap_files": len(parts),

@@ -25,7 +25,7 @@ from typing import Any
 
 import zenoh
 
-from bench._harness import free_port
+from bench._harness import free_port, memory_growth
 from bench.fleet import rss_mb
 from common import keys
 from common.mcap_io import read_recording
@@ -145,7 +145,7 @@ def run_world_soak(
         "receiving_released": summary["receiving_released"],
         "missed": summary["receiving_runs"] - summary["receiving_released"]["count"],
         "object_lost": summary["object_lost"],
-        "memory": growth(sampler.memory, warmup_s),
+        "memory": memory_growth(sampler.memory, warmup_s),
         "restarts": {name: n for name, n in sampler.restarts.items() if n},
         "recorder_dropped": last.get("dropped"),
         "recorded": last.get("recorded_total"),
@@ -162,18 +162,3 @@ def _begin(hooks: WorldHooks, sampler: Sampler, children: list[Child], duration_
     """The pipeline is up: the soak's clock starts now, not at the processes' start-up."""
     hooks.until = time.monotonic() + duration_s
     sampler.start(children)
-
-
-def growth(memory: dict[str, list[tuple[float, float]]], warmup_s: float) -> dict[str, Any]:
-    """Each process's resident memory from the end of the warm-up to the end."""
-    out = {}
-    for name, samples in memory.items():
-        after = [value for t, value in samples if t >= warmup_s]
-        if len(after) >= 2:
-            out[name] = {
-                "at_warmup_mb": round(after[0], 1),
-                "end_mb": round(after[-1], 1),
-                "max_mb": round(max(after), 1),
-                "growth_pct": round((after[-1] - after[0]) / after[0] * 100, 2),
-            }
-    return out

@@ -31,6 +31,7 @@ from services.torque_classifier.stream import RobotStream, WindowReady
 from services.torque_classifier.wrench import WrenchEstimator
 
 INPUTS = ("torque", "wrench")
+Network = Callable[[np.ndarray], np.ndarray]  # one (channels, L) window → its probabilities
 # Onsets on a wrench topic (a wrist F/T sensor) are found on its own six channels; floors
 # in N/s and N·m/s keep a quiet, quantised sensor from firing on one count.
 WRENCH_TOPIC_RULE = AdaptiveRule(
@@ -203,7 +204,7 @@ class RobotPipeline:
         return estimate
 
     def _estimate(
-        self, network: "Network", labels: list[str], ready: WindowReady, model: str
+        self, network: Network, labels: list[str], ready: WindowReady, model: str
     ) -> Estimate:
         started = time.perf_counter()
         probabilities = network(ready.window)
@@ -211,9 +212,6 @@ class RobotPipeline:
             self.on_inference((time.perf_counter() - started) * 1e3)
         probabilities = probabilities / probabilities.sum()  # sums to one exactly on the wire
         return Estimate(ready, probabilities, labels, model)
-
-
-Network = Callable[[np.ndarray], np.ndarray]  # one (channels, L) window → its probabilities
 
 
 def _alone(classifier: Classifier) -> Network:
