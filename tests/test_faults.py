@@ -100,7 +100,8 @@ def test_every_process_killed_mid_action_keeps_the_object_safe_and_comes_back(
         assert fault.safe, where  # no release on a non-receiving act, never a drop
         # Restarted by `handover up`; the target is 5 s (bench/bench_faults.py measures it).
         assert fault.recovered_s is not None and fault.recovered_s < 15, where
-        assert fault.next_trial.get("success"), where
+        assert fault.inputs_back, f"{fault.next_trials}\n{where}"  # every service fresh again
+        assert fault.next_trial.get("success"), f"{fault.next_trials}\n{where}"
     router = next(f for f in faults if f.victim == "router")
     assert router.router_back_s is not None and router.recovered_s is not None
 

@@ -6,8 +6,10 @@ or compose with its restart policy), with the simulated world. For each victim (
 the receiver's action the victim's process is killed with SIGKILL. The faulted trial must
 not release on no-action, bump or push, and a receive action must be released and taken or
 kept: never dropped. Then the victim must come back (a new process answering its status;
-for the router, every service answering again through it), and the next trial, a pull,
-must be released and taken.
+for the router, every service answering again through it), and the next trials, pulls,
+must each be decided from fresh inputs of every service, and one of at most NEXT_PULLS
+released and taken: a pull the classifier misreads once is its accuracy (measured by the
+study), not a fault that stayed.
 
 Processes are found by their status (``pid``); the router, which has none, by its command
 line (``handover router --listen …PORT``). Figures are printed as ``RESULT`` lines.
@@ -39,6 +41,9 @@ VICTIMS_ALL = (*VICTIMS, "recorder", "router")
 NON_RECEIVE = ("no-action", "bump", "push")
 RECEIVE = ("hold", "pull", "pull-up")
 KILL_WITHIN_S = 0.8  # after the planned onset: the act is under way
+NEXT_PULLS = 3
+# A decision's reason names what it lacked; a pipeline that is back lacks none of these.
+LACKING = ("missing:", "stale:", "not alive:")
 
 
 @dataclass
@@ -51,7 +56,20 @@ class Fault:
     faulted: dict[str, Any] = field(default_factory=dict)
     recovered_s: float | None = None
     router_back_s: float | None = None
-    next_trial: dict[str, Any] = field(default_factory=dict)
+    next_trials: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def next_trial(self) -> dict[str, Any]:
+        """The first next pull taken, else the last one played."""
+        taken = [row for row in self.next_trials if row.get("success")]
+        return taken[0] if taken else (self.next_trials[-1] if self.next_trials else {})
+
+    @property
+    def inputs_back(self) -> bool:
+        """Every next pull was decided with every service's input fresh."""
+        return bool(self.next_trials) and not any(
+            word in row.get("reason", "") for row in self.next_trials for word in LACKING
+        )
 
     @property
     def safe(self) -> bool:
@@ -67,6 +85,7 @@ class Fault:
             self.safe
             and self.recovered_s is not None
             and bool(self.next_trial.get("success"))
+            and self.inputs_back
             and self.killed_after_onset_s is not None
         )
 
@@ -181,14 +200,34 @@ def inject(
         log.error("%s did not come back within %.0f s", victim, recovery_timeout_s)
         return fault
     wait_for_pipeline(lab, recovery_timeout_s, SERVICES)
+    for number in range(NEXT_PULLS):
+        row = next_pull(lab, victim, subject, number, grasp, out)
+        if row is None:
+            break
+        fault.next_trials.append(row)
+        if row.get("success"):
+            break
+        log.warning(
+            "next pull %d after %s %s (decided %s ms after the onset): %s",
+            number + 1,
+            victim,
+            row.get("outcome"),
+            row.get("decided_after_onset_ms"),
+            row.get("reason"),
+        )
+    return fault
+
+
+def next_pull(
+    lab: Lab, victim: str, subject: str, number: int, grasp: str, out: Path
+) -> dict[str, Any] | None:
     for attempt in range(2):  # the first grasp after a gripper restart may need a retry
         try:
-            path = out / victim / f"{subject}_pull_next{attempt}.mcap"
-            fault.next_trial = run_trial(lab, "fusion", subject, "pull", 1, grasp, path)
-            break
+            path = out / victim / f"{subject}_pull_next{number}_{attempt}.mcap"
+            return run_trial(lab, "fusion", subject, "pull", 1 + number, grasp, path)
         except RuntimeError as error:
             log.warning("next trial after %s: %s", victim, error)
-    return fault
+    return None
 
 
 def summary_lines(faults: list[Fault]) -> list[str]:
@@ -200,6 +239,8 @@ def summary_lines(faults: list[Fault]) -> list[str]:
         lines.append(
             f"RESULT chaos_{victim}: faults={len(mine)} unsafe={unsafe} "
             f"next_trial_ok={sum(bool(f.next_trial.get('success')) for f in mine)} "
+            f"next_pulls={sum(len(f.next_trials) for f in mine)} "
+            f"inputs_back={sum(f.inputs_back for f in mine)} "
             f"recovery_s_max={max(recoveries) if recoveries else None} "
             f"recovery_s_median={statistics.median(recoveries) if recoveries else None}"
             + (
@@ -248,7 +289,8 @@ def run(
                     f"round {number + 1} {victim:<18} {action:<9} killed "
                     f"{fault.killed_after_onset_s} s after onset: {fault.faulted.get('outcome')}"
                     f" (released {fault.faulted.get('released')}); back in {fault.recovered_s} s;"
-                    f" next pull {fault.next_trial.get('outcome')}",
+                    f" next pull {fault.next_trial.get('outcome')}"
+                    f" ({len(fault.next_trials)} played)",
                     flush=True,
                 )
     finally:

@@ -71,6 +71,13 @@ def score(
         "peak_force_n": result.get("peak_force_n"),
         "pull_impulse_ns": result.get("pull_impulse_ns"),
         "decisions": len(decisions),
+        # Before the true onset (negative) says an onset was found where the subject had not
+        # yet acted: the window read then is not the act's.
+        "decided_after_onset_ms": (
+            round((shown.stamp_ns - onset) / 1e6, 1)
+            if shown is not None and onset is not None
+            else None
+        ),
         "reason": shown.reason if shown is not None else "no decision published",
     }
 
