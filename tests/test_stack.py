@@ -127,7 +127,14 @@ def _built_image_and_recordings(tmp_path: Path) -> Path:
 
 
 def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
+    began = time.monotonic()
+    phases: dict[str, float] = {}
+
+    def phase(name: str) -> None:
+        phases[name] = round(time.monotonic() - began - sum(phases.values()), 1)
+
     port, recordings = free_port(), _built_image_and_recordings(tmp_path)
+    phase("build")
     env = {
         **os.environ,
         "HANDOVER_IMAGE": IMAGE,
@@ -143,6 +150,7 @@ def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
     try:  # a failed start still takes the stack down
         up = _run([*compose, "up", "-d"], env, 300)
         assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
+        phase("up")
         session = open_session(
             ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=120)
         )
@@ -163,6 +171,7 @@ def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
             ps = _run([*compose, "ps"], env, 60)
             logs = _run([*compose, "logs", "--tail", "30"], env, 60)
             assert any(d.release for d in decisions), ps.stdout + logs.stdout[-6000:]
+            phase("first_release")
             # Crashes: each service's process is killed from the host, one after another,
             # the router among them. Compose's restart policy brings each container back,
             # and the trials still running get their releases.
@@ -170,26 +179,30 @@ def test_the_compose_stack_decides_and_records(tmp_path: Path) -> None:
             for service in (*KILLED, "router"):
                 restarts, back[service] = _kill_and_wait_for_restart(compose, env, service, session)
                 assert restarts == 1 and back[service] < 30, (service, restarts, back)
-            with lock:
-                before = len(decisions)
+                phase(f"kill_{service}")
             restarts, back["fusion"] = _kill_and_wait_for_restart(compose, env, "fusion", session)
             assert restarts == 1 and back["fusion"] < 30, (restarts, back)
+            with lock:  # the killed controller is gone: what comes now is the new one's
+                before = len(decisions)
             deadline = time.monotonic() + 120
             while time.monotonic() < deadline:
                 with lock:
-                    if any(d.release and d.handover <= 2 for d in decisions[before:]):
-                        break  # a fresh controller counts its handovers from 1 again
+                    if any(d.release for d in decisions[before:]):
+                        break
                 time.sleep(0.5)
             with lock:
                 after = decisions[before:]
             logs = _run([*compose, "logs", "--tail", "30", "fusion", "trials"], env, 60)
             assert any(d.release for d in after), logs.stdout[-6000:]
+            phase("fusion_back_and_release")
             print("RESULT " + " ".join(f"compose_restart_{k}_s={v}" for k, v in back.items()))
             subscriber.undeclare()
         finally:
             session.close()
     finally:
         down = _run([*compose, "down", "--timeout", "20"], env, 180)
+    phase("down")
+    print("RESULT " + " ".join(f"stack_phase_{k}_s={v}" for k, v in phases.items()))
     assert down.returncode == 0, down.stderr[-2000:]
     files = sorted(recordings.glob("*.mcap"))
     assert files, f"no recording in {recordings}: {list(recordings.iterdir())}"
