@@ -37,7 +37,8 @@ RUN python3 -c 'import tomllib; project = tomllib.load(open("/src/pyproject.toml
 extras = project["optional-dependencies"]; \
 print("\n".join(project["dependencies"] + extras["hardware"] + extras["realsense"]))' \
       > /src/dependencies.txt \
-    && /opt/handover/bin/pip install --find-links /wheels -r /src/dependencies.txt ${EXTRA_PIP}
+    && /opt/handover/bin/pip install --find-links /wheels -r /src/dependencies.txt ${EXTRA_PIP} \
+    && /opt/handover/bin/pip check
 COPY requirements /src/requirements
 ARG WITH_MEDIAPIPE=0
 RUN if [ "${WITH_MEDIAPIPE}" = 1 ]; then \
@@ -71,8 +72,9 @@ RUN apt-get update \
     && rm -rf /var/lib/apt/lists/*
 COPY --from=dependencies /opt/handover /opt/handover
 COPY --from=build /opt/project/ /
-RUN /opt/handover/bin/pip check \
-    && /opt/handover/bin/python -c "import torch, zenoh, mujoco, pinocchio, cv2, mcap, serial, tools.cli"
+# No `pip check` here: WITH_MEDIAPIPE's wheel is installed without its other requirements
+# (the stage above checks the pinned dependencies before it, and the project needs no others).
+RUN /opt/handover/bin/python -c "import torch, zenoh, mujoco, pinocchio, cv2, mcap, serial, tools.cli"
 ENV PATH=/opt/handover/bin:$PATH MUJOCO_GL=egl PYTHONUNBUFFERED=1
 WORKDIR /recordings
 ENTRYPOINT ["handover"]
