@@ -53,6 +53,22 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
             up.wait(30)
 
 
+def test_a_fault_is_over_when_a_next_pull_is_taken_and_none_lacked_a_services_input() -> None:
+    fault = chaos.Fault("fingertip_detector", "bump", "s13", 1)
+    missed = {"success": False, "reason": "keep: action no-action (p=0.97) is not a receive action"}
+    learning = {"success": False, "reason": "keep: hold; missing: no estimate of the force at the "
+                "object yet (its baseline is being learnt)"}  # fmt: skip
+    taken = {"success": True, "reason": "release: action pull; inputs fresh (≤ 300 ms)"}
+    fault.next_trials = [missed, learning, taken]
+    assert fault.inputs_back and fault.next_trial is taken
+    fault.next_trials = [{**taken, "reason": "release: pull; not alive: fingertip_detector"}]
+    assert not fault.inputs_back
+    fault.next_trials = [{**missed, "reason": "keep: missing: no fingertips frame"}, taken]
+    assert not fault.inputs_back  # one pull decided without the detector's frames
+    fault.next_trials = [missed, missed, missed]
+    assert fault.inputs_back and not fault.next_trial["success"]
+
+
 @pytest.mark.timeout(600)
 def test_a_fuzz_campaign_on_every_input_key_is_refused_and_counted_and_never_releases(
     stack: Stack,

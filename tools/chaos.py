@@ -42,8 +42,16 @@ NON_RECEIVE = ("no-action", "bump", "push")
 RECEIVE = ("hold", "pull", "pull-up")
 KILL_WITHIN_S = 0.8  # after the planned onset: the act is under way
 NEXT_PULLS = 3
-# A decision's reason names what it lacked; a pipeline that is back lacks none of these.
-LACKING = ("missing:", "stale:", "not alive:")
+# A decision's reason names the inputs it lacked; a pipeline that is back lacks none of them.
+# (Not every "missing:": the force baseline that is still being learnt after a grasp is one.)
+LACKING = (
+    "not alive:",
+    "stale:",
+    "missing: no fingertips",
+    "missing: no joint states",
+    "missing: no gripper state",
+    "missing: no force at the object from the wrist sensor",
+)
 
 
 @dataclass
