@@ -29,12 +29,19 @@ a tail can be told the host's or ours: the share of its CPU time that the hyperv
 others (``steal``, and in the worst second), and how late a process doing nothing but sleep
 1 ms woke (``wake_late_ms_p99``, ``_max``; ``bench/_harness.py``, ``HostMeter``).
 
+``--segments``: an observer process beside the pipeline (``bench/segments.py``) also
+splits each release into the classifier's share, the estimate's way to fusion and
+fusion's share, stamped by a process that does nothing else. ``--classifier-processes K``:
+the classifier part with K classifiers, each serving every K-th robot, to see what sharding
+the robots over processes gives on this machine's cores.
+
 ``--baseline DIR`` runs every step twice, in turn: the services from the checkout in DIR
 (``git worktree add DIR <commit>``), then from this one, the fleet the same, so that a
 change is measured side by side with the code before it, on the same machine in one run.
 
 Run: .venv/bin/python -m bench.bench_scale [--part classifier|fusion|both]
-     [--robots 10,25,50] [--seconds 60] [--baseline DIR]
+     [--robots 10,25,50] [--seconds 60] [--baseline DIR] [--spread herd|apart]
+     [--segments] [--classifier-processes K]
 """
 
 import argparse
@@ -49,6 +56,7 @@ from typing import Any
 
 from bench._harness import HostMeter, free_port, handover, percentile, result
 from bench.fleet import FUSION_FLAGS, GAP_S, RECEIVE, Fleet, cpu_s, rss_mb, simulate_acts
+from bench.segments import Observer
 from common import keys
 from common.session import ZenohSettings, open_session
 
@@ -69,6 +77,8 @@ def run_step(
     tree: Path | None = None,
     tick_s: float = 0.005,
     spread: str = "herd",
+    observe: bool = False,
+    classifiers: int = 1,
 ) -> dict[str, Any]:
     names = [f"r{i:03d}" for i in range(1, robots + 1)]
     port = free_port()
@@ -81,19 +91,25 @@ def run_step(
             if sock.connect_ex(("127.0.0.1", port)) == 0:
                 break
         time.sleep(0.05)
-    robot_arg = ",".join(names)
+    observer = Observer(endpoint, out / f"segments-{tag}.json") if observe else None
+    if observer is not None:
+        observer.start()
     services = ["fusion"] if part == "fusion" else ["torque_classifier", "fusion"]
     for service in services:
         extra = list(FUSION_FLAGS) if service == "fusion" else []
-        procs[service] = handover(
-            service, "--robot", robot_arg, "--connect", endpoint, *extra,
-            log=out / f"{service}-{tag}.log", tree=tree,
-        )  # fmt: skip
+        shards = classifiers if service == "torque_classifier" else 1
+        for shard in range(shards):
+            name = service if shards == 1 else f"{service}{shard}"
+            procs[name] = handover(
+                service, "--robot", ",".join(names[shard::shards]), "--connect", endpoint,
+                *extra, log=out / f"{name}-{tag}.log", tree=tree,
+            )  # fmt: skip
     session = open_session(ZenohSettings(connect=[endpoint]))
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
-            if all(_status(session, names[-1], s) for s in services):
+            # each classifier's first robot: names[k] is the k-th classifier's
+            if all(_status(session, n, s) for s in services for n in names[:classifiers]):
                 break
             time.sleep(0.5)
         fleet = Fleet(session, names, pool, classify=part == "fusion", tick_s=tick_s)
@@ -115,6 +131,8 @@ def run_step(
             proc.send_signal(signal.SIGTERM)
         for proc in procs.values():
             proc.wait(60)
+        if observer is not None:
+            observer.stop()
     trials = fleet.trials()
     overheads = [t.release_overhead_ms for t in trials if t.release_overhead_ms is not None]
     added = [t.release_added_ms for t in trials if t.release_added_ms is not None]
@@ -122,6 +140,7 @@ def run_step(
         "robots": robots,
         "tick_ms": tick_s * 1e3,
         "spread": spread,
+        "classifiers": classifiers if part == "classifier" else 0,
         "trials": len(trials),
         "receiving": sum(t.act.action in RECEIVE for t in trials),
         "missed": sum(t.act.action in RECEIVE and not t.released for t in trials),
@@ -135,6 +154,7 @@ def run_step(
             "inference_ms_p99"
         ),
         "fleet_late_ticks": fleet.late_ticks,
+        "segments": observer.summary() if observer is not None else None,
         # What the machine did to latency: CPU time its hypervisor took, a bare wake-up's lateness.
         "host": host.summary(),
         "rss_mb": {k: round(v, 1) for k, v in memory.items() if v is not None},
@@ -168,7 +188,22 @@ def main() -> int:
         "others', trial after trial; apart: the robots' first trials spread over a "
         "trial's cycle, so that they act at independent moments",
     )
+    parser.add_argument(
+        "--segments",
+        action="store_true",
+        help="an observer process splits each release into the classifier's, the way's "
+        "and fusion's shares (bench/segments.py)",
+    )
+    parser.add_argument(
+        "--classifier-processes",
+        type=int,
+        default=1,
+        metavar="K",
+        help="the classifier part with K classifiers, each serving every K-th robot",
+    )
     args = parser.parse_args()
+    if args.classifier_processes < 1:
+        parser.error("--classifier-processes must be at least 1")
     out = Path(tempfile.mkdtemp(prefix="bench-scale-"))
     print("simulating 36 acts …", flush=True)
     pool = simulate_acts(36)
@@ -179,8 +214,9 @@ def main() -> int:
             trees = [args.baseline, None] if args.baseline else [None]
             for tree in trees:
                 step = run_step(
-                    part, robots, args.seconds, pool, out, tree, args.tick_ms / 1e3, args.spread
-                )
+                    part, robots, args.seconds, pool, out, tree, args.tick_ms / 1e3, args.spread,
+                    args.segments, args.classifier_processes,
+                )  # fmt: skip
                 print(json.dumps(step), flush=True)
                 _result(part, robots, step, "baseline" if tree else "current")
     print(f"logs: {out}")
@@ -202,7 +238,9 @@ def _result(part: str, robots: int, step: dict[str, Any], code: str) -> None:
         added_ms_p50=step["added_ms_p50"],
         added_ms_p99=step["added_ms_p99"],
         fleet_late_ticks=step["fleet_late_ticks"],
+        classifiers=step["classifiers"],
         **{f"host_{name}": value for name, value in step["host"].items()},
+        **{f"segment_{name}": value for name, value in (step["segments"] or {}).items()},
     )
 
 
