@@ -8,7 +8,8 @@ about 90 µs of a core per sample, of which its own path was 37 µs (bench/bench
 docs/measured.md). A :class:`SampleDrain` keeps each subscription's samples in Zenoh's own
 FIFO channel and takes them on one thread: a burst of a topic, up to :data:`BATCH`, before
 the next topic, so that none waits behind another for long; idle, it looks again after
-:data:`IDLE_S`, and less often, down to every :data:`IDLE_MAX_S`, while nothing comes. A
+:data:`IDLE_S`, and once nothing has come for :data:`QUIET_S`, less often, down to every
+:data:`IDLE_MAX_S` (:class:`IdleWait`). A
 subscription made ``urgent`` (what a decision waits on: fusion's triggers and the frames
 they pair with) is taken up to :data:`URGENT_BATCH` a turn, so that it does not queue behind
 a busier topic's turns.
@@ -21,6 +22,7 @@ older than its freshness bound, so a late input keeps the object, never releases
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 
 import zenoh
@@ -37,11 +39,39 @@ BATCH = 8
 URGENT_BATCH = 64
 IDLE_S = 0.0005  # how late an idle drain sees a sample: well inside a decision's budget
 # An input that has gone quiet is looked at less often, up to this (at 0.5 ms throughout,
-# an idle fusion of 16 robots kept 6 % of a core busy looking). The price: a sample that
-# comes after 1.5 ms or more of quiet (a few robots' 40 Hz streams) waits up to 2 ms.
+# an idle fusion of 16 robots kept 6 % of a core busy looking). The price: the first
+# sample after QUIET_S or more of quiet waits up to 2 ms.
 IDLE_MAX_S = 0.002
+# Backing off only once nothing has come for this long: a 40 Hz stream leaves up to 25 ms
+# between its samples, and a drain that backed off in such a gap made the next sample wait
+# up to IDLE_MAX_S for it, in each of the classifier's and fusion's drains on a decision's
+# way (50 robots: the decision's p50 5.1 → 4.1 ms, fusion's share 2.2 → 1.5-1.8 ms). The
+# price: 4 % more of a core at 80 samples a second, 1 % at 640, none when nothing comes
+# (docs/measured.md, "the drain's quiet spell").
+QUIET_S = 0.025
 
 Deliver = Callable[[zenoh.Sample], None]
+
+
+class IdleWait:
+    """How long a drain that found nothing waits before it looks again: :data:`IDLE_S`
+    while samples came within the last :data:`QUIET_S`, then twice as long each time it
+    finds nothing, up to :data:`IDLE_MAX_S`."""
+
+    def __init__(self) -> None:
+        self.wait_s = IDLE_S
+        self.last_busy_s: float | None = None
+
+    def after(self, busy: bool, now_s: float) -> float | None:
+        """After a turn (``busy``: it delivered a sample), the wait before the next one:
+        None for none."""
+        if busy:
+            self.wait_s, self.last_busy_s = IDLE_S, now_s
+            return None
+        wait_s = self.wait_s
+        if self.last_busy_s is None or now_s - self.last_busy_s >= QUIET_S:
+            self.wait_s = min(2 * wait_s, IDLE_MAX_S)
+        return wait_s
 
 
 class SampleDrain:
@@ -85,7 +115,7 @@ class SampleDrain:
 
     def _run(self) -> None:
         channels = [(sub.handler, deliver, batch) for sub, deliver, batch in self._channels]
-        idle_s = IDLE_S
+        idle = IdleWait()
         while not self._stop.is_set():
             busy = False
             for channel, deliver, batch in channels:
@@ -101,8 +131,6 @@ class SampleDrain:
                         self.log.exception("delivering %s failed", sample.key_expr)
                     if self._stop.is_set():
                         return
-            if busy:
-                idle_s = IDLE_S
-            else:
-                self._stop.wait(idle_s)
-                idle_s = min(2 * idle_s, IDLE_MAX_S)
+            wait_s = idle.after(busy, time.monotonic())
+            if wait_s is not None:
+                self._stop.wait(wait_s)

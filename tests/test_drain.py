@@ -7,7 +7,7 @@ import time
 import pytest
 import zenoh
 
-from common.drain import BATCH, SampleDrain
+from common.drain import BATCH, IDLE_MAX_S, IDLE_S, QUIET_S, IdleWait, SampleDrain
 from common.session import ZenohSettings, open_session
 from tests.conftest import wait_for
 
@@ -150,3 +150,28 @@ def test_an_urgent_subscription_is_taken_whole_in_its_turn_not_behind_a_busy_one
     finally:
         drain.undeclare()
         session.close()
+
+
+def test_an_idle_drain_looks_often_while_its_inputs_are_live_and_backs_off_once_quiet() -> None:
+    idle = IdleWait()
+    assert idle.after(True, 10.0) is None  # a turn that delivered: the next one at once
+    # Gaps shorter than QUIET_S, as between a 40 Hz stream's samples: every IDLE_S.
+    now = 10.0
+    while now < 10.0 + 0.9 * QUIET_S:
+        assert idle.after(False, now) == IDLE_S
+        now += IDLE_S
+    # Quiet for QUIET_S: twice as long each time, up to IDLE_MAX_S.
+    now = 10.0 + QUIET_S
+    waits = [idle.after(False, now + k * IDLE_MAX_S) for k in range(6)]
+    assert waits[0] == IDLE_S and waits[1] == 2 * IDLE_S and waits[-1] == IDLE_MAX_S
+    assert waits == sorted(waits)
+    # A sample again: back to IDLE_S at once.
+    assert idle.after(True, now + 1.0) is None
+    assert idle.after(False, now + 1.0 + IDLE_S) == IDLE_S
+
+
+def test_a_drain_that_never_saw_a_sample_backs_off_from_the_start() -> None:
+    idle = IdleWait()
+    assert [idle.after(False, 0.0) for _ in range(4)] == [
+        IDLE_S, min(2 * IDLE_S, IDLE_MAX_S), min(4 * IDLE_S, IDLE_MAX_S), IDLE_MAX_S
+    ]  # fmt: skip
