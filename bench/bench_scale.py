@@ -150,6 +150,7 @@ def run_step(
         "added_ms_p50": round(percentile(added, 50), 2) if added else None,
         "added_ms_p99": round(percentile(added, 99), 2) if added else None,
         "fusion_processing_ms_p99": statuses["fusion"].get("processing_ms_p99"),
+        # the first classifier's, with --classifier-processes (it answers for names[0])
         "classifier_inference_ms_p99": statuses.get("torque_classifier", {}).get(
             "inference_ms_p99"
         ),
