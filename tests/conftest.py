@@ -15,6 +15,8 @@ from typing import Any
 import pytest
 import zenoh
 
+from common import schemas
+from common.mcap_io import read_recording
 from common.session import ZenohSettings, open_session
 from tools.launcher import free_port as free_port  # the tests import it from here
 
@@ -133,6 +135,16 @@ def query_json(session: zenoh.Session, key: str, timeout: float = 2.0) -> dict[s
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
     return None
+
+
+def recorded_gripper_stamps(path: Path) -> set[int]:
+    """The stamps of every gripper state a recording holds: a replay's decision may name any
+    of them (its pacing can deliver one more or fewer before the decision)."""
+    return {
+        schemas.decode(m.payload, schemas.GripperState).stamp_ns
+        for m in read_recording(path)
+        if m.key.endswith("/gripper/state")
+    }
 
 
 def alive_tokens(session: zenoh.Session, expr: str, timeout: float = 2.0) -> set[str]:

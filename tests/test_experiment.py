@@ -21,7 +21,7 @@ import zenoh
 
 from common import keys, schemas
 from common.mcap_io import read_metadata, read_recording
-from tests.conftest import ROOT, free_port, query_json, wait_for
+from tests.conftest import ROOT, free_port, query_json, recorded_gripper_stamps, wait_for
 
 ROBOT = "gen3"
 
@@ -149,11 +149,7 @@ def test_replaying_a_trial_into_fusion_gives_its_decisions(study, router, client
     # The gripper's state is stamped on its own clock and names the newest one fusion had: a
     # replay's pacing can deliver one more of them (8 ms later here) before the decision. It must
     # be a state the trial recorded; everything else of the decision must repeat exactly.
-    recorded = {
-        schemas.decode(m.payload, schemas.GripperState).stamp_ns
-        for m in read_recording(path)
-        if m.key == keys.topic_key(ROBOT, "gripper/state")
-    }
+    recorded = recorded_gripper_stamps(path)
     for decision in first + second:
         assert decision["evidence_stamps"].pop("gripper/state") in recorded
     # That state also restarts the force baseline (a grasp named anew), so where the baseline

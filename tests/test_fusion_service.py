@@ -8,8 +8,8 @@ import pytest
 import zenoh
 
 from common import keys, schemas, vocabulary
-from common.mcap_io import RecordingWriter, read_recording
-from tests.conftest import query_json, wait_for
+from common.mcap_io import RecordingWriter
+from tests.conftest import query_json, recorded_gripper_stamps, wait_for
 
 ROBOT = "gen3"
 MS = 1_000_000
@@ -287,11 +287,7 @@ def test_replaying_a_recorded_session_gives_the_same_decisions(
     second = _decisions_of_a_replay(router, client, spawn, path)
     # A replay's pacing can deliver one gripper state more or fewer before a decision (20 ms
     # apart in one CI run): it must be one the session recorded; the rest repeats exactly.
-    recorded = {
-        schemas.decode(m.payload, schemas.GripperState).stamp_ns
-        for m in read_recording(path)
-        if m.key.endswith("/gripper/state")
-    }
+    recorded = recorded_gripper_stamps(path)
     for decision in first + second:
         stamp = decision["evidence_stamps"].pop("gripper/state", None)
         assert stamp is None or stamp in recorded
