@@ -12,7 +12,11 @@ the next topic, so that none waits behind another for long; idle, it looks again
 :data:`IDLE_MAX_S` (:class:`IdleWait`). A
 subscription made ``urgent`` (what a decision waits on: fusion's triggers and the frames
 they pair with) is taken up to :data:`URGENT_BATCH` a turn, so that it does not queue behind
-a busier topic's turns.
+a busier topic's turns. A subscription given ``first`` (the sources whose next samples
+a decision waits on: the torque classifier's robots with an act's window open) is taken
+through a :class:`Backlog`: whatever its channel holds is taken at once, and those sources'
+samples are delivered before the others', each source's in order, so that an act's joint
+states do not queue behind those of a hundred robots at rest.
 
 A full channel holds up Zenoh's receiving of that session until the drain catches up (Zenoh
 then drops at the sending end, as it did for a callback that could not keep up). A service
@@ -23,7 +27,9 @@ older than its freshness bound, so a late input keeps the object, never releases
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
+from typing import Generic, TypeVar
 
 import zenoh
 
@@ -50,7 +56,12 @@ IDLE_MAX_S = 0.002
 # (docs/measured.md, "the drain's quiet spell").
 QUIET_S = 0.025
 
+# The longest a sample of a source not named first waits behind those that are: a robot at
+# rest still has its onset found within one 40 Hz period of a backlog's.
+BACKLOG_WAIT_S = 0.025
+
 Deliver = Callable[[zenoh.Sample], None]
+Item = TypeVar("Item")
 
 
 class IdleWait:
@@ -74,6 +85,61 @@ class IdleWait:
         return wait_s
 
 
+class Backlog(Generic[Item]):
+    """Items of several sources, delivered those of the sources ``first`` names before the
+    others, each source's in the order they came.
+
+    A source is placed when an item of it comes and none of its items is waiting: ``first``
+    is asked then, and its later items join the same queue while any of its items wait
+    (so its order holds). An item not named first is delivered ahead of those named once it
+    has waited :data:`BACKLOG_WAIT_S`, so none starves.
+    """
+
+    def __init__(
+        self,
+        source: Callable[[Item], str],
+        first: Callable[[str], bool],
+        max_wait_s: float = BACKLOG_WAIT_S,
+    ) -> None:
+        self.source = source
+        self.first = first
+        self.max_wait_s = max_wait_s
+        self._first: deque[tuple[str, Item, float]] = deque()
+        self._rest: deque[tuple[str, Item, float]] = deque()
+        self._waiting: dict[str, tuple[deque[tuple[str, Item, float]], int]] = {}
+        self.served_first = 0  # items delivered ahead of others that came before them
+
+    def __len__(self) -> int:
+        return len(self._first) + len(self._rest)
+
+    def add(self, item: Item, now_s: float) -> None:
+        source = self.source(item)
+        queue, count = self._waiting.get(source, (None, 0))
+        if queue is None:
+            queue = self._first if self.first(source) else self._rest
+        self._waiting[source] = (queue, count + 1)
+        queue.append((source, item, now_s))
+
+    def next(self, now_s: float) -> Item | None:
+        """The item to deliver now, if any."""
+        rest, first = self._rest, self._first
+        if rest and (not first or now_s - rest[0][2] >= self.max_wait_s):
+            queue = rest
+        elif first:
+            queue = first
+            if rest and rest[0][2] <= first[0][2]:
+                self.served_first += 1
+        else:
+            return None
+        source, item, _ = queue.popleft()
+        waiting, count = self._waiting[source]
+        if count == 1:
+            del self._waiting[source]
+        else:
+            self._waiting[source] = (waiting, count - 1)
+        return item
+
+
 class SampleDrain:
     """Subscriptions whose samples one thread delivers, in order within each one."""
 
@@ -87,18 +153,33 @@ class SampleDrain:
         self.session = session
         self.log = log
         self.note_error = note_error  # the status's last_error
-        self._channels: list[tuple[zenoh.Subscriber, Deliver, int]] = []
+        self._channels: list[
+            tuple[zenoh.Subscriber, Deliver, int, Backlog[zenoh.Sample] | None]
+        ] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"{name}-drain", daemon=True)
 
-    def subscribe(self, key_expr: str, deliver: Deliver, urgent: bool = False) -> None:
+    def subscribe(
+        self,
+        key_expr: str,
+        deliver: Deliver,
+        urgent: bool = False,
+        first: tuple[Callable[[zenoh.Sample], str], Callable[[str], bool]] | None = None,
+    ) -> None:
         """Take ``key_expr``'s samples to ``deliver``, in turn with the other subscriptions
-        (``urgent``: up to :data:`URGENT_BATCH` a turn, not :data:`BATCH`); before
+        (``urgent``: up to :data:`URGENT_BATCH` a turn, not :data:`BATCH`); ``first``: a
+        sample's source and whether a source's samples go first (:class:`Backlog`); before
         :meth:`start` only."""
         if self._thread.is_alive():
             raise RuntimeError("subscribe before the drain starts")
         subscriber = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(CAPACITY))
-        self._channels.append((subscriber, deliver, URGENT_BATCH if urgent else BATCH))
+        backlog = None if first is None else Backlog(*first)
+        self._channels.append((subscriber, deliver, URGENT_BATCH if urgent else BATCH, backlog))
+
+    @property
+    def served_first(self) -> int:
+        """Samples delivered ahead of others that came before them (``first``)."""
+        return sum(backlog.served_first for *_, backlog in self._channels if backlog is not None)
 
     def start(self) -> None:
         if self._channels and not self._thread.is_alive():
@@ -109,18 +190,18 @@ class SampleDrain:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
-        for subscriber, _, _ in self._channels:
+        for subscriber, *_ in self._channels:
             subscriber.undeclare()
         self._channels.clear()
 
     def _run(self) -> None:
-        channels = [(sub.handler, deliver, batch) for sub, deliver, batch in self._channels]
+        channels = [(sub.handler, *rest) for sub, *rest in self._channels]
         idle = IdleWait()
         while not self._stop.is_set():
             busy = False
-            for channel, deliver, batch in channels:
+            for channel, deliver, batch, backlog in channels:
                 for _ in range(batch):
-                    sample = channel.try_recv()
+                    sample = channel.try_recv() if backlog is None else _through(backlog, channel)
                     if sample is None:
                         break
                     busy = True
@@ -134,3 +215,14 @@ class SampleDrain:
             wait_s = idle.after(busy, time.monotonic())
             if wait_s is not None:
                 self._stop.wait(wait_s)
+
+
+def _through(
+    backlog: Backlog[zenoh.Sample], channel: zenoh.handlers.Handler[zenoh.Sample]
+) -> zenoh.Sample | None:
+    """Take what the channel holds into the backlog (up to :data:`CAPACITY`, so that a full
+    one still holds Zenoh back), then the sample to deliver now."""
+    now_s = time.monotonic()
+    while len(backlog) < CAPACITY and (sample := channel.try_recv()) is not None:
+        backlog.add(sample, now_s)
+    return backlog.next(now_s)

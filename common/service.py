@@ -402,11 +402,13 @@ class Service:
         expected: type[M] | None = None,
         check_stamps: bool = True,
         urgent: bool = False,
+        first: Callable[[str], bool] | None = None,
     ) -> None:
         """Deliver valid messages on ``handover/{robot}/{topic}``, for each robot of
         ``handlers``, to that robot's ``handler(key, message)``; ``urgent``: a decision
         waits on them, so the drain takes more of them a turn (``SampleDrain``; one robot's
-        subscription has no drain and no turns).
+        subscription has no drain and no turns); ``first(robot)``: whether a robot's samples
+        go before those of robots it is False for (the drain's ``Backlog``).
 
         One robot: a subscription on its own key. Several: one on ``handover/*/{topic}``,
         whose samples of robots not served are dropped by their key, before decoding, and
@@ -424,6 +426,10 @@ class Service:
             keys.topic_key(robot, topic)  # the robot ids and the topic are valid
         start = len(keys.ROOT) + 1
 
+        def robot_of(sample: zenoh.Sample) -> str:
+            key = str(sample.key_expr)
+            return key[start : key.find("/", start)]
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             handler = handlers.get(key[start : key.find("/", start)])
@@ -432,13 +438,17 @@ class Service:
                 return
             self._deliver(key, sample, handler, expected, check_stamps)
 
+        def goes_first(robot: str) -> bool:
+            return robot in handlers and first is not None and first(robot)
+
         key_expr = f"{keys.ROOT}/*/{topic}"
         if self._sample_drain is None:
             self.data_session = open_session(self.settings, self.stop_event)
             self._sample_drain = self.declare(
                 SampleDrain(self.data_session, self.name, self.log, self.counters.note_error)
             )
-        self._sample_drain.subscribe(key_expr, on_sample, urgent)
+        order = None if first is None else (robot_of, goes_first)
+        self._sample_drain.subscribe(key_expr, on_sample, urgent, order)
         self.inputs.append(key_expr)
 
     def _deliver(

@@ -7,7 +7,16 @@ import time
 import pytest
 import zenoh
 
-from common.drain import BATCH, IDLE_MAX_S, IDLE_S, QUIET_S, IdleWait, SampleDrain
+from common.drain import (
+    BACKLOG_WAIT_S,
+    BATCH,
+    IDLE_MAX_S,
+    IDLE_S,
+    QUIET_S,
+    Backlog,
+    IdleWait,
+    SampleDrain,
+)
 from common.session import ZenohSettings, open_session
 from tests.conftest import wait_for
 
@@ -175,3 +184,76 @@ def test_a_drain_that_never_saw_a_sample_backs_off_from_the_start() -> None:
     assert [idle.after(False, 0.0) for _ in range(4)] == [
         IDLE_S, min(2 * IDLE_S, IDLE_MAX_S), min(4 * IDLE_S, IDLE_MAX_S), IDLE_MAX_S
     ]  # fmt: skip
+
+
+def _backlog(first: set[str]) -> Backlog[tuple[str, int]]:
+    return Backlog(lambda item: item[0], lambda source: source in first)
+
+
+def test_a_backlog_delivers_the_sources_named_first_before_the_others_each_in_order() -> None:
+    backlog = _backlog({"acting"})
+    for k in range(3):
+        for j, source in enumerate(("rest-1", "acting", "rest-2")):
+            backlog.add((source, k), (3 * k + j) * 1e-4)
+    delivered = [backlog.next(0.001) for _ in range(len(backlog))]
+    assert delivered == [("acting", 0), ("acting", 1), ("acting", 2)] + [
+        (source, k) for k in range(3) for source in ("rest-1", "rest-2")
+    ]
+    assert backlog.next(0.001) is None and len(backlog) == 0
+    # Each of the acting source's items went ahead of one that came before it.
+    assert backlog.served_first == 3
+
+
+def test_a_source_keeps_its_queue_while_any_of_its_items_wait_so_its_order_holds() -> None:
+    """A robot whose window opens while its joint states wait among the others' must not
+    have its newer ones delivered before those."""
+    first: set[str] = set()
+    backlog = _backlog(first)
+    backlog.add(("robot", 0), 0.0)
+    first.add("robot")  # its estimate is due now, with item 0 still waiting
+    backlog.add(("robot", 1), 0.0)
+    backlog.add(("other", 0), 0.0)
+    assert [backlog.next(0.0) for _ in range(3)] == [("robot", 0), ("robot", 1), ("other", 0)]
+    # Once none of its items waits, it is placed afresh.
+    backlog.add(("other", 1), 0.0)
+    backlog.add(("robot", 2), 0.0)
+    assert [backlog.next(0.0) for _ in range(2)] == [("robot", 2), ("other", 1)]
+
+
+def test_an_item_not_named_first_waits_no_longer_than_the_backlogs_bound() -> None:
+    backlog = _backlog({"acting"})
+    backlog.add(("rest", 0), 0.0)
+    for k in range(100):
+        backlog.add(("acting", k), 0.0)
+    assert backlog.next(0.5 * BACKLOG_WAIT_S) == ("acting", 0)
+    assert backlog.next(BACKLOG_WAIT_S) == ("rest", 0)
+    assert backlog.next(BACKLOG_WAIT_S) == ("acting", 1)
+
+
+def test_a_drain_with_a_backlog_takes_a_sources_samples_first_through_a_real_router(
+    router, client
+) -> None:
+    session = _drain_session(router)
+    order: list[tuple[str, int]] = []
+
+    def deliver(sample: zenoh.Sample) -> None:
+        order.append((str(sample.key_expr).split("/")[1], int(sample.payload.to_bytes())))
+
+    drain = SampleDrain(session, "test", LOG, lambda text: None)
+    source = (lambda sample: str(sample.key_expr).split("/")[1], lambda robot: robot == "r7")
+    drain.subscribe("drain/*/joints", deliver, first=source)
+    try:
+        time.sleep(0.5)
+        for k in range(20):
+            for robot in ("r1", "r2", "r7", "r3"):
+                _put(client, f"drain/{robot}/joints", str(k).encode())
+        time.sleep(1.0)  # all queued in the drain's channel before it starts
+        drain.start()
+        wait_for(lambda: len(order) == 80, 10)
+        assert order[:20] == [("r7", k) for k in range(20)]
+        for robot in ("r1", "r2", "r3", "r7"):
+            assert [k for r, k in order if r == robot] == list(range(20))
+        assert drain.served_first == 20
+    finally:
+        drain.undeclare()
+        session.close()

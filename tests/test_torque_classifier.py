@@ -915,3 +915,38 @@ def test_a_pull_after_a_push_down_is_told_from_the_push_by_the_force_at_the_obje
     pulls = [e for e in estimates if e.label in ("pull", "pull-up") and e.ready.onset_ns > onset_ns]
     assert pulls and pulls[0].ready.onset_ns - onset_ns < 300_000_000, labels
     assert all(e.label == "push" for e in estimates if e.ready.onset_ns < onset_ns), labels
+
+
+def test_a_pipeline_is_due_an_estimate_only_while_a_release_may_wait_on_its_joint_states() -> None:
+    """What its drain serves first (common/drain.py's Backlog): a robot whose early decision
+    is still to come, or whose window is about to be complete. A robot that is not due
+    brings no estimate but the first look at a window its joint state opens."""
+    from common import gen3
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.pipeline import RobotPipeline
+    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+    from sim.scenarios import plan_scenario
+    from tools.scenario_play import JOINT_PERIOD_S, simulate_torques
+
+    pipeline = RobotPipeline(Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL))
+    names = ("pull", "bump-hold", "push-held", "bump-ringing-pull", "push-pull")
+    streams = simulate_torques([plan_scenario(n, "sc07", k) for k, n in enumerate(names)], 31)
+    position, still = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
+    period_ns = round(JOINT_PERIOD_S * 1e9)
+    due_pushes = pushes = from_due = 0
+    for torques in streams:
+        pipeline.restart()
+        assert not pipeline.estimate_due
+        for k, effort in enumerate(torques):
+            due, opened_before = pipeline.estimate_due, pipeline.stream.collect_start
+            estimates = pipeline.push(k * period_ns, position, still, effort)
+            pushes += 1
+            due_pushes += due
+            if due:
+                from_due += len(estimates)
+                continue
+            for estimate in estimates:  # a window opened by this very joint state
+                assert opened_before is None and not estimate.ready.complete
+                assert estimate.ready.onset_ns > k * period_ns - period_ns * WINDOW
+    assert from_due > 0
+    assert due_pushes < 0.5 * pushes  # most of a stream is rest or an act decided

@@ -118,6 +118,18 @@ class RobotPipeline:
         config = self.classifier.config
         return f"{config.name}-{config.layout}"
 
+    @property
+    def estimate_due(self) -> bool:
+        """Whether this robot's next joint states may bring an estimate a release waits on:
+        a window is open whose early decision is still to come or which is about to be
+        complete, or the stream watches for an act held once the arm is still again (its
+        drain delivers such robots' joint states first: common/drain.py's ``Backlog``)."""
+        stream = self.stream
+        start = stream.collect_start
+        if start is not None:
+            return self.decided_early != start or len(stream.collecting) >= stream.window - 2
+        return stream.yields.watch is not None
+
     def restart(self) -> None:
         self.stream.restart()
         self.motion.reset()

@@ -10,6 +10,12 @@ and estimates came up to 0.4 s late, while the joint states it held the GIL from
 too (issue 18, docs/measured.md). On one thread the network's 0.6 ms is paid where it falls.
 The early model, which classifies an act's prefix at every joint state until it is sure,
 computes each prefix's new columns only (prefixes.py): about a third of a whole pass.
+
+Of the joint states waiting, those of robots with an estimate due (a window open whose
+early decision is still to come or that is about to be complete: ``RobotPipeline.
+estimate_due``) are delivered first, each robot's in order, the others' within 25 ms
+(common/drain.py's ``Backlog``). At 100 robots acting as a herd, 4 % of the joint states
+were such robots', and they had waited behind the other 96 % for the whole backlog.
 """
 
 import functools
@@ -87,10 +93,20 @@ class TorqueClassifier(Service):
         def each(handler: Any) -> dict[str, Any]:
             return {robot: functools.partial(handler, robot) for robot in self.robots}
 
-        self.subscribe_topic("joint_states", each(self._on_joint_state), check_stamps=False)
+        self.subscribe_topic(
+            "joint_states",
+            each(self._on_joint_state),
+            check_stamps=False,
+            first=None if self.wrench_topic else self._estimate_due,
+        )
         if self.wrench_topic:
             self.subscribe_topic("wrench", each(self._on_wrench))
         self.subscribe_topic("gripper/state", each(self._on_gripper))
+
+    def _estimate_due(self, robot: str) -> bool:
+        """Whether a robot's joint states go before others' in a backlog: an estimate a
+        release may wait on is due (read without the robot's lock: it only orders them)."""
+        return self.pipelines[robot].estimate_due
 
     def _on_gripper(self, robot: str, key: str, state: schemas.GripperState) -> None:
         """A grasp that begins to hold is a new handover: the stream forgets the last act."""
@@ -200,4 +216,7 @@ class TorqueClassifier(Service):
             "withheld_moving": {r: p.withheld_moving for r, p in pipelines.items()},
             "arm_moving": {r: p.motion.moving for r, p in pipelines.items()},
             "inference_ms_p99": self.inference_ms.percentile(0.99),
+            # joint states delivered ahead of others' that came before them: a robot's
+            # whose estimate was due, in a backlog (common/drain.py)
+            "served_first": self._sample_drain.served_first if self._sample_drain else 0,
         }
