@@ -62,6 +62,7 @@ BACKLOG_WAIT_S = 0.025
 
 Deliver = Callable[[zenoh.Sample], None]
 Item = TypeVar("Item")
+UNPLACED = "?"  # the source of items whose own could not be told (no robot id is "?")
 
 
 class IdleWait:
@@ -92,7 +93,8 @@ class Backlog(Generic[Item]):
     A source is placed when an item of it comes and none of its items is waiting: ``first``
     is asked then, and its later items join the same queue while any of its items wait
     (so its order holds). An item not named first is delivered ahead of those named once it
-    has waited :data:`BACKLOG_WAIT_S`, so none starves.
+    has waited :data:`BACKLOG_WAIT_S`, so none starves. Where ``source`` or ``first``
+    raises, the item is not named first (``on_error`` is told): the drain outlives it.
     """
 
     def __init__(
@@ -100,10 +102,12 @@ class Backlog(Generic[Item]):
         source: Callable[[Item], str],
         first: Callable[[str], bool],
         max_wait_s: float = BACKLOG_WAIT_S,
+        on_error: Callable[[str], None] | None = None,
     ) -> None:
         self.source = source
         self.first = first
         self.max_wait_s = max_wait_s
+        self.on_error = on_error
         self._first: deque[tuple[str, Item, float]] = deque()
         self._rest: deque[tuple[str, Item, float]] = deque()
         self._waiting: dict[str, tuple[deque[tuple[str, Item, float]], int]] = {}
@@ -113,12 +117,25 @@ class Backlog(Generic[Item]):
         return len(self._first) + len(self._rest)
 
     def add(self, item: Item, now_s: float) -> None:
-        source = self.source(item)
+        try:
+            source = self.source(item)
+        except Exception as error:
+            self._failed(error)
+            source = UNPLACED
         queue, count = self._waiting.get(source, (None, 0))
         if queue is None:
-            queue = self._first if self.first(source) else self._rest
+            queue = self._rest
+            try:
+                if source != UNPLACED and self.first(source):
+                    queue = self._first
+            except Exception as error:
+                self._failed(error)
         self._waiting[source] = (queue, count + 1)
         queue.append((source, item, now_s))
+
+    def _failed(self, error: Exception) -> None:
+        if self.on_error is not None:
+            self.on_error(f"ordering failed: {error!r}")
 
     def next(self, now_s: float) -> Item | None:
         """The item to deliver now, if any."""
@@ -173,8 +190,12 @@ class SampleDrain:
         if self._thread.is_alive():
             raise RuntimeError("subscribe before the drain starts")
         subscriber = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(CAPACITY))
-        backlog = None if first is None else Backlog(*first)
+        backlog = None if first is None else Backlog(*first, on_error=self._ordering_failed)
         self._channels.append((subscriber, deliver, URGENT_BATCH if urgent else BATCH, backlog))
+
+    def _ordering_failed(self, text: str) -> None:
+        self.note_error(text)
+        self.log.error("a backlog could not order a sample: %s", text)
 
     @property
     def served_first(self) -> int:

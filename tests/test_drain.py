@@ -257,3 +257,32 @@ def test_a_drain_with_a_backlog_takes_a_sources_samples_first_through_a_real_rou
     finally:
         drain.undeclare()
         session.close()
+
+
+def test_a_backlog_whose_ordering_raises_still_delivers_every_item_and_says_why() -> None:
+    errors: list[str] = []
+
+    def source(item: tuple[str, int]) -> str:
+        if item[0] == "no-key":
+            raise ValueError("a key with no robot")
+        return item[0]
+
+    def first(source: str) -> bool:
+        if source == "broken":
+            raise KeyError(source)
+        return source == "acting"
+
+    backlog: Backlog[tuple[str, int]] = Backlog(source, first, on_error=errors.append)
+    for k in range(2):
+        for name in ("broken", "no-key", "acting"):
+            backlog.add((name, k), 0.0)
+    assert [backlog.next(0.0) for _ in range(6)] == [
+        ("acting", 0), ("acting", 1), ("broken", 0), ("no-key", 0), ("broken", 1), ("no-key", 1)
+    ]  # fmt: skip
+    # "broken" is asked once, while none of its items waits; each "no-key" item fails.
+    assert errors == [
+        "ordering failed: KeyError('broken')",
+        "ordering failed: ValueError('a key with no robot')",
+        "ordering failed: ValueError('a key with no robot')",
+    ]
+    assert len(backlog) == 0
