@@ -62,6 +62,7 @@ BACKLOG_WAIT_S = 0.025
 
 Deliver = Callable[[zenoh.Sample], None]
 Item = TypeVar("Item")
+LOG_EVERY_NTH_FAILURE = 1000
 UNPLACED = "?"  # the source of items whose own could not be told (no robot id is "?")
 
 
@@ -175,6 +176,7 @@ class SampleDrain:
         ] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"{name}-drain", daemon=True)
+        self.ordering_failures = 0
 
     def subscribe(
         self,
@@ -194,8 +196,14 @@ class SampleDrain:
         self._channels.append((subscriber, deliver, URGENT_BATCH if urgent else BATCH, backlog))
 
     def _ordering_failed(self, text: str) -> None:
+        """A bug in the ordering may fail at every sample: noted each time, logged at the
+        first and every :data:`LOG_EVERY_NTH_FAILURE`-th."""
         self.note_error(text)
-        self.log.error("a backlog could not order a sample: %s", text)
+        self.ordering_failures += 1
+        if self.ordering_failures % LOG_EVERY_NTH_FAILURE == 1:
+            self.log.error(
+                "a backlog could not order a sample (%d so far): %s", self.ordering_failures, text
+            )
 
     @property
     def served_first(self) -> int:

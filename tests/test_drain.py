@@ -286,3 +286,35 @@ def test_a_backlog_whose_ordering_raises_still_delivers_every_item_and_says_why(
         "ordering failed: ValueError('a key with no robot')",
     ]
     assert len(backlog) == 0
+
+
+def test_a_drain_whose_ordering_raises_delivers_every_sample_and_logs_once(
+    router, client, caplog
+) -> None:
+    session = _drain_session(router)
+    got: list[int] = []
+    errors: list[str] = []
+
+    def broken(robot: str) -> bool:
+        raise RuntimeError("a bug in first")
+
+    drain = SampleDrain(session, "test", LOG, errors.append)
+    order = (lambda sample: str(sample.key_expr).split("/")[1], broken)
+    drain.subscribe(
+        "drain/*/ordered", lambda sample: got.append(int(sample.payload.to_bytes())), first=order
+    )
+    drain.start()
+    try:
+        time.sleep(0.5)
+        with caplog.at_level(logging.ERROR, logger=LOG.name):
+            for k in range(5):
+                _put(client, f"drain/r{k % 2}/ordered", str(k).encode())
+            wait_for(lambda: len(got) == 5, 10)
+        assert got == list(range(5))
+        assert len(errors) == drain.ordering_failures >= 1
+        assert all("ordering failed: RuntimeError('a bug in first')" in e for e in errors)
+        logged = [r for r in caplog.records if "could not order" in r.getMessage()]
+        assert len(logged) == 1
+    finally:
+        drain.undeclare()
+        session.close()
