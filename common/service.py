@@ -426,13 +426,15 @@ class Service:
             keys.topic_key(robot, topic)  # the robot ids and the topic are valid
         start = len(keys.ROOT) + 1
 
-        def robot_of(sample: zenoh.Sample) -> str:
-            key = str(sample.key_expr)
+        def robot_in(key: str) -> str:
             return key[start : key.find("/", start)]
+
+        def robot_of(sample: zenoh.Sample) -> str:
+            return robot_in(str(sample.key_expr))
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            handler = handlers.get(key[start : key.find("/", start)])
+            handler = handlers.get(robot_in(key))
             if handler is None:
                 self.counters.count_foreign()
                 return
