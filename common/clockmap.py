@@ -12,18 +12,31 @@ import collections
 
 
 class ClockMap:
-    def __init__(self, window: int = 90) -> None:
-        self.offsets: collections.deque[int] = collections.deque(maxlen=window)
+    """``window``: the most samples the estimate keeps; ``span_ns``: also only those received
+    within this of the newest, for a device clock that may stall and catch up (a simulated
+    world's on a loaded host): samples that came before a stall would hold the offset at its
+    old value until ``window`` new ones had come, and put the device's time ahead of itself.
+    """
+
+    def __init__(self, window: int = 90, span_ns: int | None = None) -> None:
+        if window < 1 or (span_ns is not None and span_ns < 0):
+            raise ValueError("a clock map's window is at least 1 and its span at least 0 ns")
+        self.span_ns = span_ns
+        # (received_ns, host minus device) per sample, the newest last
+        self.samples: collections.deque[tuple[int, int]] = collections.deque(maxlen=window)
 
     def stamp(self, device_ns: int, received_ns: int) -> int:
         """``device_ns`` on the host's clock."""
-        self.offsets.append(received_ns - device_ns)
-        return device_ns + min(self.offsets)
+        self.samples.append((received_ns, received_ns - device_ns))
+        if self.span_ns is not None:
+            while received_ns - self.samples[0][0] > self.span_ns:
+                self.samples.popleft()
+        return device_ns + min(offset for _, offset in self.samples)
 
     def offset_ns(self) -> int | None:
         """Host minus device, as estimated now (None before any sample)."""
-        return min(self.offsets) if self.offsets else None
+        return min(offset for _, offset in self.samples) if self.samples else None
 
     def reset(self) -> None:
         """The device restarted: its clock starts afresh."""
-        self.offsets.clear()
+        self.samples.clear()

@@ -16,6 +16,7 @@ from services.robot_bridge.feedback import FeedbackError, RateLimiter, joint_sta
 
 CAMERA_INFO_PERIOD_S = 1.0  # and on change: a change is published at the next tick
 JPEG_QUALITY = 90
+ARM_CLOCK_SPAN_NS = 100_000_000  # the arm's samples a camera's receipt stamps are mapped by
 
 
 class RobotBridge(Service):
@@ -39,9 +40,12 @@ class RobotBridge(Service):
         self.camera_settings = camera_settings or CAMERAS[camera].settings()
         self.rate_hz = rate_hz
         self.limiter = RateLimiter(rate_hz)
-        # The arm's stamps against their receipt, over its last 50 samples: a simulated
-        # world's clock may run at half the host's, so the estimate must follow it closely.
-        self.robot_clock = ClockMap(window=50)
+        # The arm's stamps against their receipt, over its samples of the last 100 ms (50 at
+        # most). A simulated world's clock may run at half the host's, and stall and catch up:
+        # over its last 50 samples, whatever their age, a frame taken after a 0.6 s stall was
+        # put that far ahead of the arm's time, and fusion found no frame to pair with a
+        # trigger (the emulated hardware profile on CI, 2026-12-21: no receiving act released).
+        self.robot_clock = ClockMap(window=50, span_ns=ARM_CLOCK_SPAN_NS)
         self._camera_on_receipt = False
         self._lock = threading.Lock()
         self._intrinsics: dict[str, float] | None = None
