@@ -6,8 +6,10 @@ base image with debootstrap when no registry is reachable). Skipped elsewhere, a
 ``HANDOVER_SKIP_STACK=1``.
 """
 
+import csv
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -30,8 +32,8 @@ STAGE = f"{IMAGE}-build"  # the build stage's tag (scripts/docker-build)
 # about 15 min on a boot whose host stole a fifth of the CPU (2026-12-21), past the 900 s this
 # allowed. The build's speed is not what these tests check; with cached layers it takes seconds.
 BUILD_TIMEOUT_S = 1800
-# The build, then the stack's own checks (about 6 min).
-TEST_TIMEOUT_S = BUILD_TIMEOUT_S + 900
+# The build, then the stack's own checks (about 6 min; up to 15 min on a slow host).
+TEST_TIMEOUT_S = BUILD_TIMEOUT_S + 1200
 
 pytestmark = [
     pytest.mark.timeout(TEST_TIMEOUT_S),
@@ -96,6 +98,42 @@ def _kill_and_wait_for_restart(
     back_s = round(time.monotonic() - killed, 2)
     count = _run(["docker", "inspect", "-f", "{{.RestartCount}}", container], env, 60)
     return int(count.stdout), back_s
+
+
+# The compose projects these tests name (their pytest process's pid at the end).
+PROJECT = re.compile(r"handover-(?:hw-)?test-(\d+)")
+
+
+def take_down_stacks_of_killed_runs() -> list[str]:
+    """Remove the containers, networks and volumes of the stacks an earlier run of these
+    tests left when it was killed (its pid is gone): their restart policy brings them back
+    with the Docker daemon, and they would load the host. Returns their projects."""
+    env = dict(os.environ)
+    listed = _run(
+        ["docker", "ps", "-a", "--format", '{{.ID}} {{.Label "com.docker.compose.project"}}'],
+        env,
+        60,
+    )
+    left: dict[str, list[str]] = {}
+    for line in listed.stdout.splitlines():
+        container, _, project = line.partition(" ")
+        owner = PROJECT.fullmatch(project)
+        if owner and not Path(f"/proc/{owner.group(1)}").exists():
+            left.setdefault(project, []).append(container)
+    for project, containers in left.items():
+        _run(["docker", "rm", "-f", *containers], env, 120)
+        label = f"label=com.docker.compose.project={project}"
+        for kind in ("network", "volume"):
+            found = _run(["docker", kind, "ls", "-q", "--filter", label], env, 60).stdout.split()
+            if found:
+                _run(["docker", kind, "rm", *found], env, 60)
+    return sorted(left)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _no_stack_of_a_killed_run() -> None:
+    if shutil.which("docker") and _run(["docker", "info"], dict(os.environ), 60).returncode == 0:
+        take_down_stacks_of_killed_runs()
 
 
 def _built_image_and_recordings(tmp_path: Path) -> Path:
@@ -218,6 +256,28 @@ EMULATED = [
 ]  # fmt: skip
 
 
+HARDWARE_SUBJECTS = 3
+
+
+def _exited(compose: list[str], env: dict[str, str], service: str) -> bool:
+    """Whether the service's container has run and exited."""
+    container = _run([*compose, "ps", "-q", service], env, 60).stdout.strip()
+    if not container:
+        return False
+    state = _run(["docker", "inspect", "-f", "{{.State.Status}}", container], env, 60)
+    return state.stdout.strip() == "exited"
+
+
+def _trial_reasons(recordings: Path) -> str:
+    """Each trial's action, outcome and fusion's reason, from the trials service's CSV."""
+    table = recordings / "study" / "trials.csv"
+    if not table.exists():
+        return f"no {table}\n"
+    with table.open(newline="") as file:
+        rows = list(csv.DictReader(file))
+    return "".join(f"{r['action']}: {r['outcome']}: {r['reason']}\n" for r in rows)
+
+
 def test_the_hardware_profile_hands_over_through_the_emulated_devices(tmp_path: Path) -> None:
     """The SDH and its DSACON32m on TCP, the Gen3's camera as RTSP, the arm as a ROS 2 arm:
     the real backends' code in the image, a release decided and the hand opened."""
@@ -231,6 +291,10 @@ def test_the_hardware_profile_hands_over_through_the_emulated_devices(tmp_path: 
         HANDOVER_IMAGE=IMAGE,
         HANDOVER_PORT=str(port),
         HANDOVER_RECORDINGS=str(recordings),
+        # Three subjects: nine receiving acts, not the env file's three. On a loaded host the
+        # emulated camera's frames can come too late for fusion to pair with a trigger, and
+        # fusion rightly keeps holding then (2026-12-21 on CI: none of three released).
+        HANDOVER_SUBJECTS=str(HARDWARE_SUBJECTS),
         COMPOSE_PROJECT_NAME=f"handover-hw-test-{os.getpid()}",
     )
     compose = [*_compose(), *EMULATED]
@@ -254,15 +318,22 @@ def test_the_hardware_profile_hands_over_through_the_emulated_devices(tmp_path: 
                 "handover/gen3/gripper/state",
                 lambda s: states.append(schemas.decode(s.payload.to_bytes())),
             )
-            deadline = time.monotonic() + 600
+            # Until a release, or until the trials service has exited: no release comes then.
+            deadline, next_look = time.monotonic() + 900, 0.0
             while time.monotonic() < deadline and not any(d.release for d in decisions):
                 time.sleep(0.2)
+                if time.monotonic() > next_look:
+                    if _exited(compose, env, "trials"):
+                        time.sleep(2)  # the last trial's decision may still be on its way
+                        break
+                    next_look = time.monotonic() + 5
             at_release = len(states)
             bridge, gripper = (
                 _statuses(session, STATUS_KEYS[name]) for name in ("robot_bridge", "gripper")
             )
-            logs = _run([*compose, "logs", "--tail", "20"], env, 60)
-            assert any(d.release for d in decisions), logs.stdout[-8000:]
+            if not any(d.release for d in decisions):
+                logs = _run([*compose, "logs", "--tail", "20"], env, 60)
+                raise AssertionError(_trial_reasons(recordings) + logs.stdout[-6000:])
             assert bridge and bridge[0]["arm"] == "ros2" and bridge[0]["camera"] == "kortex", bridge
             assert bridge[0]["frames"]["depth"] > 0, bridge
             assert gripper and gripper[0]["hand"] == "sdh", gripper
