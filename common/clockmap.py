@@ -9,6 +9,7 @@ the arm's clock, onto which a camera without a clock of its own is put).
 """
 
 import collections
+import threading
 
 
 class ClockMap:
@@ -24,19 +25,25 @@ class ClockMap:
         self.span_ns = span_ns
         # (received_ns, host minus device) per sample, the newest last
         self.samples: collections.deque[tuple[int, int]] = collections.deque(maxlen=window)
+        # The device's samples and the readers of the offset (the bridge's camera) are on
+        # different threads, and the minimum is taken over the samples in Python.
+        self._lock = threading.Lock()
 
     def stamp(self, device_ns: int, received_ns: int) -> int:
         """``device_ns`` on the host's clock."""
-        self.samples.append((received_ns, received_ns - device_ns))
-        if self.span_ns is not None:
-            while received_ns - self.samples[0][0] > self.span_ns:
-                self.samples.popleft()
-        return device_ns + min(offset for _, offset in self.samples)
+        with self._lock:
+            self.samples.append((received_ns, received_ns - device_ns))
+            if self.span_ns is not None:
+                while received_ns - self.samples[0][0] > self.span_ns:
+                    self.samples.popleft()
+            return device_ns + min(offset for _, offset in self.samples)
 
     def offset_ns(self) -> int | None:
         """Host minus device, as estimated now (None before any sample)."""
-        return min(offset for _, offset in self.samples) if self.samples else None
+        with self._lock:
+            return min(offset for _, offset in self.samples) if self.samples else None
 
     def reset(self) -> None:
         """The device restarted: its clock starts afresh."""
-        self.samples.clear()
+        with self._lock:
+            self.samples.clear()

@@ -2,6 +2,8 @@
 offset, and with a span, only samples of the last span count, so a device clock that stalls
 and catches up (a simulated world's on a loaded host) is followed at once."""
 
+import threading
+
 import pytest
 
 from common.clockmap import ClockMap
@@ -58,3 +60,29 @@ def test_reset_forgets_every_sample() -> None:
 def test_a_window_below_one_or_a_negative_span_is_refused(window: int, span_ns: int | None) -> None:
     with pytest.raises(ValueError, match="window"):
         ClockMap(window=window, span_ns=span_ns)
+
+
+def test_samples_and_readings_on_two_threads_never_meet_a_half_changed_window() -> None:
+    """The bridge stamps the arm's samples on one thread and reads the offset for each camera
+    frame on another (at 4f16678 the camera's thread died of 'deque mutated during
+    iteration' on the first try in the emulated hardware profile)."""
+    clock = ClockMap(window=50, span_ns=100 * MS)
+    stop, failures = threading.Event(), []
+
+    def read() -> None:
+        while not stop.is_set():
+            try:
+                clock.offset_ns()
+            except RuntimeError as error:
+                failures.append(error)
+                return
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    try:
+        for tick in range(200_000):
+            clock.stamp(tick * MS, HOST + (tick + tick % 7) * MS)
+    finally:
+        stop.set()
+        reader.join()
+    assert failures == []

@@ -61,6 +61,31 @@ def test_colour_and_depth_come_through_rtsp_and_depth_registers_back() -> None:
     assert (np.abs(back.astype(int) - depth)[filled] <= 2).mean() > 0.97
 
 
+def test_a_frame_handler_that_raises_is_reported_and_the_stream_goes_on() -> None:
+    """A bug downstream of the stream (at 4f16678, the bridge's clock map raising on the
+    camera's thread) is told to ``on_bad`` for that frame; the frames after it still come."""
+    rgb, depth = np.zeros((240, 424, 3), np.uint8), np.full((240, 424), 1000, np.uint16)
+    emulator = Gen3VisionEmulator(lambda: (rgb.copy(), depth), COLOR, (320, 180), port=0)
+    handled: list[int] = []
+    bad: list[str] = []
+
+    def handler(stamp: int, _frame: np.ndarray) -> None:
+        handled.append(stamp)
+        if len(handled) <= 2:
+            raise RuntimeError("deque mutated during iteration")
+
+    stream = RtspStream(
+        f"rtsp://127.0.0.1:{emulator.port}/color", "color", handler, lambda _u, r: bad.append(r)
+    )
+    try:
+        wait_for(lambda: len(handled) >= 6, 20)
+    finally:
+        stream.close()
+        emulator.close()
+    assert len(bad) == 2 and all("handler failed" in reason for reason in bad), bad
+    assert "deque mutated during iteration" in bad[0]
+
+
 @pytest.mark.timeout(300)
 def test_the_pipeline_releases_pulls_and_keeps_a_push_through_the_gen3s_camera(
     router: str, spawn, tmp_path: Path

@@ -118,7 +118,10 @@ class RtspStream:
                         self.on_bad(self.url, f"a frame of the wrong size: {error}")
                         continue
                     self.frames += 1
-                    self.handler(stamp, frame)
+                    try:
+                        self.handler(stamp, frame)
+                    except Exception as error:  # a bug downstream must not end the stream
+                        self.on_bad(self.url, f"the frame's handler failed: {error!r}")
             finally:
                 pipeline.set_state(Gst.State.NULL)
             self._stop.wait(0.5)  # the camera went away: try again
