@@ -950,3 +950,53 @@ def test_a_pipeline_is_due_an_estimate_only_while_a_release_may_wait_on_its_join
                 assert estimate.ready.onset_ns > k * period_ns - period_ns * WINDOW
     assert from_due > 0
     assert due_pushes < 0.5 * pushes  # most of a stream is rest or an act decided
+
+
+def test_a_joint_at_plus_or_minus_pi_is_unwrapped_before_neighbouring_samples_are_mixed() -> None:
+    from services.torque_classifier.stream import unwrapped
+
+    previous = np.array([-np.pi, 0.5, 3.1])
+    got = unwrapped(np.array([np.pi - 1e-4, 0.6, -3.1]), previous)
+    assert np.allclose(got, [-np.pi - 1e-4, 0.6, 2 * np.pi - 3.1])
+
+
+@pytest.mark.parametrize("action", ["hold", "pull", "pull-up"])
+def test_an_act_reads_the_same_when_the_arm_gives_joint_3_as_minus_and_plus_pi_by_turns(
+    action: str,
+) -> None:
+    """The Gen3's joint 3 sits at ±π at the handover pose, and a ROS 2 arm at 100 Hz kept at
+    40 Hz comes 30 and 20 ms apart, so the grid mixes neighbouring samples. −π mixed with +π
+    gave 0, a jolt of the force at the object: the emulated hardware profile's holds were
+    read as bumps (2026-12-22), and here all three acts of each kind were misread. Read so,
+    every act now gets the estimates it gets from a joint that stays at −π."""
+    from common import gen3
+    from services.torque_classifier.model import Classifier
+    from services.torque_classifier.pipeline import RobotPipeline
+    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
+    from sim.scenarios import plan_scenario
+    from tools.scenario_play import JOINT_PERIOD_S, simulate_torques
+
+    [torques] = simulate_torques([plan_scenario(action, "sc01", 0)], seed=11)
+    period_ns = round(JOINT_PERIOD_S * 1e9)
+    pose = np.asarray(gen3.Q_HANDOVER, dtype=float)
+    assert abs(abs(pose[2]) - np.pi) < 1e-6  # the pose this is about
+    main, early = Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL)
+
+    def estimates(flipping: bool) -> list[tuple[str, int]]:
+        pipeline = RobotPipeline(main, early)
+        pipeline.new_handover()
+        found = []
+        for k, effort in enumerate(torques):
+            position = pose.copy()
+            if flipping:
+                position[2] = np.pi if k % 3 == 0 else -np.pi
+            stamp = k * period_ns + 5_000_000 * (k % 2)  # 100 Hz stamps kept at 40 Hz
+            found += [
+                (e.label, e.ready.onset_ns)
+                for e in pipeline.push(stamp, position, np.zeros(7), effort)
+            ]
+        return found
+
+    steady = estimates(flipping=False)
+    assert steady and steady[0][0] == action, steady
+    assert estimates(flipping=True) == steady

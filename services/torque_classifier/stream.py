@@ -110,6 +110,19 @@ TAIL_S = 0.25
 FORCE = 3  # the force's channels lead the wrench features (wrench.py's CHANNELS)
 
 
+def unwrapped(position: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """``position`` (rad) within half a turn of ``previous``, each joint's.
+
+    A joint at ±π (the Gen3's joint 3 at the handover pose) reads −π and +π by turns. The
+    grid's samples mix neighbouring raw ones (interpolation, a bin's mean), and −π with +π
+    gave 0: the force at the object computed there was a jolt that was nobody's, and a
+    ROS 2 arm's hold, its 100 Hz stamps decimated to 20 and 30 ms apart, was read as a bump
+    (the emulated hardware profile, 2026-12-22). Every use of a position is periodic or a
+    difference (the wrench's kinematics, the yield watch), so a continuous angle serves.
+    """
+    return previous + np.remainder(position - previous + np.pi, 2 * np.pi) - np.pi
+
+
 @dataclass
 class WindowReady:
     onset_ns: int
@@ -219,12 +232,15 @@ class RobotStream:
         the arm moves or settles.
         """
         effort = np.asarray(effort, dtype=float)
-        if self.features is not None:
-            if position is None:
-                raise ValueError("this stream's features need the joint positions")
-            effort = np.concatenate([np.asarray(position, dtype=float), effort])
+        if self.features is not None and position is None:
+            raise ValueError("this stream's features need the joint positions")
         if self.last_stamp is not None and stamp_ns - self.last_stamp > MAX_GAP_S * 1e9:
             self.restart()
+        if self.features is not None:
+            position = np.asarray(position, dtype=float)
+            if self.last_effort is not None:
+                position = unwrapped(position, self.last_effort[: len(position)])
+            effort = np.concatenate([position, effort])
         ready: list[WindowReady] = []
         if self.last_stamp is None:
             self.next_grid = stamp_ns
