@@ -15,8 +15,10 @@ import threading
 class ClockMap:
     """``window``: the most samples the estimate keeps; ``span_ns``: also only those received
     within this of the newest, for a device clock that may stall and catch up (a simulated
-    world's on a loaded host): samples that came before a stall would hold the offset at its
-    old value until ``window`` new ones had come, and put the device's time ahead of itself.
+    world's on a loaded host). Without it the samples from before a stall hold the offset
+    at its old value until ``window`` new ones have come: the device's times after the
+    stall are put too early on the host's clock, and a host time (a camera frame's receipt)
+    too late on the device's.
     """
 
     def __init__(self, window: int = 90, span_ns: int | None = None) -> None:
