@@ -1,5 +1,6 @@
 """torque_classifier: onset, windows, resampling, bag import, model, training, service."""
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -853,9 +854,16 @@ def test_the_studys_held_push_that_drifted_is_one_act_and_a_push() -> None:
     assert model.config.labels[int(np.argmax(probabilities[0]))] == "push"
 
 
-def _played_through_the_pipeline(torques: np.ndarray, handovers_ns: set[int]) -> tuple:
+def _played_through_the_pipeline(
+    torques: np.ndarray,
+    handovers_ns: set[int],
+    stamp_of: Callable[[int], int] | None = None,
+    position_of: Callable[[int], np.ndarray] | None = None,
+) -> tuple:
     """The committed models' estimates of ``torques`` (40 Hz, a still arm at the handover
-    pose), a new handover begun at each of ``handovers_ns``; and the pipeline."""
+    pose), a new handover begun at each of ``handovers_ns``; and the pipeline. ``stamp_of``
+    and ``position_of``: sample k's stamp and joint positions, if not its grid time and the
+    pose."""
     from common import gen3
     from services.torque_classifier.model import Classifier
     from services.torque_classifier.pipeline import RobotPipeline
@@ -863,13 +871,15 @@ def _played_through_the_pipeline(torques: np.ndarray, handovers_ns: set[int]) ->
     from tools.scenario_play import JOINT_PERIOD_S
 
     pipeline = RobotPipeline(Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL))
-    position, still = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
+    pose, still = np.asarray(gen3.Q_HANDOVER), np.zeros(7)
     period_ns = round(JOINT_PERIOD_S * 1e9)
     estimates = []
     for k, effort in enumerate(torques):
         if k * period_ns in handovers_ns:
             pipeline.new_handover()  # what the service does on the gripper's new grasp
-        estimates += pipeline.push(k * period_ns, position, still, effort)
+        stamp = k * period_ns if stamp_of is None else stamp_of(k)
+        position = pose if position_of is None else position_of(k)
+        estimates += pipeline.push(stamp, position, still, effort)
     return estimates, pipeline
 
 
@@ -970,9 +980,6 @@ def test_an_act_reads_the_same_when_the_arm_gives_joint_3_as_minus_and_plus_pi_b
     read as bumps (2026-12-22), and here all three acts of each kind were misread. Read so,
     every act now gets the estimates it gets from a joint that stays at −π."""
     from common import gen3
-    from services.torque_classifier.model import Classifier
-    from services.torque_classifier.pipeline import RobotPipeline
-    from services.torque_classifier.service import DEFAULT_EARLY_MODEL, DEFAULT_MODEL
     from sim.scenarios import plan_scenario
     from tools.scenario_play import JOINT_PERIOD_S, simulate_torques
 
@@ -980,22 +987,21 @@ def test_an_act_reads_the_same_when_the_arm_gives_joint_3_as_minus_and_plus_pi_b
     period_ns = round(JOINT_PERIOD_S * 1e9)
     pose = np.asarray(gen3.Q_HANDOVER, dtype=float)
     assert abs(abs(pose[2]) - np.pi) < 1e-6  # the pose this is about
-    main, early = Classifier.load(DEFAULT_MODEL), Classifier.load(DEFAULT_EARLY_MODEL)
 
     def estimates(flipping: bool) -> list[tuple[str, int]]:
-        pipeline = RobotPipeline(main, early)
-        pipeline.new_handover()
-        found = []
-        for k, effort in enumerate(torques):
+        def position_of(k: int) -> np.ndarray:
             position = pose.copy()
             if flipping:
                 position[2] = np.pi if k % 3 == 0 else -np.pi
-            stamp = k * period_ns + 5_000_000 * (k % 2)  # 100 Hz stamps kept at 40 Hz
-            found += [
-                (e.label, e.ready.onset_ns)
-                for e in pipeline.push(stamp, position, np.zeros(7), effort)
-            ]
-        return found
+            return position
+
+        found, _ = _played_through_the_pipeline(
+            torques,
+            {0},
+            stamp_of=lambda k: k * period_ns + 5_000_000 * (k % 2),  # 100 Hz kept at 40 Hz
+            position_of=position_of,
+        )
+        return [(e.label, e.ready.onset_ns) for e in found]
 
     steady = estimates(flipping=False)
     assert steady and steady[0][0] == action, steady
