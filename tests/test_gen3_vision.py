@@ -86,6 +86,40 @@ def test_a_frame_handler_that_raises_is_reported_and_the_stream_goes_on() -> Non
     assert "deque mutated during iteration" in bad[0]
 
 
+def test_a_stream_whose_start_fails_says_why_and_tries_again(monkeypatch) -> None:
+    """Any error in a try of the pipeline (at 238d909, PyGObject's Gst.State seen half
+    filled on the stream's thread) is told to ``on_bad``, and the stream starts again."""
+    rgb, depth = np.zeros((240, 424, 3), np.uint8), np.full((240, 424), 1000, np.uint16)
+    emulator = Gen3VisionEmulator(lambda: (rgb.copy(), depth), COLOR, (320, 180), port=0)
+    Gst = emulator.Gst  # noqa: N806 (the binding's own name)
+    real, tries = Gst.parse_launch, []
+
+    def failing_once(description: str) -> object:
+        tries.append(description)
+        if len(tries) == 1:
+            raise AttributeError("type object 'State' has no attribute 'PLAYING'")
+        return real(description)
+
+    monkeypatch.setattr(Gst, "parse_launch", failing_once)
+    handled: list[int] = []
+    bad: list[str] = []
+    stream = RtspStream(
+        f"rtsp://127.0.0.1:{emulator.port}/color",
+        "color",
+        lambda stamp, _frame: handled.append(stamp),
+        lambda _u, r: bad.append(r),
+    )
+    try:
+        wait_for(lambda: len(handled) >= 3, 20)
+    finally:
+        stream.close()
+        emulator.close()
+    assert len(tries) >= 2
+    assert bad[0] == (
+        "the stream failed: AttributeError(\"type object 'State' has no attribute 'PLAYING'\")"
+    )
+
+
 @pytest.mark.timeout(300)
 def test_the_pipeline_releases_pulls_and_keeps_a_push_through_the_gen3s_camera(
     router: str, spawn, tmp_path: Path

@@ -36,6 +36,7 @@ PIPELINES = {
     "video/x-raw,format=GRAY16_LE ! appsink name=sink sync=false max-buffers=2 drop=true",
 }
 log = logging.getLogger("handover.robot_bridge")
+_LOADING = threading.Lock()
 
 
 def load_gstreamer() -> Any:
@@ -53,7 +54,14 @@ def load_gstreamer() -> Any:
         from gi.repository import Gst
     except (ImportError, ValueError) as error:
         raise BackendError(f"{GSTREAMER_INSTALL} ({error})") from error
-    Gst.init(None)
+    with _LOADING:
+        Gst.init(None)
+        # PyGObject fills a type's attributes on first use, and a stream's thread that met
+        # another filling Gst.State saw none ("type object 'State' has no attribute
+        # 'PLAYING'", the bridge's colour stream dead from its start, 2026-12-22): the ones
+        # the streams use are filled here, on the thread that makes them.
+        _ = (Gst.State.PLAYING, Gst.State.NULL, Gst.MessageType.ERROR, Gst.MessageType.EOS)
+        _ = (Gst.MSECOND, Gst.FlowReturn.OK, Gst.FlowReturn.FLUSHING)
     return Gst
 
 
@@ -92,39 +100,46 @@ class RtspStream:
         self._thread.start()
 
     def _run(self) -> None:
-        Gst = self.Gst  # noqa: N806 (the binding's own name)
         while not self._stop.is_set():
-            pipeline = Gst.parse_launch(
-                PIPELINES[self.kind].format(url=self.url, latency=RTSP_LATENCY_MS)
-            )
+            try:
+                self._play()
+            except Exception as error:  # whatever ended this try, the stream tries again
+                self.on_bad(self.url, f"the stream failed: {error!r}")
+            self._stop.wait(0.5)  # the camera went away: try again
+
+    def _play(self) -> None:
+        """One pipeline, from its start to the stream's end, an error or close."""
+        Gst = self.Gst  # noqa: N806 (the binding's own name)
+        pipeline = Gst.parse_launch(
+            PIPELINES[self.kind].format(url=self.url, latency=RTSP_LATENCY_MS)
+        )
+        try:
             sink, bus = pipeline.get_by_name("sink"), pipeline.get_bus()
             pipeline.set_state(Gst.State.PLAYING)
-            try:
-                while not self._stop.is_set():
-                    message = bus.pop_filtered(Gst.MessageType.ERROR | Gst.MessageType.EOS)
-                    if message is not None:
-                        why = "the stream ended"
-                        if message.type == Gst.MessageType.ERROR:
-                            why = message.parse_error()[0].message
-                        self.on_bad(self.url, why)
-                        break
-                    sample = sink.emit("try-pull-sample", 100 * Gst.MSECOND)
-                    if sample is None:
-                        continue
-                    stamp = time.time_ns() - RTSP_LATENCY_MS * 1_000_000
-                    try:
-                        frame = frame_of(sample, self.kind)
-                    except ValueError as error:
-                        self.on_bad(self.url, f"a frame of the wrong size: {error}")
-                        continue
-                    self.frames += 1
-                    try:
-                        self.handler(stamp, frame)
-                    except Exception as error:  # a bug downstream must not end the stream
-                        self.on_bad(self.url, f"the frame's handler failed: {error!r}")
-            finally:
-                pipeline.set_state(Gst.State.NULL)
-            self._stop.wait(0.5)  # the camera went away: try again
+            while not self._stop.is_set():
+                message = bus.pop_filtered(Gst.MessageType.ERROR | Gst.MessageType.EOS)
+                if message is not None:
+                    why = "the stream ended"
+                    if message.type == Gst.MessageType.ERROR:
+                        why = message.parse_error()[0].message
+                    self.on_bad(self.url, why)
+                    return
+                sample = sink.emit("try-pull-sample", 100 * Gst.MSECOND)
+                if sample is None:
+                    continue
+                stamp = time.time_ns() - RTSP_LATENCY_MS * 1_000_000
+                try:
+                    frame = frame_of(sample, self.kind)
+                except ValueError as error:
+                    self.on_bad(self.url, f"a frame of the wrong size: {error}")
+                    continue
+                self.frames += 1
+                try:
+                    self.handler(stamp, frame)
+                except Exception as error:  # a bug downstream must not end the stream
+                    self.on_bad(self.url, f"the frame's handler failed: {error!r}")
+        finally:
+            pipeline.set_state(Gst.State.NULL)
 
     def close(self) -> None:
         self._stop.set()
