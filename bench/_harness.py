@@ -63,6 +63,36 @@ def cpu_times() -> tuple[int, int]:
     return fields[7], sum(fields)
 
 
+def speed_reference_us(rounds: int = 5, iterations: int = 20_000) -> float:
+    """How fast this machine runs fixed work now: µs an iteration, the best of ``rounds``.
+
+    The virtual machines these figures come from differ from boot to boot: the same
+    services' per-sample logic (``bench_per_sample`` at 2df814e) took 44.7–46.7 µs a joint
+    state on 2026-12-18's boot and 20.5–20.6 µs on 2026-12-24's, with nothing stolen on
+    either. A latency measured on one boot says little about another without a figure of
+    the machine's own speed beside it. The work is the pipeline's kind (numpy on seven
+    values, a comprehension over them, a dict's lookups) and must never change, or figures
+    taken before and after the change no longer compare.
+    """
+    import numpy as np
+
+    base = np.linspace(-1.0, 1.0, 7)
+    scale = np.full(7, 0.5)
+    table = {f"r{k:03d}": k for k in range(100)}
+    best = float("inf")
+    for _ in range(rounds):
+        started = time.perf_counter()
+        total = 0.0
+        value = base
+        for k in range(iterations):
+            value = np.abs((value - base) * scale) + base
+            total += float(value.max())
+            total += sum([v * 0.5 for v in value.tolist()])
+            total += table[f"r{k % 100:03d}"]
+        best = min(best, (time.perf_counter() - started) / iterations * 1e6)
+    return round(best, 3)
+
+
 class HostMeter:
     """What the machine itself did to latency while it runs: stolen CPU time and wake-ups.
 
@@ -74,8 +104,11 @@ class HostMeter:
     on this machine, at that moment, stands on.
     """
 
-    def __init__(self, seconds: float, period_s: float = 1.0) -> None:
+    def __init__(
+        self, seconds: float, period_s: float = 1.0, speed_us: float | None = None
+    ) -> None:
         self.seconds = seconds
+        self.speed_us = speed_us  # speed_reference_us() just before, where the caller took it
         self.period_s = period_s
         self.shares: list[float] = []
         self._stop = threading.Event()
@@ -119,6 +152,7 @@ class HostMeter:
             "steal_max_1s": round(max(self.shares, default=0.0), 3),
             "wake_late_ms_p99": self._wake.get("p99"),
             "wake_late_ms_max": self._wake.get("max"),
+            "speed_us": self.speed_us,
         }
 
 

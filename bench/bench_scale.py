@@ -27,7 +27,9 @@ Everything, the fleet included, shares this machine's cores: the figures are for
 whole pipeline on them. ``host``: what the machine did to latency during the step, so that
 a tail can be told the host's or ours: the share of its CPU time that the hypervisor gave to
 others (``steal``, and in the worst second), and how late a process doing nothing but sleep
-1 ms woke (``wake_late_ms_p99``, ``_max``; ``bench/_harness.py``, ``HostMeter``).
+1 ms woke (``wake_late_ms_p99``, ``_max``; ``bench/_harness.py``, ``HostMeter``), and how
+fast the machine ran fixed work just before the step (``speed_us``, ``speed_reference_us``:
+the same code ran twice as fast on one boot as on another, so a figure is read beside it).
 
 ``--segments``: an observer process beside the pipeline (``bench/segments.py``) also
 splits each release into the classifier's share, the estimate's way to fusion and
@@ -54,7 +56,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench._harness import HostMeter, free_port, handover, percentile, result
+from bench._harness import HostMeter, free_port, handover, percentile, result, speed_reference_us
 from bench.fleet import FUSION_FLAGS, GAP_S, RECEIVE, Fleet, cpu_s, rss_mb, simulate_acts
 from bench.segments import Observer
 from common import keys
@@ -81,6 +83,7 @@ def run_step(
     classifiers: int = 1,
 ) -> dict[str, Any]:
     names = [f"r{i:03d}" for i in range(1, robots + 1)]
+    speed_us = speed_reference_us()  # before any service runs: the machine's own speed now
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     tag = f"{robots}-{'baseline' if tree else 'current'}"
@@ -116,7 +119,7 @@ def run_step(
         cpu_before = {name: cpu_s(proc.pid) for name, proc in procs.items()}
         cpu_before["fleet"] = cpu_s(os.getpid())
         started = time.monotonic()
-        with HostMeter(seconds) as host:
+        with HostMeter(seconds, speed_us=speed_us) as host:
             fleet.run(seconds, fleet.cycle_s() if spread == "apart" else GAP_S)
         elapsed = time.monotonic() - started
         cpu_after = {name: cpu_s(proc.pid) for name, proc in procs.items()}

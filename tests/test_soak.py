@@ -27,17 +27,20 @@ def test_ten_robots_for_a_minute_miss_nothing_drop_nothing_and_record_a_valid_fi
         assert figures["growth_pct"] < 10, (name, report["memory"])
 
 
-def test_the_host_meter_reads_stolen_cpu_time_and_how_late_a_bare_process_wakes() -> None:
+def test_the_host_meter_reads_stolen_cpu_time_how_late_a_bare_process_wakes_and_its_speed() -> None:
     """bench_scale's step reports what the machine did to latency beside the pipeline's."""
     import time
 
-    from bench._harness import HostMeter, cpu_times
+    from bench._harness import HostMeter, cpu_times, speed_reference_us
 
     stolen, total = cpu_times()
     assert 0 <= stolen <= total
-    with HostMeter(2.0) as host:
+    speed_us = speed_reference_us(rounds=2, iterations=2000)
+    assert 0.0 < speed_us < 1000.0
+    with HostMeter(2.0, speed_us=speed_us) as host:
         time.sleep(2.0)
     figures = host.summary()
+    assert figures["speed_us"] == speed_us
     assert 0.0 <= figures["steal"] <= 1.0 and 0.0 <= figures["steal_max_1s"] <= 1.0
     assert len(host.shares) >= 1
     p99, worst = figures["wake_late_ms_p99"], figures["wake_late_ms_max"]
