@@ -168,6 +168,24 @@ def test_a_gentle_hold_is_borne_out_after_it_joined_the_running_baseline() -> No
     assert gentle.problem(now, "hold", ONSET) is None
 
 
+def test_a_hold_whose_tremor_dips_under_the_quiet_threshold_keeps_its_force() -> None:
+    # Sealed round 10's sq22 hold: 1.4 N up, one sample of it under 1 N after 0.7 s. The
+    # baseline's span then held no quiet sample; the hold's own samples became the
+    # baseline, and its full window was refused as "missing" (replayed, every time).
+    guard, now = fed((0.0, 0.0, 1.4), load_ms=700)
+    guard.push(now + 25 * MS, Q, torques_for(np.array([0.0, 0.0, 0.6])))  # the dip
+    t = now + 50 * MS
+    for _ in range(12):
+        guard.push(t, Q, torques_for(np.array([0.0, 0.0, 1.4])))
+        t += 25 * MS
+    now = t - 25 * MS
+    mean = guard.mean_force(now)
+    assert mean is not None and abs(float(mean[2]) - 1.4) < 0.05, mean
+    assert guard.problem(now, "hold", ONSET) is None
+    borne = guard.bearing(now, "hold", ONSET)
+    assert borne is not None and "+1.40) N since the onset" in borne, borne
+
+
 def test_what_bore_a_receiving_estimate_out_is_said() -> None:
     held, now = fed((0.1, 0.2, 0.6))
     assert held.bearing(now, "hold", ONSET) == (
