@@ -94,16 +94,13 @@ def test_the_grasp_selects_where_the_force_acts(kinematics) -> None:
 def test_the_kept_baseline_is_the_mean_of_the_quiet_samples_in_its_window(kinematics) -> None:
     """The running sum (kept for fusion's per-sample cost) against the plain definition:
     the mean of the quiet samples stamped within [t − 600 ms, t − 100 ms], t the reference
-    (now, or the start of the force under way), or where fewer than two are, the last such
-    mean (none before the first), over rests, pushes and pulls with jitter."""
+    (now, or the start of the force under way), over rests, pushes and pulls with jitter."""
     model = kinematics["pinch"]
     q = np.asarray(gen3.Q_HANDOVER)
     config = ForceConfig()
     monitor = ForceMonitor(config, kinematics)
     rng = np.random.default_rng(3)
     quiet: list[tuple[int, np.ndarray]] = []
-    last: np.ndarray | None = None
-    stood = 0  # references at which the last baseline stood in for an empty window
     stamp = 0
     for piece in range(40):
         force = np.zeros(3) if piece % 2 == 0 else rng.uniform(-12, 12, 3)
@@ -115,15 +112,10 @@ def test_the_kept_baseline_is_the_mean_of_the_quiet_samples_in_its_window(kinema
                 tau for t, tau in quiet if reference - 600 * MS <= t <= reference - 100 * MS
             ]
             before = monitor.baseline(reference)
-            if len(expected) < 2 and last is None:
+            if len(expected) < 2:
                 assert before is None
-            elif len(expected) < 2:
-                assert before is not None and np.allclose(before, last)
-                stood += 1
             else:
-                last = np.mean(expected, axis=0)
-                assert before is not None and np.allclose(before, last)
+                assert before is not None and np.allclose(before, np.mean(expected, axis=0))
             monitor.push(stamp, q, effort)
             if monitor.active_since is None:
                 quiet.append((stamp, np.asarray(effort)))
-    assert stood > 0  # acts outlasted the window: the case the stand-in is for

@@ -45,16 +45,7 @@ class ForceTrigger:
 class QuietBaseline:
     """τ₀: the mean of the quiet samples stamped within [r − gap − length, r − gap], r the
     reference (never going back), kept as a running sum: fusion asks for it at every joint
-    state of every robot it serves.
-
-    Where that span holds fewer than two quiet samples, the last baseline made of two or
-    more stands: an act longer than the span leaves no quiet sample in it, and the torques
-    of the untouched arm are what they were before the act. Without that, one sample of a
-    hold that dipped under ``quiet_n`` (its tremor) moved the reference to the present, found
-    no baseline there, and the hold's own samples became the new one: the force vanished
-    from the estimate, and the push guard refused the hold as "missing" (sealed round 10's
-    sq22 hold, kept so 1.05 s into it; replayed, every time).
-    """
+    state of every robot it serves."""
 
     def __init__(self, length_ms: float, gap_ms: float) -> None:
         self.gap_ns = round(gap_ms * 1e6)
@@ -63,20 +54,18 @@ class QuietBaseline:
         self._pending: deque[tuple[int, np.ndarray]] = deque()  # not yet ``gap`` old
         self._sum = np.zeros(0)
         self._slides = 0
-        self._last: np.ndarray | None = None  # the last baseline of two samples or more
 
     def clear(self) -> None:
         self._window.clear()
         self._pending.clear()
         self._sum = np.zeros(0)
-        self._last = None
 
     def add(self, stamp_ns: int, tau: np.ndarray) -> None:
         """A quiet sample (stamps increasing)."""
         self._pending.append((stamp_ns, tau))
 
     def at(self, reference_ns: int) -> np.ndarray | None:
-        """The baseline for ``reference_ns``; None until two quiet samples have made one."""
+        """The baseline for ``reference_ns``; None while fewer than two samples make it."""
         end = reference_ns - self.gap_ns
         start = end - self.length_ns
         while self._pending and self._pending[0][0] <= end:
@@ -89,9 +78,8 @@ class QuietBaseline:
         if self._window and self._slides % 1000 == 0:  # rounding never accumulates
             self._sum = np.sum([tau for _, tau in self._window], axis=0)
         if len(self._window) < 2:
-            return self._last
-        self._last = self._sum / len(self._window)
-        return self._last
+            return None
+        return self._sum / len(self._window)
 
 
 class ForceMonitor:

@@ -65,6 +65,13 @@ from common.vocabulary import HOLDING_GRASPS
 from services.fusion.force import ForceConfig, QuietBaseline
 
 REMAP_RAD = 1e-3
+# A force under way ends only once it has stayed under ``quiet_n`` this long. LAB.md §5's
+# tremor (8-12 Hz, up to 1 N) takes a gentle hold under it for a sample or two (a half
+# period is at most 62 ms); ended there, the baseline's reference moved to the present,
+# whose span held no quiet sample, and the hold's own samples became the new baseline: its
+# force vanished, and its full window was refused as "missing" (sealed round 10's sq22
+# hold, replayed: kept every time).
+QUIET_END_NS = 100_000_000
 PULLS = frozenset({"pull", "pull-up"})
 SNAPSHOT_NS = 100_000_000  # the baseline is kept this often, to be had as of an act's onset
 SNAPSHOTS_NS = 3_000_000_000  # for this long (an estimate comes within 1 s of its onset)
@@ -140,10 +147,12 @@ class PushGuard:
         self.grasp = next(iter(maps))
         # ForceMonitor's rule, without its trigger: a sample under ``quiet_n`` is the arm
         # untouched and joins the baseline; while a force is on, the baseline is the one
-        # from before it began.
+        # from before it began, and it is on until it has been quiet for QUIET_END_NS
+        # (ForceMonitor ends it at the first quiet sample).
         self.quiet_n2 = force.quiet_n**2
         self.baseline = QuietBaseline(force.baseline_ms, force.baseline_gap_ms)
         self.active_since: int | None = None
+        self.quiet_since: int | None = None  # a force under way went quiet here
         # stamp, force, the input (τ, or the sensor's force in base axes)
         self.recent: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
         self.snapshots: deque[tuple[int, np.ndarray]] = deque()  # stamp, baseline then
@@ -173,7 +182,7 @@ class PushGuard:
 
     def reset(self) -> None:
         self.baseline.clear()
-        self.active_since = None
+        self.active_since = self.quiet_since = None
         self.recent.clear()
         self.snapshots.clear()
         self.live = False
@@ -211,10 +220,16 @@ class PushGuard:
         force = force_map @ (tau - baseline)
         x, y, z = force.tolist()
         if x * x + y * y + z * z < self.quiet_n2:
-            self.active_since = None
             self.baseline.add(stamp_ns, tau)
-        elif self.active_since is None:
-            self.active_since = stamp_ns
+            if self.active_since is not None:
+                if self.quiet_since is None:
+                    self.quiet_since = stamp_ns
+                if stamp_ns - self.quiet_since >= QUIET_END_NS:
+                    self.active_since = self.quiet_since = None
+        else:
+            self.quiet_since = None
+            if self.active_since is None:
+                self.active_since = stamp_ns
         self.recent.append((stamp_ns, force, tau))
         while self.recent[0][0] < stamp_ns - self._kept_ns:
             self.recent.popleft()
