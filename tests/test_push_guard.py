@@ -171,7 +171,7 @@ def test_a_gentle_hold_is_borne_out_after_it_joined_the_running_baseline() -> No
 def test_a_hold_whose_tremor_dips_under_the_quiet_threshold_keeps_its_force() -> None:
     # Sealed round 10's sq22 hold: 1.4 N up, one sample of it under 1 N after 0.7 s. The
     # baseline's span then held no quiet sample; the hold's own samples became the
-    # baseline, and its full window was refused as "missing" (replayed, every time).
+    # baseline, and its full window was refused as "missing" (in both replays of it).
     guard, now = fed((0.0, 0.0, 1.4), load_ms=700)
     guard.push(now + 25 * MS, Q, torques_for(np.array([0.0, 0.0, 0.6])))  # the dip
     t = now + 50 * MS

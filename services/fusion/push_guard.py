@@ -70,7 +70,7 @@ REMAP_RAD = 1e-3
 # period is at most 62 ms); ended there, the baseline's reference moved to the present,
 # whose span held no quiet sample, and the hold's own samples became the new baseline: its
 # force vanished, and its full window was refused as "missing" (sealed round 10's sq22
-# hold, replayed: kept every time).
+# hold, kept in both replays of it).
 QUIET_END_NS = 100_000_000
 PULLS = frozenset({"pull", "pull-up"})
 SNAPSHOT_NS = 100_000_000  # the baseline is kept this often, to be had as of an act's onset
