@@ -27,10 +27,11 @@ def fed(
     hold_n: float = FusionConfig().push_guard_hold_n,
     quiet_ms: int = 800,
     load_ms: int = 300,
+    hold_back_n: float = FusionConfig().push_guard_hold_back_n,
 ) -> tuple[PushGuard, int]:
     """A guard that saw the arm untouched for ``quiet_ms``, then ``force`` for ``load_ms``;
     and the stamp of its newest sample. The load began at ``quiet_ms``."""
-    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), pull_n, hold_n)
+    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), pull_n, hold_n, hold_back_n=hold_back_n)
     guard.set_grasp("pinch")
     t = 0
     for _ in range(quiet_ms // 25):
@@ -112,6 +113,24 @@ def test_a_hold_estimate_must_carry_what_a_hold_carries() -> None:
     assert problem is not None and problem.startswith("not held"), problem
     gentlest, now = fed((0.0, 0.0, 0.5))
     assert gentlest.problem(now, "hold", ONSET) is None
+
+
+def test_a_hold_estimate_whose_force_goes_back_is_a_push_not_a_hold() -> None:
+    # Sealed round 11's false release: a push's window read as a hold, borne out by 1.25 N
+    # going back by 1.24 N, under the 3 N push rule.
+    pushed, now = fed((-1.24, -0.17, -0.01))
+    assert pushed.mean_force(now) is not None and pushed.problem(now, "pull", ONSET) is not None
+    problem = pushed.problem(now, "hold", ONSET)
+    assert problem is not None and problem.startswith("not held"), problem
+    assert "goes back by more than 1 N and more than it carries up" in problem
+    off, now = fed((-1.24, -0.17, -0.01), hold_back_n=0.0)
+    assert off.problem(now, "hold", ONSET) is None
+    # A hold supports the object: one tilted back but carrying more up, and a gentle one
+    # pressed back by less than 1 N (the development population's went back by 0.84 N at
+    # most), are holds.
+    for force in ((-1.2, 0.1, 1.5), (-0.45, 0.2, 0.2), (-0.9, 0.0, 0.0)):
+        hold, now = fed(force)
+        assert hold.problem(now, "hold", ONSET) is None, force
 
 
 def trembling(
@@ -223,6 +242,10 @@ def test_bad_settings_are_refused() -> None:
         PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_n=-1.0)
     with pytest.raises(ValueError):
         PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_span_ms=0.0)
+    with pytest.raises(ValueError):
+        PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_back_n=-1.0)
+    with pytest.raises(ValueError):
+        FusionConfig(push_guard_hold_back_n=-1.0)
 
 
 def sensed(

@@ -68,6 +68,13 @@ class FusionConfig:
     push_guard_hold_n: float = setting(
         0.45, "…and on a hold estimate while the force since its onset is under this (N; 0: off)"
     )
+    # A hold supports the object (LAB.md §5): up, with some sideways. Sealed round 11 released
+    # a push whose window read as a hold, borne out by 1.25 N that went back by 1.24 N.
+    push_guard_hold_back_n: float = setting(
+        1.0,
+        "…and on a hold estimate whose force since its onset goes back toward the robot by "
+        "more than this and by more than it carries up (N; 0: off)",
+    )
     push_guard_span_ms: float = setting(100.0, "the push guard averages the force this long (ms)")
     # §5's tremor (8–12 Hz, up to 1 N) is bigger than a touch's gap to a hold: two to three
     # of its periods average it out (services/fusion/push_guard.py).
@@ -88,8 +95,10 @@ class FusionConfig:
         if self.vision_frames < 1 or self.queue_size < 1 or self.skew_frames < 1:
             raise ValueError("vision_frames, queue_size and skew_frames must be at least 1")
         self.motion_rule()  # checks the motion settings
-        if self.push_guard_pull_n < 0 or self.push_guard_hold_n < 0:
-            raise ValueError("push_guard_pull_n and push_guard_hold_n must be at least 0")
+        if min(self.push_guard_pull_n, self.push_guard_hold_n, self.push_guard_hold_back_n) < 0:
+            raise ValueError(
+                "push_guard_pull_n, push_guard_hold_n and push_guard_hold_back_n must be ≥ 0"
+            )
         if self.push_guard_n < 0 or self.push_guard_span_ms <= 0:
             raise ValueError("push_guard_n must be at least 0 and push_guard_span_ms positive")
         if self.push_guard_hold_span_ms <= 0:
@@ -117,4 +126,5 @@ class FusionConfig:
             self.push_guard_hold_n,
             self.push_guard_hold_span_ms,
             self.push_guard_source,
+            self.push_guard_hold_back_n,
         )

@@ -33,7 +33,14 @@ decides. The sealed rounds that led here: at 0.3 N one touch in five was release
 0.406 N (round 6); at 0.45 N, an early estimate over the 150 ms since its onset, by 0.45 N
 (round 7); none in round 8. Replayed as development data, the touch with the most tremor
 read 0.63 N over 100 ms and 0.28 N over 250 ms.
-Those two checks apply only once the handover's joint torques have changed at all: a
+**A hold's direction.** A hold supports the object (§5: vertical support, with some
+sideways): a hold estimate whose force since the onset goes back toward the robot by more
+than ``hold_back_n`` (1 N) and by more than it carries up is refused ("not held: … a push's
+direction"). Sealed round 11 released a bump then a push whose push window read as a hold
+(p = 0.71), borne out by 1.25 N that went back by 1.24 N: the window's onset lay inside the
+push, so its force since then was a fraction of the push, under the 3 N push rule. The
+development population's holds went back by 0.84 N at most (at 0.25–1 s after the onset).
+Those checks apply only once the handover's joint torques have changed at all: a
 client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
 that is not a real arm) bears nothing out, and must not be refused for it.
 
@@ -129,17 +136,19 @@ class PushGuard:
         hold_n: float = 0.0,
         hold_span_ms: float = 250.0,
         source: str = "torques",
+        hold_back_n: float = 0.0,
     ) -> None:
         if source not in SOURCES:
             raise ValueError(f"the push guard's source {source!r} must be one of {SOURCES}")
-        if threshold_n <= 0 or span_ms <= 0 or hold_span_ms <= 0 or pull_n < 0 or hold_n < 0:
-            raise ValueError(
-                "the push guard's threshold and spans must be positive, pull_n and hold_n ≥ 0"
-            )
+        if threshold_n <= 0 or span_ms <= 0 or hold_span_ms <= 0:
+            raise ValueError("the push guard's threshold and spans must be positive")
+        if pull_n < 0 or hold_n < 0 or hold_back_n < 0:
+            raise ValueError("the push guard's pull_n, hold_n and hold_back_n must be ≥ 0")
         self.source = source
         self.threshold_n = threshold_n
         self.pull_n = pull_n
         self.hold_n = hold_n
+        self.hold_back_n = hold_back_n
         self.span_ns = round(span_ms * 1e6)
         self.hold_span_ns = round(hold_span_ms * 1e6)
         self._kept_ns = max(self.span_ns, self.hold_span_ns)  # how far back ``recent`` goes
@@ -171,9 +180,12 @@ class PushGuard:
         hold_n: float = 0.0,
         hold_span_ms: float = 250.0,
         source: str = "torques",
+        hold_back_n: float = 0.0,
     ) -> "PushGuard":
         maps = {str(g): CachedForceMap(Gen3Kinematics(grasp=g)) for g in HOLDING_GRASPS}
-        return cls(threshold_n, span_ms, force, maps, pull_n, hold_n, hold_span_ms, source)
+        return cls(
+            threshold_n, span_ms, force, maps, pull_n, hold_n, hold_span_ms, source, hold_back_n
+        )
 
     def set_grasp(self, grasp: str) -> None:
         if grasp in self.maps and grasp != self.grasp:
@@ -315,6 +327,14 @@ class PushGuard:
                 f"not held: the force at the object {since} is under {self.hold_n:g} N, "
                 "less than a hold carries"
             ), None
+        if label == "hold" and self.hold_back_n > 0:
+            back_borne, up_borne = -float(borne[0]), float(borne[2])
+            if back_borne > self.hold_back_n and back_borne > up_borne:
+                return (
+                    f"not held: the force at the object {since} goes back by more than "
+                    f"{self.hold_back_n:g} N and more than it carries up: a push's direction, "
+                    "not a hold's"
+                ), None
         return None, f"borne out: the force at the object {since}"
 
     def _borne(self, now_ns: int, label: str | None, onset_ns: int | None) -> np.ndarray | None:
