@@ -663,6 +663,51 @@ def test_a_hold_estimate_without_a_hold_carried_is_kept_and_says_why() -> None:
     assert decision.release, decision.reason
 
 
+def test_a_full_window_read_as_no_action_whose_force_is_a_holds_is_released_as_a_hold() -> None:
+    rig = Rig("fusion").holding()
+    carried = _pushed_torques((0.2, 0.3, 1.2))  # a hold carrying the bottle
+    rig.advance(300, effort=carried)
+    rig.frame(True)
+    onset = rig_onset(rig) - 100
+    assert not any(d.release for d in rig.action("no-action", onset, complete=False))
+    rig.advance(25, effort=carried)
+    rig.frame(True)
+    [decision] = [d for d in rig.action("no-action", onset) if d.action]
+    assert decision.release, decision.reason
+    assert decision.action == "no-action"  # the estimate, as the classifier made it
+    assert "action no-action (p=0.95, full window, fcn) read as a hold by the force: the " in (
+        decision.reason
+    )
+    assert "+1.20) N since the onset" in decision.reason
+    off = Rig("fusion", hold_by_force=False).holding()
+    off.advance(300, effort=_pushed_torques((0.2, 0.3, 1.2)))
+    off.frame(True)
+    [kept] = [d for d in off.action("no-action", rig_onset(off) - 100) if d.action]
+    assert not kept.release and "is not a receive action" in kept.reason
+
+
+@pytest.mark.parametrize(
+    "force",
+    [(0.05, 0.0, 0.1), (-1.3, 0.0, 0.1), (0.0, 0.0, -5.0)],
+    ids=["nothing carried", "pressed back", "pushed down"],
+)
+def test_a_no_action_window_without_a_holds_force_is_kept(force) -> None:
+    rig = Rig("fusion").holding()
+    rig.advance(300, effort=_pushed_torques(force))
+    rig.frame(True)
+    [decision] = [d for d in rig.action("no-action", rig_onset(rig) - 100) if d.action]
+    assert not decision.release and "is not a receive action" in decision.reason
+
+
+def test_a_client_that_plays_the_arm_with_constant_torques_gets_no_hold_from_no_action() -> None:
+    constant = [1.5, -2.0, 0.3, 4.0, 0.1, 0.2, 0.0]
+    rig = Rig("fusion").holding(constant)
+    rig.advance(600, effort=constant)
+    rig.frame(True)
+    [decision] = [d for d in rig.action("no-action", onset_ms=rig_onset(rig)) if d.action]
+    assert not decision.release, decision.reason
+
+
 def test_an_early_hold_estimate_waits_for_a_full_span_of_the_hold_and_says_so() -> None:
     rig = Rig("fusion").holding()
     rig.advance(200, effort=_pushed_torques((0.2, 0.3, 1.2)))

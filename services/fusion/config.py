@@ -75,6 +75,12 @@ class FusionConfig:
         "…and on a hold estimate whose force since its onset goes back toward the robot by "
         "more than this and by more than it carries up (N; 0: off)",
     )
+    # LAB.md §5's gentlest holds read as no-action to the network (services/fusion/evidence.py).
+    hold_by_force: bool = setting(
+        True,
+        "take a full window read as no-action for a hold where the force at the object since "
+        "its onset passes every hold check of the push guard",
+    )
     push_guard_span_ms: float = setting(100.0, "the push guard averages the force this long (ms)")
     # §5's tremor (8–12 Hz, up to 1 N) is bigger than a touch's gap to a hold: two to three
     # of its periods average it out (services/fusion/push_guard.py).

@@ -9,7 +9,7 @@ which modalities a policy weighs is its row in :mod:`services.fusion.policies`.
 """
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
 
@@ -136,6 +136,21 @@ class Decision:
 
 def ms(ns: int) -> float:
     return round(ns / 1e6, 1)
+
+
+def read_as_hold(record: Evidence, action: schemas.ActionEstimate, bearing: str) -> Evidence:
+    """A full window read as no-action whose force since its onset is a hold's, by every
+    check the push guard makes of one (``bearing`` says what bore it out): a hold.
+
+    The network reads LAB.md §5's gentlest holds (0.5 N) as no-action: of the sealed
+    rounds' missed receiving acts, most. The force at the object tells a gentle hold from
+    no act at all, and the release still needs the grasp seen and the arm still."""
+    p = action.probs.get(action.label, 0.0)
+    finding = (
+        f"action {action.label} (p={p:.2f}, full window, {action.model}) read as a hold by "
+        f"the force: {bearing.removeprefix('borne out: ')}"
+    )
+    return replace(record, verdict=True, finding=finding)
 
 
 def action_problem(action: schemas.ActionEstimate) -> str | None:

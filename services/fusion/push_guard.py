@@ -337,6 +337,14 @@ class PushGuard:
                 ), None
         return None, f"borne out: the force at the object {since}"
 
+    def held(self, now_ns: int, onset_ns: int) -> str | None:
+        """What bears a hold out since ``onset_ns``, where every hold check of
+        :meth:`verdict` passes on an arm whose torques have changed; else None."""
+        if not self.live or self.hold_n <= 0:
+            return None
+        problem, bearing = self.verdict(now_ns, "hold", onset_ns)
+        return bearing if problem is None else None
+
     def _borne(self, now_ns: int, label: str | None, onset_ns: int | None) -> np.ndarray | None:
         """The force since the onset that a ``label`` estimate is checked against, or None
         where no check applies (not a receiving label, the check off, the arm not live)."""
