@@ -674,7 +674,7 @@ def test_a_full_window_read_as_no_action_whose_force_is_a_holds_is_released_as_a
     rig.frame(True)
     [decision] = [d for d in rig.action("no-action", onset) if d.action]
     assert decision.release, decision.reason
-    assert decision.action == "no-action"  # the estimate, as the classifier made it
+    assert decision.action == "hold"  # what it released on; the reason keeps the estimate
     assert "action no-action (p=0.95, full window, fcn) read as a hold by the force: the " in (
         decision.reason
     )
@@ -688,8 +688,8 @@ def test_a_full_window_read_as_no_action_whose_force_is_a_holds_is_released_as_a
 
 @pytest.mark.parametrize(
     "force",
-    [(0.05, 0.0, 0.1), (-1.3, 0.0, 0.1), (0.0, 0.0, -5.0)],
-    ids=["nothing carried", "pressed back", "pushed down"],
+    [(0.05, 0.0, 0.1), (-1.3, 0.0, 0.1), (-0.15, 0.07, -1.8), (0.0, 0.0, -5.0)],
+    ids=["nothing carried", "pressed back", "pressed down", "pushed down"],
 )
 def test_a_no_action_window_without_a_holds_force_is_kept(force) -> None:
     rig = Rig("fusion").holding()

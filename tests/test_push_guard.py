@@ -125,6 +125,10 @@ def test_a_hold_estimate_whose_force_goes_back_is_a_push_not_a_hold() -> None:
     assert "goes back by more than 1 N and more than it carries up" in problem
     off, now = fed((-1.24, -0.17, -0.01), hold_back_n=0.0)
     assert off.problem(now, "hold", ONSET) is None
+    # Down (a push, LAB.md §5) by more than 1 N: the push rule's 3 N is not reached.
+    down, now = fed((-0.15, 0.07, -1.8))
+    problem = down.problem(now, "hold", ONSET)
+    assert problem is not None and "goes down by more than 1 N" in problem, problem
     # A hold supports the object: one tilted back but carrying more up, and a gentle one
     # pressed back by less than 1 N (the development population's went back by 0.84 N at
     # most), are holds.

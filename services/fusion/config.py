@@ -69,11 +69,13 @@ class FusionConfig:
         0.45, "…and on a hold estimate while the force since its onset is under this (N; 0: off)"
     )
     # A hold supports the object (LAB.md §5): up, with some sideways. Sealed round 11 released
-    # a push whose window read as a hold, borne out by 1.25 N that went back by 1.24 N.
+    # a push whose window read as a hold, borne out by 1.25 N that went back by 1.24 N; a
+    # development run, a push's window read as no-action and taken for a hold, 1.8 N down.
     push_guard_hold_back_n: float = setting(
         1.0,
         "…and on a hold estimate whose force since its onset goes back toward the robot by "
-        "more than this and by more than it carries up (N; 0: off)",
+        "more than this and by more than it carries up, or goes down by more than this "
+        "(N; 0: off)",
     )
     # LAB.md §5's gentlest holds read as no-action to the network (services/fusion/evidence.py).
     hold_by_force: bool = setting(

@@ -150,7 +150,9 @@ def read_as_hold(record: Evidence, action: schemas.ActionEstimate, bearing: str)
         f"action {action.label} (p={p:.2f}, full window, {action.model}) read as a hold by "
         f"the force: {bearing.removeprefix('borne out: ')}"
     )
-    return replace(record, verdict=True, finding=finding)
+    # The decision's action is what it released on (LAB.md §6 releases on a hold); the
+    # reason keeps the classifier's label.
+    return replace(record, verdict=True, finding=finding, fields={"action": "hold"})
 
 
 def action_problem(action: schemas.ActionEstimate) -> str | None:

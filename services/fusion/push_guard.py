@@ -35,11 +35,15 @@ decides. The sealed rounds that led here: at 0.3 N one touch in five was release
 read 0.63 N over 100 ms and 0.28 N over 250 ms.
 **A hold's direction.** A hold supports the object (§5: vertical support, with some
 sideways): a hold estimate whose force since the onset goes back toward the robot by more
-than ``hold_back_n`` (1 N) and by more than it carries up is refused ("not held: … a push's
-direction"). Sealed round 11 released a bump then a push whose push window read as a hold
-(p = 0.71), borne out by 1.25 N that went back by 1.24 N: the window's onset lay inside the
-push, so its force since then was a fraction of the push, under the 3 N push rule. The
-development population's holds went back by 0.84 N at most (at 0.25–1 s after the onset).
+than ``hold_back_n`` (1 N) and by more than it carries up, or goes down by more than that,
+is refused ("not held: … a push's direction"). Sealed round 11 released a bump then a push
+whose push window read as a hold (p = 0.71), borne out by 1.25 N that went back by 1.24 N:
+the window's onset lay inside the push, so its force since then was a fraction of the
+push, under the 3 N push rule. Down: a development run on the spent sealed subjects
+released a push / let go / push whose window read as no-action, which fusion took for a
+hold by its force (services/fusion/evidence.py's ``read_as_hold``), borne out by 1.8 N
+going down. The development population's holds went back by 0.84 N at most and down by
+0.03 N at most (at 0.25–1 s after the onset).
 Those checks apply only once the handover's joint torques have changed at all: a
 client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
 that is not a real arm) bears nothing out, and must not be refused for it.
@@ -329,11 +333,16 @@ class PushGuard:
             ), None
         if label == "hold" and self.hold_back_n > 0:
             back_borne, up_borne = -float(borne[0]), float(borne[2])
-            if back_borne > self.hold_back_n and back_borne > up_borne:
+            limit = self.hold_back_n
+            if back_borne > limit and back_borne > up_borne:
                 return (
                     f"not held: the force at the object {since} goes back by more than "
-                    f"{self.hold_back_n:g} N and more than it carries up: a push's direction, "
-                    "not a hold's"
+                    f"{limit:g} N and more than it carries up: a push's direction, not a hold's"
+                ), None
+            if -up_borne > limit:
+                return (
+                    f"not held: the force at the object {since} goes down by more than "
+                    f"{limit:g} N: a push's direction, not a hold's"
                 ), None
         return None, f"borne out: the force at the object {since}"
 
