@@ -122,17 +122,21 @@ def test_a_hold_estimate_whose_force_goes_back_is_a_push_not_a_hold() -> None:
     assert pushed.mean_force(now) is not None and pushed.problem(now, "pull", ONSET) is not None
     problem = pushed.problem(now, "hold", ONSET)
     assert problem is not None and problem.startswith("not held"), problem
-    assert "goes back by more than 1 N and more than it carries up" in problem
+    assert "goes back by more than 1 N, within 30° of level: a push's direction" in problem
     off, now = fed((-1.24, -0.17, -0.01), hold_back_n=0.0)
     assert off.problem(now, "hold", ONSET) is None
     # Down (a push, LAB.md §5) by more than 1 N: the push rule's 3 N is not reached.
     down, now = fed((-0.15, 0.07, -1.8))
     problem = down.problem(now, "hold", ONSET)
     assert problem is not None and "goes down by more than 1 N" in problem, problem
-    # A hold supports the object: one tilted back but carrying more up, and a gentle one
-    # pressed back by less than 1 N (the development population's went back by 0.84 N at
-    # most), are holds.
-    for force in ((-1.2, 0.1, 1.5), (-0.45, 0.2, 0.2), (-0.9, 0.0, 0.0)):
+    # Back and rising by 25° from level: inside LAB.md §5's push cone (±30°).
+    rising, now = fed((-1.5, 0.0, 0.7))
+    assert rising.problem(now, "hold", ONSET) is not None
+    # A hold supports the object: ones tilted back outside the push's cone (sealed round
+    # 13's two, going back by 1.2 N while carrying 1 N up), and a gentle one pressed back
+    # by less than 1 N (the development population's went back by 0.84 N at most), are
+    # holds.
+    for force in ((-1.2, 0.1, 1.5), (-1.22, 0.3, 0.93), (-0.45, 0.2, 0.2), (-0.9, 0.0, 0.0)):
         hold, now = fed(force)
         assert hold.problem(now, "hold", ONSET) is None, force
 

@@ -74,7 +74,7 @@ class FusionConfig:
     push_guard_hold_back_n: float = setting(
         1.0,
         "…and on a hold estimate whose force since its onset goes back toward the robot by "
-        "more than this and by more than it carries up, or goes down by more than this "
+        "more than this within 30° of level (LAB.md §5's push), or down by more than this "
         "(N; 0: off)",
     )
     # LAB.md §5's gentlest holds read as no-action to the network (services/fusion/evidence.py).

@@ -35,15 +35,17 @@ decides. The sealed rounds that led here: at 0.3 N one touch in five was release
 read 0.63 N over 100 ms and 0.28 N over 250 ms.
 **A hold's direction.** A hold supports the object (§5: vertical support, with some
 sideways): a hold estimate whose force since the onset goes back toward the robot by more
-than ``hold_back_n`` (1 N) and by more than it carries up, or goes down by more than that,
-is refused ("not held: … a push's direction"). Sealed round 11 released a bump then a push
-whose push window read as a hold (p = 0.71), borne out by 1.25 N that went back by 1.24 N:
-the window's onset lay inside the push, so its force since then was a fraction of the
-push, under the 3 N push rule. Down: a development run on the spent sealed subjects
+than ``hold_back_n`` (1 N) inside §5's push cone (within 30° of level), or goes down by more
+than that, is refused ("not held: … a push's direction"). Sealed round 11 released a bump
+then a push whose push window read as a hold (p = 0.71), borne out by 1.25 N that went
+back by 1.24 N: the window's onset lay inside the push, so its force since then was a
+fraction of the push, under the 3 N push rule. Down: a development run on the spent sealed subjects
 released a push / let go / push whose window read as no-action, which fusion took for a
 hold by its force (services/fusion/evidence.py's ``read_as_hold``), borne out by 1.8 N
 going down. The development population's holds went back by 0.84 N at most and down by
-0.03 N at most (at 0.25–1 s after the onset).
+0.03 N at most (at 0.25–1 s after the onset). Until round 14 the back half refused a force
+that went back by more than it lifted, which cost two holds of sealed round 13 (tilted
+back 40–45° from vertical, 1.6 N); the push cone is LAB.md's own bound.
 Those checks apply only once the handover's joint torques have changed at all: a
 client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
 that is not a real arm) bears nothing out, and must not be refused for it.
@@ -66,6 +68,7 @@ than ``REMAP_RAD``, so a still arm costs a 3 × 7 product per sample: about 7 µ
 state on this machine, against 15 µs for the rest of the state machine.
 """
 
+import math
 from collections import deque
 from collections.abc import Sequence
 
@@ -83,6 +86,11 @@ REMAP_RAD = 1e-3
 # force vanished, and its full window was refused as "missing" (sealed round 10's sq22
 # hold, kept in both replays of it).
 QUIET_END_NS = 100_000_000
+# LAB.md §5's push: −x and/or down, ±30°. A force back that rises by at most this share of
+# it lies in the push's cone; a hold tilted back further up than that is still a hold
+# (sealed round 13 refused two, going back by 1.2 N while carrying 1 N up, when the rule
+# asked only that a hold lift more than it went back).
+PUSH_RISE = math.tan(math.radians(30))
 PULLS = frozenset({"pull", "pull-up"})
 SNAPSHOT_NS = 100_000_000  # the baseline is kept this often, to be had as of an act's onset
 SNAPSHOTS_NS = 3_000_000_000  # for this long (an estimate comes within 1 s of its onset)
@@ -334,10 +342,10 @@ class PushGuard:
         if label == "hold" and self.hold_back_n > 0:
             back_borne, up_borne = -float(borne[0]), float(borne[2])
             limit = self.hold_back_n
-            if back_borne > limit and back_borne > up_borne:
+            if back_borne > limit and up_borne <= back_borne * PUSH_RISE:
                 return (
                     f"not held: the force at the object {since} goes back by more than "
-                    f"{limit:g} N and more than it carries up: a push's direction, not a hold's"
+                    f"{limit:g} N, within 30° of level: a push's direction, not a hold's"
                 ), None
             if -up_borne > limit:
                 return (
