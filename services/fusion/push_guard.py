@@ -39,13 +39,13 @@ than ``hold_back_n`` (1 N) inside §5's push cone (within 30° of level), or goe
 than that, is refused ("not held: … a push's direction"). Sealed round 11 released a bump
 then a push whose push window read as a hold (p = 0.71), borne out by 1.25 N that went
 back by 1.24 N: the window's onset lay inside the push, so its force since then was a
-fraction of the push, under the 3 N push rule. Down: a development run on the spent sealed subjects
-released a push / let go / push whose window read as no-action, which fusion took for a
-hold by its force (services/fusion/evidence.py's ``read_as_hold``), borne out by 1.8 N
-going down. The development population's holds went back by 0.84 N at most and down by
-0.03 N at most (at 0.25–1 s after the onset). Until round 14 the back half refused a force
-that went back by more than it lifted, which cost two holds of sealed round 13 (tilted
-back 40–45° from vertical, 1.6 N); the push cone is LAB.md's own bound.
+fraction of the push, under the 3 N push rule. Down: a development run on the spent
+sealed subjects released a push / let go / push whose window read as no-action, which
+fusion took for a hold by its force (services/fusion/evidence.py's ``read_as_hold``),
+borne out by 1.8 N going down. The development population's holds went back by 0.84 N at
+most and down by 0.03 N at most (at 0.25–1 s after the onset). Until round 14 the back
+half refused a force that went back by more than it lifted, which cost two holds of sealed
+round 13 (tilted back 40–45° from vertical, 1.6 N); the push cone is LAB.md's own bound.
 Those checks apply only once the handover's joint torques have changed at all: a
 client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
 that is not a real arm) bears nothing out, and must not be refused for it.
@@ -356,9 +356,8 @@ class PushGuard:
 
     def held(self, now_ns: int, onset_ns: int) -> str | None:
         """What bears a hold out since ``onset_ns``, where every hold check of
-        :meth:`verdict` passes on an arm whose torques have changed; else None."""
-        if not self.live or self.hold_n <= 0:
-            return None
+        :meth:`verdict` passes on an arm whose torques have changed; else None (no bearing
+        comes where the check is off or the arm not live)."""
         problem, bearing = self.verdict(now_ns, "hold", onset_ns)
         return bearing if problem is None else None
 
