@@ -4,8 +4,9 @@ The arm is held in joint position control, stiff as Kinova's position mode (set 
 offset by the gravity sag so that it rests at the handover pose). The joint torque sensors
 read the actuator torques, τ = g(q) − Jᵀ F at rest (LAB.md §1), plus white noise and a slow
 bias drift. The bottle is held by a weld standing for static friction while the SDH's pads
-press on it; when the pads let go, the bottle goes to the receiver if they are holding it,
-and otherwise falls.
+press on it; when the pads let go (their force under the grasp's minimum for
+``GRASP_LOSS_S``), the bottle goes to the receiver if they are holding it, and otherwise
+falls.
 """
 
 import json
@@ -37,8 +38,13 @@ TORQUE_BIAS_NM = (0.25, 0.25, 0.2, 0.2, 0.06, 0.06, 0.06)  # bias drift amplitud
 TORQUE_BIAS_PERIOD_S = (70.0, 90.0)
 TAXEL_ROWS, TAXEL_COLS = 13, 6
 FULL_SCALE_PA = 250e3
-# The grasp holds while the pads press with at least this much normal force in total.
+# The grasp holds while the pads press with at least this much normal force in total...
 GRASP_HOLD_MIN_N = 1.0
+# ...or have pressed with it within this long. While a push swings the wrist at 4-5 rad/s
+# the solver's pad forces chatter to zero for one or two 1 ms steps at a time, the bottle
+# still welded in the hand; a free bottle falls 0.02 mm in such a step, so a dip that
+# short is no lost grasp. An opening hand's pads stay under the minimum for good.
+GRASP_LOSS_S = 0.01
 # Fingers closed onto the bottle (rad): flexion at contact of (proximal, distal) per grasp,
 # and how far the set points lead them (the squeeze).
 GRASP_POSES = {
@@ -124,6 +130,7 @@ class Lab:
         self.released_at: float | None = None
         self.armed_at = math.inf
         self._since_check = 0
+        self._weak_since: float | None = None  # when the pads' force fell under the minimum
         self.renderer: mujoco.Renderer | None = None
         self.camera_size = camera_size
         self._tool_body = m.body("tool").id
@@ -194,6 +201,7 @@ class Lab:
         self.receiver_holding = False
         self.object_holder = "robot"
         self.released_at = None
+        self._weak_since = None
         self.armed_at = d.time + settle_s  # the pads are still closing while the arm settles
         if step:
             self.step(settle_s)
@@ -331,19 +339,20 @@ class Lab:
             d.xfrc_applied[self.bottle_body, 3:] = 0.0
         mujoco.mj_step(self.model, d, nstep=steps)
         self._since_check += steps
-        if self._since_check >= HOLDER_CHECK_STEPS or self.object_holder != "robot":
+        if (
+            self._since_check >= HOLDER_CHECK_STEPS
+            or self.object_holder != "robot"
+            or self._weak_since is not None
+        ):
             self._since_check = 0
             self._update_holder()
 
     def _update_holder(self) -> None:
         d = self.data
-        if (
-            d.time >= self.armed_at
-            and self.object_holder == "robot"
-            and self.pad_normal_force() < GRASP_HOLD_MIN_N
-        ):
+        if self._grasp_lost():
             d.eq_active[self.robot_weld] = 0
-            self.released_at = self.time
+            self.released_at = self._weak_since
+            self._weak_since = None
             if self.receiver_holding:
                 hand = self.hands[self.hand]
                 self._set_weld_to_current(hand["weld"], hand["body"])
@@ -355,6 +364,18 @@ class Lab:
             z = d.xpos[self.bottle_body][2]
             if z < self.floor_rest_z + 0.02 and np.linalg.norm(d.cvel[self.bottle_body][3:]) < 0.05:
                 self.object_holder = "dropped"
+
+    def _grasp_lost(self) -> bool:
+        """Whether the pads' force has stayed under the grasp's minimum for GRASP_LOSS_S, at
+        every check since it fell there (checked after each step while it is low)."""
+        if self.data.time < self.armed_at or self.object_holder != "robot":
+            return False
+        if self.pad_normal_force() >= GRASP_HOLD_MIN_N:
+            self._weak_since = None
+            return False
+        if self._weak_since is None:
+            self._weak_since = self.time
+        return self.time - self._weak_since >= GRASP_LOSS_S - 1e-9
 
     # ---- sensors ----------------------------------------------------------------------------
     def joint_torques(self, noisy: bool = True) -> np.ndarray:

@@ -142,7 +142,9 @@ def test_a_scenario_plays_in_the_lab_the_hand_following_each_act() -> None:
     assert run.phase() == "acting" and lab.receiver_holding
 
 
-def test_the_played_arm_reports_its_own_pose_so_a_wrist_a_push_overpowers_shows_moving() -> None:
+def test_the_played_arm_reports_its_own_pose_so_a_wrist_a_push_overpowers_shows_moving(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """A push mostly down (dev sc30, push-pull 34) needs more of joint 6 than its 9 N·m:
     the wrist yields, and swings back when the push lets go. The player sends the arm's
     own positions and velocities, as a driver would, so the classifier's motion rule sees
@@ -163,10 +165,15 @@ def test_the_played_arm_reports_its_own_pose_so_a_wrist_a_push_overpowers_shows_
     assert swing[5] > 10 * INSTANT_RAD_S and swing[:5].max() < swing[5], swing
     assert np.abs(states.effort[:, 5]).max() <= 9.0 + 0.5  # the servo at its limit
     assert states.object_lost_s is None  # the grasp held through the swing
-    # Dev sc29 27: the simulated pinch loses the object in the swing, into the receiver's
-    # hand; the run says when, and the report counts it.
-    [lost] = simulate_joint_states([plan_scenario("push-pull", "sc29", 27)], seed=7)
-    assert lost.object_lost_s is not None and 2.3 < lost.object_lost_s < 3.0
+    # Dev sc29 27's swing once shook the object out of the simulated pinch: the pads' force
+    # at zero for one solver step, which the lab no longer takes for a lost grasp.
+    [shaken] = simulate_joint_states([plan_scenario("push-pull", "sc29", 27)], seed=7)
+    assert shaken.object_lost_s is None
+    # A lost grasp is said with its time, and the report counts it: here a grasp that needs
+    # more than the pads' resting force (about 26 N) loses the object at once.
+    monkeypatch.setattr("sim.lab.GRASP_HOLD_MIN_N", 100.0)
+    [lost] = simulate_joint_states([scenario], seed=7)
+    assert lost.object_lost_s is not None and lost.object_lost_s < 0.05
 
 
 def test_the_played_wrist_sensor_reads_the_force_at_the_object_as_the_bridge_publishes_it() -> None:

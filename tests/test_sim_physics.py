@@ -7,7 +7,7 @@ import pytest
 
 from common import gen3
 from sim import receiver
-from sim.lab import Lab
+from sim.lab import GRASP_HOLD_MIN_N, GRASP_LOSS_S, Lab
 from sim.trial import TrialRun
 
 
@@ -109,6 +109,28 @@ def test_a_push_does_not_take_the_bottle(lab: Lab) -> None:
     _open_fingers(lab)
     lab.step(1.5)
     assert lab.object_holder == "dropped"
+
+
+def test_a_dip_of_the_pads_force_shorter_than_the_loss_time_keeps_the_grasp(
+    lab: Lab, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The solver's pad forces chatter to zero for a 1 ms step or two while a push swings the
+    # wrist; a grasp is lost only once they stay under the minimum for GRASP_LOSS_S.
+    lab.reset()
+    measured = lab.pad_normal_force
+    assert measured() > 10 * GRASP_HOLD_MIN_N
+    dip_ends = lab.time + 0.008  # spans a check (every 5 ms) and ends inside GRASP_LOSS_S
+    monkeypatch.setattr(lab, "pad_normal_force", lambda: 0.0 if lab.time < dip_ends else measured())
+    for _ in range(50):
+        lab.step(0.001)
+    assert lab.object_holder == "robot"
+    fell_at = lab.time
+    monkeypatch.setattr(lab, "pad_normal_force", lambda: 0.0)
+    while lab.object_holder == "robot" and lab.time < fell_at + 0.1:
+        lab.step(0.001)
+    assert lab.object_holder == "falling"
+    assert lab.time - fell_at >= GRASP_LOSS_S - 1e-9
+    assert lab.released_at is not None and lab.released_at - fell_at < 0.006  # the first check
 
 
 def test_tactile_pads_read_the_grasp(lab: Lab) -> None:
