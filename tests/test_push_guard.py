@@ -235,6 +235,40 @@ def test_a_window_cut_at_a_let_go_bears_out_neither_a_pull_nor_a_hold() -> None:
     assert held is not None and held.startswith("not held"), held
 
 
+def played(*loads: tuple[tuple[float, float, float], int]) -> tuple[PushGuard, list[int]]:
+    """The default guard fed the arm untouched for 800 ms, then each (force, ms) in turn;
+    and the stamp each load began at, then the newest sample's."""
+    guard = FusionConfig().push_guard()
+    guard.set_grasp("pinch")
+    t, starts = 0, []
+    for force, ms in (((0.0, 0.0, 0.0), 800), *loads):
+        starts.append(t)
+        torques = torques_for(np.asarray(force, dtype=float))
+        for _ in range(ms // 25):
+            guard.push(t, Q, torques)
+            t += 25 * MS
+    return guard, [*starts[1:], t - 25 * MS]
+
+
+def test_a_pull_out_of_a_push_must_pull_by_more_than_a_push_let_go_leaves() -> None:
+    # Sealed round 15: a push let go read as a pull, the force since its onset 1.01 N
+    # toward the receiver, over the 1 N a pull must carry; so out of a push it is 2 N.
+    guard, (_, let_go, now) = played(((-12.5, -4.5, -0.7), 1500), ((1.1, 0.8, 0.2), 150))
+    problem = guard.problem(now, "pull", let_go)
+    assert problem is not None and problem.startswith("not pulled"), problem
+    assert "less than 2 N, which a pull out of a push does" in problem
+    assert "pushed until 25 ms before its onset" in problem
+    guard, (_, pull, now) = played(((-12.5, -4.5, -0.7), 1500), ((2.5, 0.3, 0.5), 150))
+    assert guard.problem(now, "pull", pull) is None  # a pull out of a push
+    # The same 1.1 N on an arm that was not pushed, after a bump (LAB.md §5: 30–150 ms), or
+    # 500 ms after a push: the 1 N of any pull.
+    for before in ([], [((-20.0, 0.0, 0.0), 100)], [((-12.5, 0.0, 0.0), 1500), ((0, 0, 0), 600)]):
+        guard, (*_, onset, now) = played(*before, ((1.1, 0.8, 0.2), 150))
+        assert guard.problem(now, "pull", onset) is None, before
+    off = FusionConfig(push_guard_pull_after_push_n=0.0).push_guard()
+    assert off.pull_after_push_n == 0.0
+
+
 def test_a_new_handover_forgets_the_force() -> None:
     guard, now = fed((-6.0, 0.0, 0.0))
     guard.reset()
@@ -254,6 +288,8 @@ def test_bad_settings_are_refused() -> None:
         PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_back_n=-1.0)
     with pytest.raises(ValueError):
         FusionConfig(push_guard_hold_back_n=-1.0)
+    with pytest.raises(ValueError):
+        FusionConfig(push_guard_pull_after_push_n=-1.0)
 
 
 def sensed(

@@ -96,6 +96,18 @@ def test_the_populations_are_disjoint_from_every_other_one() -> None:
     assert [r.name for r in runs[:13]] == list(NAMES) and {r.subject for r in runs} <= dev
 
 
+def test_a_spent_round_can_be_replayed_and_the_sealed_one_only_through_its_bench() -> None:
+    from tools.scenarios import SEALED_ROUND, SEALED_ROUNDS, run_population
+
+    last = f"round{SEALED_ROUND - 1}"
+    assert POPULATIONS[last] == SEALED_ROUNDS[SEALED_ROUND - 1]
+    assert set(POPULATIONS[last]) <= set(POPULATIONS["spent"])
+    assert plan(520, last) == plan(520, last)  # its sealed run's plan, the same each time
+    assert f"round{SEALED_ROUND}" not in POPULATIONS
+    with pytest.raises(SystemExit):
+        run_population(["--population", "sealed"], None)
+
+
 def test_the_suite_runs_through_the_real_classifier_and_fusion(tmp_path) -> None:
     """One run of each scenario, 13 robots at once: real router, classifier and fusion."""
     out = tmp_path / "suite"

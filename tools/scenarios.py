@@ -11,12 +11,15 @@ simulated torques, their grippers, and a detector that sees a wrapped hand throu
 worst case for vision.
 
 ``--runs`` scenario runs go through the catalogue in turn, each by the next subject of the
-population: ``dev`` (sc01–sc30), the one this command runs; ``sealed`` (the round of
+population: ``dev`` (sc01–sc30), the one this command runs unless ``--population`` names
+``spent`` (every spent sealed round's subjects) or ``roundN`` (spent round N's, its sealed
+run's plan replayed: development data once spent); ``sealed`` (the round of
 ``SEALED_ROUND``: sk01–sk30 next; sz01–sz30 were spent at 4cd6aa9, sy01–sy30 at 59aa8c0,
 sx01–sx30 at c7752d0, sw01–sw30 at 2e0a71d, sv01–sv30 at b949f09, su01–su30 at fce4952,
 st01–st30 at 908e55c, ss01–ss30 at d25730b, sr01–sr30 at f1aec6a, sq01–sq30 at
 646f9c1, sp01–sp30 at cbc5866, so01–so30 at b97c3fc, sn01–sn30 at aa32471, sm01–sm30 at
-41c6979, sl01–sl30 at 7a5cf9c) is reported once, from a committed tree, by ``bench/bench_scenarios.py``.
+41c6979, sl01–sl30 at 7a5cf9c) is reported once, from a committed tree, by
+``bench/bench_scenarios.py``.
 Targets (issue 18): no false release in ≥ 500 runs, and ≥ 99 % of receiving acts released.
 The report (``REPORT.md``, ``runs.csv``, ``summary.json`` in ``--out``) gives each
 scenario's outcomes and the latency of each receiving one, from its act's first force
@@ -77,7 +80,11 @@ POPULATIONS = {
     "dev": tuple(f"sc{i:02d}" for i in range(1, 31)),
     "spent": tuple(s for r in range(1, SEALED_ROUND) for s in SEALED_ROUNDS[r]),
     "sealed": SEALED_ROUNDS[SEALED_ROUND],
+    # A spent round on its own replays its sealed run's plan: the same runs on the same
+    # robots (development data now; the decisions' timing is live, so not every outcome).
+    **{f"round{r}": SEALED_ROUNDS[r] for r in range(1, SEALED_ROUND)},
 }
+DEVELOPMENT = tuple(p for p in POPULATIONS if p != "sealed")
 SERVICES = ("torque_classifier", "fusion")
 
 
@@ -368,6 +375,15 @@ def run_population(argv: list[str] | None, population: str | None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--runs", type=int, default=520, help="scenario runs (40 of each)")
+    if population is None:
+        parser.add_argument(
+            "--population",
+            choices=DEVELOPMENT,
+            default="dev",
+            help="dev (sc01–sc30), spent (every spent sealed round's subjects) or roundN "
+            "(spent sealed round N's, its plan replayed); the sealed round runs only through "
+            "bench/bench_scenarios.py",
+        )
     parser.add_argument(
         "--detector",
         choices=("played", "real"),
@@ -395,7 +411,8 @@ def run_population(argv: list[str] | None, population: str | None) -> int:
     parser.add_argument("--out", type=Path, default=Path("build/scenarios"))
     add_logging_arguments(parser)
     args = parser.parse_args(argv)
-    args.population = population or "dev"
+    if population is not None:
+        args.population = population
     setup_logging(args.log_format, args.log_level)
     names = tuple(args.scenarios.split(",")) if args.scenarios else NAMES
     unknown = [n for n in names if n not in CATALOGUE]

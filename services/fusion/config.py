@@ -68,6 +68,14 @@ class FusionConfig:
     push_guard_hold_n: float = setting(
         0.45, "…and on a hold estimate while the force since its onset is under this (N; 0: off)"
     )
+    # Sealed round 15 released a bump then push whose let-go read as a pull, borne out by
+    # 1.01 N; the development population's still let-gos reached 1.1 N (services/fusion/
+    # push_guard.py).
+    push_guard_pull_after_push_n: float = setting(
+        2.0,
+        "…and by this (N) where the receiver pushed (for 200 ms or more) within 500 ms "
+        "before the estimate's onset (0 or under push_guard_pull_n: off)",
+    )
     # A hold supports the object (LAB.md §5): up, with some sideways. Sealed round 11 released
     # a push whose window read as a hold, borne out by 1.25 N that went back by 1.24 N; a
     # development run, a push's window read as no-action and taken for a hold, 1.8 N down.
@@ -103,9 +111,16 @@ class FusionConfig:
         if self.vision_frames < 1 or self.queue_size < 1 or self.skew_frames < 1:
             raise ValueError("vision_frames, queue_size and skew_frames must be at least 1")
         self.motion_rule()  # checks the motion settings
-        if min(self.push_guard_pull_n, self.push_guard_hold_n, self.push_guard_hold_back_n) < 0:
+        margins = (
+            self.push_guard_pull_n,
+            self.push_guard_hold_n,
+            self.push_guard_hold_back_n,
+            self.push_guard_pull_after_push_n,
+        )
+        if min(margins) < 0:
             raise ValueError(
-                "push_guard_pull_n, push_guard_hold_n and push_guard_hold_back_n must be ≥ 0"
+                "push_guard_pull_n, push_guard_hold_n, push_guard_hold_back_n and "
+                "push_guard_pull_after_push_n must be ≥ 0"
             )
         if self.push_guard_n < 0 or self.push_guard_span_ms <= 0:
             raise ValueError("push_guard_n must be at least 0 and push_guard_span_ms positive")
@@ -135,4 +150,5 @@ class FusionConfig:
             self.push_guard_hold_span_ms,
             self.push_guard_source,
             self.push_guard_hold_back_n,
+            self.push_guard_pull_after_push_n,
         )

@@ -33,6 +33,14 @@ decides. The sealed rounds that led here: at 0.3 N one touch in five was release
 0.406 N (round 6); at 0.45 N, an early estimate over the 150 ms since its onset, by 0.45 N
 (round 7); none in round 8. Replayed as development data, the touch with the most tremor
 read 0.63 N over 100 ms and 0.28 N over 250 ms.
+**A pull out of a push.** A push let go reads as a pull to the network, and its force
+since the onset, taken against the baseline from before the push, settles at that baseline
+with some of the arm's ringing in it: sealed round 15 released a bump then push so, borne
+out by 1.01 N (a development run had, by 1.31 N). So a pull or pull-up estimate whose onset
+comes within ``PUSHED_BEFORE_NS`` after a push held for ``PUSH_HELD_NS`` (the push rule's
+force, longer than a bump lasts) must pull by ``pull_after_push_n`` (2 N). The development
+population's let-gos that left the arm still reached 1.1 N; a pull after a push has 5–24 N
+toward the receiver by 1 s after its onset.
 **A hold's direction.** A hold supports the object (§5: vertical support, with some
 sideways): a hold estimate whose force since the onset goes back toward the robot by more
 than ``hold_back_n`` (1 N) inside §5's push cone (within 30° of level), or goes down by more
@@ -92,6 +100,12 @@ QUIET_END_NS = 100_000_000
 # asked only that a hold lift more than it went back).
 PUSH_RISE = math.tan(math.radians(30))
 PULLS = frozenset({"pull", "pull-up"})
+# A push let go can read as a pull, its force since the onset still short of the baseline's
+# (sealed round 15's bump then push: 1.01 N). Held this long, a force is a push, not a
+# bump (30–150 ms, LAB.md §5); a pull whose onset comes within PUSHED_BEFORE_NS of one must
+# pull by ``pull_after_push_n``.
+PUSH_HELD_NS = 200_000_000
+PUSHED_BEFORE_NS = 500_000_000
 SNAPSHOT_NS = 100_000_000  # the baseline is kept this often, to be had as of an act's onset
 SNAPSHOTS_NS = 3_000_000_000  # for this long (an estimate comes within 1 s of its onset)
 
@@ -149,18 +163,22 @@ class PushGuard:
         hold_span_ms: float = 250.0,
         source: str = "torques",
         hold_back_n: float = 0.0,
+        pull_after_push_n: float = 0.0,
     ) -> None:
         if source not in SOURCES:
             raise ValueError(f"the push guard's source {source!r} must be one of {SOURCES}")
         if threshold_n <= 0 or span_ms <= 0 or hold_span_ms <= 0:
             raise ValueError("the push guard's threshold and spans must be positive")
-        if pull_n < 0 or hold_n < 0 or hold_back_n < 0:
-            raise ValueError("the push guard's pull_n, hold_n and hold_back_n must be ≥ 0")
+        if min(pull_n, hold_n, hold_back_n, pull_after_push_n) < 0:
+            raise ValueError(
+                "the push guard's pull_n, hold_n, hold_back_n and pull_after_push_n must be ≥ 0"
+            )
         self.source = source
         self.threshold_n = threshold_n
         self.pull_n = pull_n
         self.hold_n = hold_n
         self.hold_back_n = hold_back_n
+        self.pull_after_push_n = pull_after_push_n
         self.span_ns = round(span_ms * 1e6)
         self.hold_span_ns = round(hold_span_ms * 1e6)
         self._kept_ns = max(self.span_ns, self.hold_span_ns)  # how far back ``recent`` goes
@@ -178,6 +196,8 @@ class PushGuard:
         self.recent: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
         self.snapshots: deque[tuple[int, np.ndarray]] = deque()  # stamp, baseline then
         self.live = False  # the input changed since the handover began
+        self.pushed_at: int | None = None  # the last sample of a push held PUSH_HELD_NS
+        self._push_from: int | None = None  # the force has been a push since
         self._last_input: Sequence[float] | None = None
         self._last_position: Sequence[float] | None = None
         self._last_map = np.zeros((3, 7 if source == "torques" else 3))
@@ -193,10 +213,20 @@ class PushGuard:
         hold_span_ms: float = 250.0,
         source: str = "torques",
         hold_back_n: float = 0.0,
+        pull_after_push_n: float = 0.0,
     ) -> "PushGuard":
         maps = {str(g): CachedForceMap(Gen3Kinematics(grasp=g)) for g in HOLDING_GRASPS}
         return cls(
-            threshold_n, span_ms, force, maps, pull_n, hold_n, hold_span_ms, source, hold_back_n
+            threshold_n,
+            span_ms,
+            force,
+            maps,
+            pull_n,
+            hold_n,
+            hold_span_ms,
+            source,
+            hold_back_n,
+            pull_after_push_n,
         )
 
     def set_grasp(self, grasp: str) -> None:
@@ -210,6 +240,7 @@ class PushGuard:
         self.recent.clear()
         self.snapshots.clear()
         self.live = False
+        self.pushed_at = self._push_from = None
         self._last_input = None
 
     def push(self, stamp_ns: int, position: Sequence[float], effort: Sequence[float]) -> None:
@@ -243,6 +274,13 @@ class PushGuard:
                 self.snapshots.popleft()
         force = force_map @ (tau - baseline)
         x, y, z = force.tolist()
+        if -x > self.threshold_n or (-z > self.threshold_n and x < self.threshold_n):
+            if self._push_from is None:
+                self._push_from = stamp_ns
+            elif stamp_ns - self._push_from >= PUSH_HELD_NS:
+                self.pushed_at = stamp_ns
+        else:
+            self._push_from = None
         if x * x + y * y + z * z < self.quiet_n2:
             self.baseline.add(stamp_ns, tau)
             if self.active_since is not None:
@@ -329,11 +367,27 @@ class PushGuard:
                 f"force, and this one began {(now_ns - onset_ns) / 1e6:.0f} ms ago"
             ), None
         since = _since(borne)
-        if label in PULLS and float(borne[0]) < self.pull_n:
-            return (
-                f"not pulled: the force at the object {since} pulls by less than "
-                f"{self.pull_n:g} N, which a {label} does"
-            ), None
+        if label in PULLS:
+            needed, after = self.pull_n, ""
+            pushed = self.pushed_at
+            if (
+                self.pull_after_push_n > needed
+                and onset_ns is not None
+                and pushed is not None
+                and pushed >= onset_ns - PUSHED_BEFORE_NS
+            ):
+                needed = self.pull_after_push_n
+                gap_ms = (onset_ns - pushed) / 1e6
+                when = f"{gap_ms:.0f} ms before" if gap_ms > 0 else f"{-gap_ms:.0f} ms after"
+                after = (
+                    f" out of a push does (the receiver pushed until {when} its onset, and a "
+                    "push let go reads as a pull)"
+                )
+            if float(borne[0]) < needed:
+                return (
+                    f"not pulled: the force at the object {since} pulls by less than "
+                    f"{needed:g} N, which a {label}{after or ' does'}"
+                ), None
         if label == "hold" and float(np.linalg.norm(borne)) < self.hold_n:
             return (
                 f"not held: the force at the object {since} is under {self.hold_n:g} N, "
