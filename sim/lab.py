@@ -337,15 +337,21 @@ class Lab:
             d.xfrc_applied[self.bottle_body, 3:] = np.cross(lever, self.receiver_force)
         else:
             d.xfrc_applied[self.bottle_body, 3:] = 0.0
-        mujoco.mj_step(self.model, d, nstep=steps)
-        self._since_check += steps
-        if (
-            self._since_check >= HOLDER_CHECK_STEPS
-            or self.object_holder != "robot"
-            or self._weak_since is not None
-        ):
-            self._since_check = 0
-            self._update_holder()
+        # The holder is checked every HOLDER_CHECK_STEPS physics steps however long a step is
+        # asked for, and after every one while the pads' force is under the minimum: a hand
+        # opened and stepped a second at once is found open within GRASP_LOSS_S.
+        while steps > 0:
+            due = 1 if self._weak_since is not None else HOLDER_CHECK_STEPS - self._since_check
+            chunk = max(1, min(steps, due))
+            mujoco.mj_step(self.model, d, nstep=chunk)
+            steps -= chunk
+            self._since_check += chunk
+            if self._since_check >= HOLDER_CHECK_STEPS or self._weak_since is not None:
+                self._since_check = 0
+                holder = self.object_holder
+                self._update_holder()
+                if holder == "robot" and self.object_holder != "robot":
+                    d.xfrc_applied[self.bottle_body, :] = 0.0
 
     def _update_holder(self) -> None:
         d = self.data

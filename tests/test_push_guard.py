@@ -28,10 +28,13 @@ def fed(
     quiet_ms: int = 800,
     load_ms: int = 300,
     hold_back_n: float = FusionConfig().push_guard_hold_back_n,
+    hold_down_n: float = FusionConfig().push_guard_hold_down_n,
 ) -> tuple[PushGuard, int]:
     """A guard that saw the arm untouched for ``quiet_ms``, then ``force`` for ``load_ms``;
     and the stamp of its newest sample. The load began at ``quiet_ms``."""
-    guard = PushGuard.for_gen3(3.0, 100.0, ForceConfig(), pull_n, hold_n, hold_back_n=hold_back_n)
+    guard = PushGuard.for_gen3(
+        3.0, 100.0, ForceConfig(), pull_n, hold_n, hold_back_n=hold_back_n, hold_down_n=hold_down_n
+    )
     guard.set_grasp("pinch")
     t = 0
     for _ in range(quiet_ms // 25):
@@ -125,10 +128,13 @@ def test_a_hold_estimate_whose_force_goes_back_is_a_push_not_a_hold() -> None:
     assert "goes back by more than 1 N, within 30° of level: a push's direction" in problem
     off, now = fed((-1.24, -0.17, -0.01), hold_back_n=0.0)
     assert off.problem(now, "hold", ONSET) is None
-    # Down (a push, LAB.md §5) by more than 1 N: the push rule's 3 N is not reached.
-    down, now = fed((-0.15, 0.07, -1.8))
-    problem = down.problem(now, "hold", ONSET)
-    assert problem is not None and "goes down by more than 1 N" in problem, problem
+    # Down (a push, LAB.md §5) by more than 0.3 N: the push rule's 3 N is not reached. A
+    # development run on 4206940's decisions released a touch going down by 0.40 N.
+    for force in ((-0.15, 0.07, -1.8), (0.22, -0.01, -0.40)):
+        down, now = fed(force)
+        problem = down.problem(now, "hold", ONSET)
+        assert problem is not None and "goes down by more than 0.3 N" in problem, problem
+        assert fed(force, hold_down_n=0.0)[0].problem(now, "hold", ONSET) is None
     # Back and rising by 25° from level: inside LAB.md §5's push cone (±30°).
     rising, now = fed((-1.5, 0.0, 0.7))
     assert rising.problem(now, "hold", ONSET) is not None
@@ -290,6 +296,8 @@ def test_bad_settings_are_refused() -> None:
         FusionConfig(push_guard_hold_back_n=-1.0)
     with pytest.raises(ValueError):
         FusionConfig(push_guard_pull_after_push_n=-1.0)
+    with pytest.raises(ValueError):
+        FusionConfig(push_guard_hold_down_n=-1.0)
 
 
 def sensed(

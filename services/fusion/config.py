@@ -85,6 +85,14 @@ class FusionConfig:
         "more than this within 30° of level (LAB.md §5's push), or down by more than this "
         "(N; 0: off)",
     )
+    # A development run on 4206940's decisions released a grasp let go whose no-action window
+    # was taken for a hold by its force: 0.46 N, 0.40 N of it down. The development holds
+    # went down by 0.03 N at most.
+    push_guard_hold_down_n: float = setting(
+        0.3,
+        "…and on a hold estimate whose force since its onset goes down by more than this "
+        "(N; 0: off; a hold supports the object, LAB.md §5)",
+    )
     # LAB.md §5's gentlest holds read as no-action to the network (services/fusion/evidence.py).
     hold_by_force: bool = setting(
         True,
@@ -116,11 +124,12 @@ class FusionConfig:
             self.push_guard_hold_n,
             self.push_guard_hold_back_n,
             self.push_guard_pull_after_push_n,
+            self.push_guard_hold_down_n,
         )
         if min(margins) < 0:
             raise ValueError(
-                "push_guard_pull_n, push_guard_hold_n, push_guard_hold_back_n and "
-                "push_guard_pull_after_push_n must be ≥ 0"
+                "push_guard_pull_n, push_guard_hold_n, push_guard_hold_back_n, "
+                "push_guard_pull_after_push_n and push_guard_hold_down_n must be ≥ 0"
             )
         if self.push_guard_n < 0 or self.push_guard_span_ms <= 0:
             raise ValueError("push_guard_n must be at least 0 and push_guard_span_ms positive")
@@ -151,4 +160,5 @@ class FusionConfig:
             self.push_guard_source,
             self.push_guard_hold_back_n,
             self.push_guard_pull_after_push_n,
+            self.push_guard_hold_down_n,
         )

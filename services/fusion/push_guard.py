@@ -44,16 +44,18 @@ toward the receiver by 1 s after its onset.
 **A hold's direction.** A hold supports the object (§5: vertical support, with some
 sideways): a hold estimate whose force since the onset goes back toward the robot by more
 than ``hold_back_n`` (1 N) inside §5's push cone (within 30° of level), or goes down by more
-than that, is refused ("not held: … a push's direction"). Sealed round 11 released a bump
-then a push whose push window read as a hold (p = 0.71), borne out by 1.25 N that went
-back by 1.24 N: the window's onset lay inside the push, so its force since then was a
-fraction of the push, under the 3 N push rule. Down: a development run on the spent
-sealed subjects released a push / let go / push whose window read as no-action, which
-fusion took for a hold by its force (services/fusion/evidence.py's ``read_as_hold``),
-borne out by 1.8 N going down. The development population's holds went back by 0.84 N at
-most and down by 0.03 N at most (at 0.25–1 s after the onset). Until round 14 the back
-half refused a force that went back by more than it lifted, which cost two holds of sealed
-round 13 (tilted back 40–45° from vertical, 1.6 N); the push cone is LAB.md's own bound.
+than ``hold_down_n`` (0.3 N; 1 N until a development run on 4206940's decisions released a
+touch read as a hold by its force, 0.46 N of which 0.40 N went down), is refused ("not held:
+…"). Sealed round 11 released a bump then a push whose push window read as a hold (p =
+0.71), borne out by 1.25 N that went back by 1.24 N: the window's onset lay inside the push,
+so its force since then was a fraction of the push, under the 3 N push rule. Down: a
+development run on the spent sealed subjects released a push / let go / push whose window
+read as no-action, which fusion took for a hold by its force (services/fusion/evidence.py's
+``read_as_hold``), borne out by 1.8 N going down. The development population's holds went
+back by 0.84 N at most and down by 0.03 N at most (at 0.25–1 s after the onset). Until round
+14 the back half refused a force that went back by more than it lifted, which cost two holds
+of sealed round 13 (tilted back 40–45° from vertical, 1.6 N); the push cone is LAB.md's own
+bound.
 Those checks apply only once the handover's joint torques have changed at all: a
 client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
 that is not a real arm) bears nothing out, and must not be refused for it.
@@ -164,14 +166,16 @@ class PushGuard:
         source: str = "torques",
         hold_back_n: float = 0.0,
         pull_after_push_n: float = 0.0,
+        hold_down_n: float = 0.0,
     ) -> None:
         if source not in SOURCES:
             raise ValueError(f"the push guard's source {source!r} must be one of {SOURCES}")
         if threshold_n <= 0 or span_ms <= 0 or hold_span_ms <= 0:
             raise ValueError("the push guard's threshold and spans must be positive")
-        if min(pull_n, hold_n, hold_back_n, pull_after_push_n) < 0:
+        if min(pull_n, hold_n, hold_back_n, pull_after_push_n, hold_down_n) < 0:
             raise ValueError(
-                "the push guard's pull_n, hold_n, hold_back_n and pull_after_push_n must be ≥ 0"
+                "the push guard's pull_n, hold_n, hold_back_n, pull_after_push_n and "
+                "hold_down_n must be ≥ 0"
             )
         self.source = source
         self.threshold_n = threshold_n
@@ -179,6 +183,7 @@ class PushGuard:
         self.hold_n = hold_n
         self.hold_back_n = hold_back_n
         self.pull_after_push_n = pull_after_push_n
+        self.hold_down_n = hold_down_n
         self.span_ns = round(span_ms * 1e6)
         self.hold_span_ns = round(hold_span_ms * 1e6)
         self._kept_ns = max(self.span_ns, self.hold_span_ns)  # how far back ``recent`` goes
@@ -214,6 +219,7 @@ class PushGuard:
         source: str = "torques",
         hold_back_n: float = 0.0,
         pull_after_push_n: float = 0.0,
+        hold_down_n: float = 0.0,
     ) -> "PushGuard":
         maps = {str(g): CachedForceMap(Gen3Kinematics(grasp=g)) for g in HOLDING_GRASPS}
         return cls(
@@ -227,6 +233,7 @@ class PushGuard:
             source,
             hold_back_n,
             pull_after_push_n,
+            hold_down_n,
         )
 
     def set_grasp(self, grasp: str) -> None:
@@ -393,19 +400,23 @@ class PushGuard:
                 f"not held: the force at the object {since} is under {self.hold_n:g} N, "
                 "less than a hold carries"
             ), None
-        if label == "hold" and self.hold_back_n > 0:
-            back_borne, up_borne = -float(borne[0]), float(borne[2])
-            limit = self.hold_back_n
-            if back_borne > limit and up_borne <= back_borne * PUSH_RISE:
-                return (
-                    f"not held: the force at the object {since} goes back by more than "
-                    f"{limit:g} N, within 30° of level: a push's direction, not a hold's"
-                ), None
-            if -up_borne > limit:
-                return (
-                    f"not held: the force at the object {since} goes down by more than "
-                    f"{limit:g} N: a push's direction, not a hold's"
-                ), None
+        back_borne, up_borne = -float(borne[0]), float(borne[2])
+        limit = self.hold_back_n
+        if (
+            label == "hold"
+            and limit > 0
+            and back_borne > limit
+            and up_borne <= back_borne * PUSH_RISE
+        ):
+            return (
+                f"not held: the force at the object {since} goes back by more than "
+                f"{limit:g} N, within 30° of level: a push's direction, not a hold's"
+            ), None
+        if label == "hold" and self.hold_down_n > 0 and -up_borne > self.hold_down_n:
+            return (
+                f"not held: the force at the object {since} goes down by more than "
+                f"{self.hold_down_n:g} N: a hold supports the object"
+            ), None
         return None, f"borne out: the force at the object {since}"
 
     def held(self, now_ns: int, onset_ns: int) -> str | None:
