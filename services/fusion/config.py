@@ -82,8 +82,7 @@ class FusionConfig:
     push_guard_hold_back_n: float = setting(
         1.0,
         "…and on a hold estimate whose force since its onset goes back toward the robot by "
-        "more than this within 30° of level (LAB.md §5's push), or down by more than this "
-        "(N; 0: off)",
+        "more than this within 30° of level (LAB.md §5's push) (N; 0: off)",
     )
     # A development run on 4206940's decisions released a grasp let go whose no-action window
     # was taken for a hold by its force: 0.46 N, 0.40 N of it down. The development holds

@@ -115,6 +115,16 @@ SNAPSHOTS_NS = 3_000_000_000  # for this long (an estimate comes within 1 s of i
 SOURCES = ("torques", "wrench")
 
 
+def _push_direction(x: float, z: float, threshold_n: float) -> str | None:
+    """ "back" or "down" where a force (handover frame) is a push by the push rule: back by
+    more than ``threshold_n``, or down by more without pulling by as much; else None."""
+    if -x > threshold_n:
+        return "back"
+    if -z > threshold_n and x < threshold_n:
+        return "down"
+    return None
+
+
 class CachedForceMap:
     """The map from Δτ to the force at the object in the handover frame (−Rᵀ (Jᵀ)⁺), and Rᵀ
     (base axes to the handover frame), kept while no joint has moved by more than
@@ -281,7 +291,7 @@ class PushGuard:
                 self.snapshots.popleft()
         force = force_map @ (tau - baseline)
         x, y, z = force.tolist()
-        if -x > self.threshold_n or (-z > self.threshold_n and x < self.threshold_n):
+        if _push_direction(x, z, self.threshold_n) is not None:
             if self._push_from is None:
                 self._push_from = stamp_ns
             elif stamp_ns - self._push_from >= PUSH_HELD_NS:
@@ -353,16 +363,12 @@ class PushGuard:
                 "(its baseline is being learnt)",
                 None,
             )
-        back, down, threshold = -float(force[0]), -float(force[2]), self.threshold_n
-        shown = f"({force[0]:+.1f}, {force[1]:+.1f}, {force[2]:+.1f}) N"
-        if back > threshold:
+        pushed_to = _push_direction(float(force[0]), float(force[2]), self.threshold_n)
+        if pushed_to is not None:
+            shown = f"({force[0]:+.1f}, {force[1]:+.1f}, {force[2]:+.1f}) N"
             return (
-                f"pushed: the force at the object {shown} goes back by more than {threshold:g} N",
-                None,
-            )
-        if down > threshold and -back < threshold:
-            return (
-                f"pushed: the force at the object {shown} goes down by more than {threshold:g} N",
+                f"pushed: the force at the object {shown} goes {pushed_to} by more than "
+                f"{self.threshold_n:g} N",
                 None,
             )
         borne = self._borne(now_ns, label, onset_ns)
@@ -400,23 +406,19 @@ class PushGuard:
                 f"not held: the force at the object {since} is under {self.hold_n:g} N, "
                 "less than a hold carries"
             ), None
-        back_borne, up_borne = -float(borne[0]), float(borne[2])
-        limit = self.hold_back_n
-        if (
-            label == "hold"
-            and limit > 0
-            and back_borne > limit
-            and up_borne <= back_borne * PUSH_RISE
-        ):
-            return (
-                f"not held: the force at the object {since} goes back by more than "
-                f"{limit:g} N, within 30° of level: a push's direction, not a hold's"
-            ), None
-        if label == "hold" and self.hold_down_n > 0 and -up_borne > self.hold_down_n:
-            return (
-                f"not held: the force at the object {since} goes down by more than "
-                f"{self.hold_down_n:g} N: a hold supports the object"
-            ), None
+        if label == "hold":
+            back_borne, up_borne = -float(borne[0]), float(borne[2])
+            limit = self.hold_back_n
+            if limit > 0 and back_borne > limit and up_borne <= back_borne * PUSH_RISE:
+                return (
+                    f"not held: the force at the object {since} goes back by more than "
+                    f"{limit:g} N, within 30° of level: a push's direction, not a hold's"
+                ), None
+            if self.hold_down_n > 0 and -up_borne > self.hold_down_n:
+                return (
+                    f"not held: the force at the object {since} goes down by more than "
+                    f"{self.hold_down_n:g} N: a hold supports the object"
+                ), None
         return None, f"borne out: the force at the object {since}"
 
     def held(self, now_ns: int, onset_ns: int) -> str | None:
