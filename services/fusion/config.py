@@ -25,6 +25,12 @@ class FusionConfig:
     )
     vision_frames: int = setting(3, "vision policy: consecutive grasped frames")
     early: bool = setting(True, "act on early action estimates (else full windows only)")
+    # A grasp that carries nothing lets go within a second, a hold stays (LAB.md §5): of the
+    # sealed rounds' grasps let go that were released once a hold had to be borne out by
+    # its force, 8 of 9 were released on an early hold estimate, while the touch was still on.
+    early_holds: bool = setting(
+        False, "act on early hold estimates (else a hold is released on its full window)"
+    )
     release_timeout_ms: float = setting(3000.0, "a release the gripper never carried out (ms)")
     acting_timeout_ms: float = setting(1500.0, "an early keep whose full window never came (ms)")
     max_skew_ms: float = setting(

@@ -106,6 +106,7 @@ class ReleaseMachine:
             "keep": 0,
             "unexecuted_release": 0,
             "skewed_frames": 0,
+            "early_holds_waited": 0,
         }
         self.camera_skew = CameraSkew(config.skew_frames, config.max_skew_ms)
         self.motion = ArmMotion(config.motion_rule())
@@ -157,6 +158,9 @@ class ReleaseMachine:
         if not self.row.uses("action"):
             return []
         if not action.complete and not self.config.early:
+            return []
+        if not action.complete and action.label == "hold" and not self.config.early_holds:
+            self.counts["early_holds_waited"] += 1  # its full window decides
             return []
         if action.onset_ns in self.decided_onsets:
             return []  # this act has had its final decision
