@@ -27,7 +27,7 @@ class FusionConfig:
     early: bool = setting(True, "act on early action estimates (else full windows only)")
     # A grasp that carries nothing lets go within a second, a hold stays (LAB.md §5): of the
     # sealed rounds' grasps let go that were released once a hold had to be borne out by
-    # its force, 8 of 9 were released on an early hold estimate, while the touch was still on.
+    # its force, 9 of 10 were released on an early hold estimate, while the touch was still on.
     early_holds: bool = setting(
         False, "act on early hold estimates (else a hold is released on its full window)"
     )
