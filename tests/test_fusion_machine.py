@@ -716,23 +716,25 @@ def test_an_early_hold_estimate_waits_for_a_full_span_of_the_hold_and_says_so() 
     assert not decision.release and "not held yet: a hold is weighed over 250 ms" in decision.reason
 
 
-def test_a_hold_is_released_on_its_full_window_and_a_touch_let_go_by_then_is_kept() -> None:
+@pytest.mark.parametrize("lets_go", [True, False], ids=["touch let go", "hold carried"])
+def test_a_hold_is_released_on_its_full_window_and_a_touch_let_go_by_then_is_kept(
+    lets_go: bool,
+) -> None:
     carried = _pushed_torques((0.2, 0.3, 1.2))
-    for lets_go in (True, False):
-        rig = Rig("fusion").holding()
-        onset = (rig.t - T0) / MS
-        rig.advance(400, effort=carried)  # borne out over 250 ms already
-        rig.frame(True)
-        assert rig.action("hold", onset_ms=onset, complete=False) == []
-        assert rig.machine.counts["early_holds_waited"] == 1
-        assert rig.machine.state == "holding"
-        rig.advance(600, effort=None if lets_go else carried)
-        rig.frame(True)
-        [full] = [d for d in rig.action("hold", onset_ms=onset) if d.action]
-        assert full.release != lets_go, full.reason
-        assert "full window" in full.reason
-        if lets_go:
-            assert "not held: the force at the object" in full.reason
+    rig = Rig("fusion").holding()
+    onset = (rig.t - T0) / MS
+    rig.advance(400, effort=carried)  # borne out over 250 ms already
+    rig.frame(True)
+    assert rig.action("hold", onset_ms=onset, complete=False) == []
+    assert rig.machine.counts["early_holds_waited"] == 1
+    assert rig.machine.state == "holding"
+    rig.advance(600, effort=None if lets_go else carried)
+    rig.frame(True)
+    [full] = [d for d in rig.action("hold", onset_ms=onset) if d.action]
+    assert full.release != lets_go, full.reason
+    assert "full window" in full.reason
+    if lets_go:
+        assert "not held: the force at the object" in full.reason
 
 
 def test_with_early_holds_an_early_hold_estimate_borne_out_releases() -> None:

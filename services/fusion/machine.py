@@ -4,8 +4,9 @@ States: ``idle`` (the hand holds nothing it grasped) → ``holding`` (the grippe
 power or pinch grasp that holds the object; a handover begins) → ``acting`` (the receiver
 acts: an action estimate, a force above threshold, a grasp seen) → a decision: ``release``
 → ``released`` (until the gripper lets go: ``idle``), or keep → back to ``holding`` (an
-early keep stays ``acting`` until the full window's estimate). At most one release per
-handover.
+early keep stays ``acting`` until the full window's estimate). An early hold estimate is
+not acted on unless ``early_holds`` is set: a grasp that carries nothing lets go within a
+second, so a hold is weighed on its full window. At most one release per handover.
 
 Time is the robot's clock: ``now`` is the newest joint-state stamp, and every piece of
 evidence must be at most ``max_age_ms`` older than it. Inputs whose stamps come from
