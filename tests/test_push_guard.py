@@ -275,6 +275,64 @@ def test_a_pull_out_of_a_push_must_pull_by_more_than_a_push_let_go_leaves() -> N
     assert off.pull_after_push_n == 0.0
 
 
+def late_hold(
+    hold: tuple[float, float, float], before: list, **settings: float
+) -> tuple[PushGuard, int, int]:
+    """``before``, 700 ms untouched, then ``hold`` for 1.2 s, weighed at its end with an
+    onset 600 ms late (the classifier's onset after a bump's ringing): the guard, that
+    onset and the newest sample's stamp."""
+    guard = FusionConfig(**settings).push_guard()
+    guard.set_grasp("pinch")
+    t = 0
+    for force, ms in (((0.0, 0.0, 0.0), 800), *before, ((0.0, 0.0, 0.0), 700), (hold, 1200)):
+        start = t
+        torques = torques_for(np.asarray(force, dtype=float))
+        for _ in range(ms // 25):
+            guard.push(t, Q, torques)
+            t += 25 * MS
+    return guard, start + 600 * MS, t - 25 * MS
+
+
+BUMP = [((-20.0, 5.0, -4.0), 100)]  # LAB.md §5: 30–150 ms
+
+
+def test_a_gentle_hold_whose_onset_comes_late_after_a_bump_is_weighed_from_before_it() -> None:
+    # Under the quiet threshold, a 0.5 N hold joins the running baseline within 0.6 s: an
+    # onset that late sees nothing of it (sealed rounds 15-19's missed holds after a bump).
+    guard, onset, now = late_hold((0.1, 0.2, 0.5), BUMP)
+    assert guard.problem(now, "hold", onset) is None
+    bearing = guard.bearing(now, "hold", onset)
+    assert bearing is not None and bearing.startswith(
+        "borne out: the force at the object (+0.10, +0.20, +0.50) N against the baseline of "
+        "500 ms before the onset (the onset came 1325 ms after a force of 3 N or more; on "
+        "its own baseline, ("
+    ), bearing
+    assert "is under 0.45 N" in bearing
+    # Without the bump (a touch, its tremor: never 3 N), or with the rule off: not held.
+    for guard, onset, now in (
+        late_hold((0.1, 0.2, 0.5), []),
+        late_hold((0.1, 0.2, 0.5), BUMP, push_guard_hold_lookback_ms=0.0),
+    ):
+        problem = guard.problem(now, "hold", onset)
+        assert problem is not None and problem.startswith("not held: "), problem
+        assert "is under 0.45 N" in problem and "500 ms before" not in problem
+
+
+def test_the_earlier_baseline_still_asks_every_hold_check() -> None:
+    for hold, why in (
+        ((0.0, 0.1, 0.35), "is under 0.45 N"),  # a touch after a bump
+        ((0.0, 0.0, -0.5), "goes down by more than 0.3 N"),
+    ):
+        guard, onset, now = late_hold(hold, BUMP)
+        problem = guard.problem(now, "hold", onset)
+        assert problem is not None and problem.startswith("not held: "), problem
+        assert "N against the baseline of 500 ms before the onset " + why in problem, problem
+    # Weighed from the onset, a force astray is refused there, with no second baseline.
+    guard, (*_, onset, now) = played(*BUMP, ((0.0, 0.0, 0.0), 700), ((0.0, 0.0, -0.5), 400))
+    problem = guard.problem(now, "hold", onset)
+    assert problem is not None and "goes down" in problem and "500 ms" not in problem, problem
+
+
 def test_a_new_handover_forgets_the_force() -> None:
     guard, now = fed((-6.0, 0.0, 0.0))
     guard.reset()
@@ -298,6 +356,10 @@ def test_bad_settings_are_refused() -> None:
         FusionConfig(push_guard_pull_after_push_n=-1.0)
     with pytest.raises(ValueError):
         FusionConfig(push_guard_hold_down_n=-1.0)
+    with pytest.raises(ValueError):
+        FusionConfig(push_guard_hold_lookback_ms=-1.0)
+    with pytest.raises(ValueError):
+        PushGuard.for_gen3(3.0, 100.0, ForceConfig(), hold_lookback_ms=-1.0)
 
 
 def sensed(

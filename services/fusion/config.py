@@ -98,6 +98,14 @@ class FusionConfig:
         "…and on a hold estimate whose force since its onset goes down by more than this "
         "(N; 0: off; a hold supports the object, LAB.md §5)",
     )
+    # After a bump, a gentle hold's onset comes late and its baseline has taken the hold in;
+    # of sealed rounds 15–19's missed holds after a bump, most (services/fusion/push_guard.py).
+    push_guard_hold_lookback_ms: float = setting(
+        500.0,
+        "…and a hold under push_guard_hold_n, its onset within 3 s after a force of "
+        "push_guard_n or more, is weighed again against the baseline this long before its "
+        "onset (ms; 0: off)",
+    )
     # LAB.md §5's gentlest holds read as no-action to the network (services/fusion/evidence.py).
     hold_by_force: bool = setting(
         True,
@@ -130,11 +138,13 @@ class FusionConfig:
             self.push_guard_hold_back_n,
             self.push_guard_pull_after_push_n,
             self.push_guard_hold_down_n,
+            self.push_guard_hold_lookback_ms,
         )
         if min(margins) < 0:
             raise ValueError(
                 "push_guard_pull_n, push_guard_hold_n, push_guard_hold_back_n, "
-                "push_guard_pull_after_push_n and push_guard_hold_down_n must be ≥ 0"
+                "push_guard_pull_after_push_n, push_guard_hold_down_n and "
+                "push_guard_hold_lookback_ms must be ≥ 0"
             )
         if self.push_guard_n < 0 or self.push_guard_span_ms <= 0:
             raise ValueError("push_guard_n must be at least 0 and push_guard_span_ms positive")
@@ -166,4 +176,5 @@ class FusionConfig:
             self.push_guard_hold_back_n,
             self.push_guard_pull_after_push_n,
             self.push_guard_hold_down_n,
+            self.push_guard_hold_lookback_ms,
         )

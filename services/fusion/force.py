@@ -6,7 +6,9 @@ that ends a little before the present, taken only while the arm is untouched: un
 ``quiet_n``, so neither a slow pull nor a long push becomes its own baseline). The
 controller releases when the force toward the receiver (base +x) stays above a threshold
 for a minimum time: the wrist force-sensor controllers of the literature that the thesis
-compares against, with joint torques standing in for the sensor.
+compares against, with joint torques standing in for the sensor. :class:`CachedForceMap`
+is the same estimate turned into the handover frame, kept while the arm stays put (the
+push guard's, services/fusion/push_guard.py).
 """
 
 from collections import deque
@@ -20,6 +22,7 @@ from common.gen3 import Gen3Kinematics
 from common.vocabulary import HOLDING_GRASPS
 
 TOWARD_RECEIVER = np.array([1.0, 0.0, 0.0])  # base x points from the robot to the receiver
+REMAP_RAD = 1e-3  # CachedForceMap maps again once a joint has moved this far
 
 
 @dataclass(frozen=True)
@@ -150,3 +153,38 @@ class ForceMonitor:
         self.fired = True
         estimate = (float(force[0]), float(force[1]), float(force[2]))
         return ForceTrigger(self.above_since, stamp_ns, estimate, toward)
+
+
+class CachedForceMap:
+    """The map from Δτ to the force at the object in the handover frame (−Rᵀ (Jᵀ)⁺), and Rᵀ
+    (base axes to the handover frame), kept while no joint has moved by more than
+    ``REMAP_RAD``."""
+
+    def __init__(self, kinematics: Gen3Kinematics) -> None:
+        self.kinematics = kinematics
+        self._q: list[float] | None = None
+        self._map = np.zeros((3, 7))
+        self._turn = np.eye(3)
+
+    def turn_map(self, position: Sequence[float]) -> np.ndarray:
+        """Rᵀ at ``position``: a force in base axes → the handover frame."""
+        self.frame_map(position)
+        return self._turn
+
+    def frame_map(self, position: Sequence[float]) -> np.ndarray:
+        # Per joint state and robot: a plain loop over seven floats beats numpy's overhead.
+        values = position if isinstance(position, list) else [float(v) for v in position]
+        cached = self._q
+        if cached is not None and (
+            values == cached
+            or all(abs(a - b) <= REMAP_RAD for a, b in zip(values, cached, strict=True))
+        ):
+            return self._map
+        q = np.asarray(values)
+        force_map = -np.linalg.pinv(self.kinematics.linear_jacobian(q).T)
+        try:
+            frame = self.kinematics.handover_rotation(q)
+        except ValueError:  # the tool axis is vertical: the base frame stands in
+            frame = np.eye(3)
+        self._q, self._map, self._turn = list(values), frame.T @ force_map, frame.T
+        return self._map

@@ -33,6 +33,16 @@ decides. The sealed rounds that led here: at 0.3 N one touch in five was release
 0.406 N (round 6); at 0.45 N, an early estimate over the 150 ms since its onset, by 0.45 N
 (round 7); none in round 8. Replayed as development data, the touch with the most tremor
 read 0.63 N over 100 ms and 0.28 N over 250 ms.
+**A hold after a strong force.** A gentle hold (0.5 N) is under ``quiet_n``, so the running
+baseline takes it in within ``baseline_ms``. After a bump the arm rings and settles, and the
+classifier's onset for the hold can come half a second late; its baseline then carries the
+hold, and the hold is refused ("not held"): most of the sealed rounds' missed holds after a
+bump. So where the guard saw a strong force (``threshold_n`` or more: a bump or a push, never
+a touch or its tremor) within ``STRONG_BEFORE_NS`` before a hold's onset, a hold the onset's
+baseline refuses is weighed again against the baseline of ``hold_lookback_ms`` (500 ms)
+before the onset, by every hold check. A touch with no strong force before it (the
+scenarios' grasp let go) is weighed as before; replayed offline without that condition,
+a touch read 0.45 N, against 0.44 N with it.
 **A pull out of a push.** A push let go reads as a pull to the network, and its force
 since the onset, taken against the baseline from before the push, settles at that baseline
 with some of the arm's ringing in it: sealed round 15 released a bump then push so, borne
@@ -86,9 +96,8 @@ import numpy as np
 
 from common.gen3 import Gen3Kinematics
 from common.vocabulary import HOLDING_GRASPS
-from services.fusion.force import ForceConfig, QuietBaseline
+from services.fusion.force import CachedForceMap, ForceConfig, QuietBaseline
 
-REMAP_RAD = 1e-3
 # A force under way ends only once it has stayed under ``quiet_n`` this long. LAB.md §5's
 # tremor (8-12 Hz, up to 1 N) takes a gentle hold under it for a sample or two (a half
 # period is at most 62 ms); ended there, the baseline's reference moved to the present,
@@ -108,6 +117,10 @@ PULLS = frozenset({"pull", "pull-up"})
 # pull by ``pull_after_push_n``.
 PUSH_HELD_NS = 200_000_000
 PUSHED_BEFORE_NS = 500_000_000
+# A hold whose onset comes this soon after a strong force is weighed against the baseline of
+# ``hold_lookback_ms`` before its onset too (a bump rings and settles for up to a second, and
+# a hold after it begins 0.6–1.5 s after it ends; within SNAPSHOTS_NS, the baselines kept).
+STRONG_BEFORE_NS = 3_000_000_000
 SNAPSHOT_NS = 100_000_000  # the baseline is kept this often, to be had as of an act's onset
 SNAPSHOTS_NS = 3_000_000_000  # for this long (an estimate comes within 1 s of its onset)
 
@@ -123,41 +136,6 @@ def _push_direction(x: float, z: float, threshold_n: float) -> str | None:
     if -z > threshold_n and x < threshold_n:
         return "down"
     return None
-
-
-class CachedForceMap:
-    """The map from Δτ to the force at the object in the handover frame (−Rᵀ (Jᵀ)⁺), and Rᵀ
-    (base axes to the handover frame), kept while no joint has moved by more than
-    ``REMAP_RAD``."""
-
-    def __init__(self, kinematics: Gen3Kinematics) -> None:
-        self.kinematics = kinematics
-        self._q: list[float] | None = None
-        self._map = np.zeros((3, 7))
-        self._turn = np.eye(3)
-
-    def turn_map(self, position: Sequence[float]) -> np.ndarray:
-        """Rᵀ at ``position``: a force in base axes → the handover frame."""
-        self.frame_map(position)
-        return self._turn
-
-    def frame_map(self, position: Sequence[float]) -> np.ndarray:
-        # Per joint state and robot: a plain loop over seven floats beats numpy's overhead.
-        values = position if isinstance(position, list) else [float(v) for v in position]
-        cached = self._q
-        if cached is not None and (
-            values == cached
-            or all(abs(a - b) <= REMAP_RAD for a, b in zip(values, cached, strict=True))
-        ):
-            return self._map
-        q = np.asarray(values)
-        force_map = -np.linalg.pinv(self.kinematics.linear_jacobian(q).T)
-        try:
-            frame = self.kinematics.handover_rotation(q)
-        except ValueError:  # the tool axis is vertical: the base frame stands in
-            frame = np.eye(3)
-        self._q, self._map, self._turn = list(values), frame.T @ force_map, frame.T
-        return self._map
 
 
 class PushGuard:
@@ -177,15 +155,16 @@ class PushGuard:
         hold_back_n: float = 0.0,
         pull_after_push_n: float = 0.0,
         hold_down_n: float = 0.0,
+        hold_lookback_ms: float = 0.0,
     ) -> None:
         if source not in SOURCES:
             raise ValueError(f"the push guard's source {source!r} must be one of {SOURCES}")
         if threshold_n <= 0 or span_ms <= 0 or hold_span_ms <= 0:
             raise ValueError("the push guard's threshold and spans must be positive")
-        if min(pull_n, hold_n, hold_back_n, pull_after_push_n, hold_down_n) < 0:
+        if min(pull_n, hold_n, hold_back_n, pull_after_push_n, hold_down_n, hold_lookback_ms) < 0:
             raise ValueError(
-                "the push guard's pull_n, hold_n, hold_back_n, pull_after_push_n and "
-                "hold_down_n must be ≥ 0"
+                "the push guard's pull_n, hold_n, hold_back_n, pull_after_push_n, "
+                "hold_down_n and hold_lookback_ms must be ≥ 0"
             )
         self.source = source
         self.threshold_n = threshold_n
@@ -194,6 +173,8 @@ class PushGuard:
         self.hold_back_n = hold_back_n
         self.pull_after_push_n = pull_after_push_n
         self.hold_down_n = hold_down_n
+        self.hold_lookback_ns = round(hold_lookback_ms * 1e6)
+        self.threshold_n2 = threshold_n**2
         self.span_ns = round(span_ms * 1e6)
         self.hold_span_ns = round(hold_span_ms * 1e6)
         self._kept_ns = max(self.span_ns, self.hold_span_ns)  # how far back ``recent`` goes
@@ -212,6 +193,7 @@ class PushGuard:
         self.snapshots: deque[tuple[int, np.ndarray]] = deque()  # stamp, baseline then
         self.live = False  # the input changed since the handover began
         self.pushed_at: int | None = None  # the last sample of a push held PUSH_HELD_NS
+        self.strong_at: int | None = None  # the last sample of threshold_n or more, any way
         self._push_from: int | None = None  # the force has been a push since
         self._last_input: Sequence[float] | None = None
         self._last_position: Sequence[float] | None = None
@@ -230,6 +212,7 @@ class PushGuard:
         hold_back_n: float = 0.0,
         pull_after_push_n: float = 0.0,
         hold_down_n: float = 0.0,
+        hold_lookback_ms: float = 0.0,
     ) -> "PushGuard":
         maps = {str(g): CachedForceMap(Gen3Kinematics(grasp=g)) for g in HOLDING_GRASPS}
         return cls(
@@ -244,6 +227,7 @@ class PushGuard:
             hold_back_n,
             pull_after_push_n,
             hold_down_n,
+            hold_lookback_ms,
         )
 
     def set_grasp(self, grasp: str) -> None:
@@ -257,7 +241,7 @@ class PushGuard:
         self.recent.clear()
         self.snapshots.clear()
         self.live = False
-        self.pushed_at = self._push_from = None
+        self.pushed_at = self._push_from = self.strong_at = None
         self._last_input = None
 
     def push(self, stamp_ns: int, position: Sequence[float], effort: Sequence[float]) -> None:
@@ -298,7 +282,10 @@ class PushGuard:
                 self.pushed_at = stamp_ns
         else:
             self._push_from = None
-        if x * x + y * y + z * z < self.quiet_n2:
+        magnitude2 = x * x + y * y + z * z
+        if magnitude2 >= self.threshold_n2:
+            self.strong_at = stamp_ns
+        if magnitude2 < self.quiet_n2:
             self.baseline.add(stamp_ns, tau)
             if self.active_since is not None:
                 if self.quiet_since is None:
@@ -401,25 +388,59 @@ class PushGuard:
                     f"not pulled: the force at the object {since} pulls by less than "
                     f"{needed:g} N, which a {label}{after or ' does'}"
                 ), None
-        if label == "hold" and float(np.linalg.norm(borne)) < self.hold_n:
+        if label == "hold" and (not_held := self._not_held(borne, since)) is not None:
+            if onset_ns is None or float(np.linalg.norm(borne)) >= self.hold_n:
+                return not_held, None  # astray, not too weak: no second baseline for it
+            return self._held_before(now_ns, onset_ns, not_held)
+        return None, f"borne out: the force at the object {since}"
+
+    def _not_held(self, borne: np.ndarray, since: str) -> str | None:
+        """Why ``borne`` (a hold's force, handover frame) is not a hold's, or None."""
+        if float(np.linalg.norm(borne)) < self.hold_n:
             return (
                 f"not held: the force at the object {since} is under {self.hold_n:g} N, "
                 "less than a hold carries"
-            ), None
-        if label == "hold":
-            back_borne, up_borne = -float(borne[0]), float(borne[2])
-            limit = self.hold_back_n
-            if limit > 0 and back_borne > limit and up_borne <= back_borne * PUSH_RISE:
-                return (
-                    f"not held: the force at the object {since} goes back by more than "
-                    f"{limit:g} N, within 30° of level: a push's direction, not a hold's"
-                ), None
-            if self.hold_down_n > 0 and -up_borne > self.hold_down_n:
-                return (
-                    f"not held: the force at the object {since} goes down by more than "
-                    f"{self.hold_down_n:g} N: a hold supports the object"
-                ), None
-        return None, f"borne out: the force at the object {since}"
+            )
+        back_borne, up_borne = -float(borne[0]), float(borne[2])
+        limit = self.hold_back_n
+        if limit > 0 and back_borne > limit and up_borne <= back_borne * PUSH_RISE:
+            return (
+                f"not held: the force at the object {since} goes back by more than "
+                f"{limit:g} N, within 30° of level: a push's direction, not a hold's"
+            )
+        if self.hold_down_n > 0 and -up_borne > self.hold_down_n:
+            return (
+                f"not held: the force at the object {since} goes down by more than "
+                f"{self.hold_down_n:g} N: a hold supports the object"
+            )
+        return None
+
+    def _held_before(
+        self, now_ns: int, onset_ns: int, not_held: str
+    ) -> tuple[str | None, str | None]:
+        """A hold refused on its onset's baseline, weighed again on the baseline of
+        ``hold_lookback_ns`` before its onset where a strong force came within
+        STRONG_BEFORE_NS before that onset (see the module's docstring)."""
+        strong = self.strong_at
+        if self.hold_lookback_ns <= 0 or strong is None:
+            return not_held, None
+        if not onset_ns - STRONG_BEFORE_NS <= strong <= onset_ns:
+            return not_held, None
+        earlier = self.force_since(now_ns, onset_ns - self.hold_lookback_ns, self.hold_span_ns)
+        if earlier is None:
+            return not_held, None
+        lookback_ms = self.hold_lookback_ns / 1e6
+        since = _since(earlier).replace(
+            "since the onset", f"against the baseline of {lookback_ms:g} ms before the onset"
+        )
+        if (again := self._not_held(earlier, since)) is not None:
+            return f"{not_held}; {again.removeprefix('not held: ')}", None
+        gap_ms = (onset_ns - strong) / 1e6
+        on_onset = not_held.removeprefix("not held: the force at the object ")
+        return None, (
+            f"borne out: the force at the object {since} (the onset came {gap_ms:.0f} ms "
+            f"after a force of {self.threshold_n:g} N or more; on its own baseline, {on_onset})"
+        )
 
     def held(self, now_ns: int, onset_ns: int) -> str | None:
         """What bears a hold out since ``onset_ns``, where every hold check of
