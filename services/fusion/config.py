@@ -99,7 +99,7 @@ class FusionConfig:
         "(N; 0: off; a hold supports the object, LAB.md §5)",
     )
     # After a bump, a gentle hold's onset comes late and its baseline has taken the hold in;
-    # of sealed rounds 15–19's missed holds after a bump, most (services/fusion/push_guard.py).
+    # 5 of sealed rounds 16–20's 11 missed holds after a bump (services/fusion/push_guard.py).
     push_guard_hold_lookback_ms: float = setting(
         500.0,
         "…and a hold under push_guard_hold_n, its onset within 3 s after a force of "

@@ -36,11 +36,12 @@ read 0.63 N over 100 ms and 0.28 N over 250 ms.
 **A hold after a strong force.** A gentle hold (0.5 N) is under ``quiet_n``, so the running
 baseline takes it in within ``baseline_ms``. After a bump the arm rings and settles, and the
 classifier's onset for the hold can come half a second late; its baseline then carries the
-hold, and the hold is refused ("not held"): most of the sealed rounds' missed holds after a
-bump. So where the guard saw a strong force (``threshold_n`` or more: a bump or a push, never
-a touch or its tremor) within ``STRONG_BEFORE_NS`` before a hold's onset, a hold the onset's
-baseline refuses is weighed again against the baseline of ``hold_lookback_ms`` (500 ms)
-before the onset, by every hold check. A touch with no strong force before it (the
+hold, and the hold is refused ("not held"): 5 of the 11 missed holds after a bump in
+sealed rounds 16–20 (the other 6 got no estimate of their own). So where the guard saw a
+strong force (``threshold_n`` or more: a bump or a push, never a touch or its tremor)
+within ``STRONG_BEFORE_NS`` before a hold's onset, a hold the onset's baseline refuses is
+weighed again against the baseline of ``hold_lookback_ms`` (500 ms) before the onset, by
+every hold check. A touch with no strong force before it (the
 scenarios' grasp let go) is weighed as before; replayed offline without that condition,
 a touch read 0.45 N, against 0.44 N with it.
 **A pull out of a push.** A push let go reads as a pull to the network, and its force
