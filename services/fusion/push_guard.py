@@ -431,9 +431,7 @@ class PushGuard:
         if earlier is None:
             return not_held, None
         lookback_ms = self.hold_lookback_ns / 1e6
-        since = _since(earlier).replace(
-            "since the onset", f"against the baseline of {lookback_ms:g} ms before the onset"
-        )
+        since = _since(earlier, f"against the baseline of {lookback_ms:g} ms before the onset")
         if (again := self._not_held(earlier, since)) is not None:
             return f"{not_held}; {again.removeprefix('not held: ')}", None
         gap_ms = (onset_ns - strong) / 1e6
@@ -462,5 +460,5 @@ class PushGuard:
         return None
 
 
-def _since(force: np.ndarray) -> str:
-    return f"({force[0]:+.2f}, {force[1]:+.2f}, {force[2]:+.2f}) N since the onset"
+def _since(force: np.ndarray, reference: str = "since the onset") -> str:
+    return f"({force[0]:+.2f}, {force[1]:+.2f}, {force[2]:+.2f}) N {reference}"
