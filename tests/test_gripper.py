@@ -1,6 +1,7 @@
 """gripper: the command gate, the SDH line protocol, and the service against the world."""
 
 import json
+import threading
 import time
 
 import numpy as np
@@ -184,6 +185,47 @@ def test_gripper_releases_only_on_a_named_decision(router, client, spawn, grasp)
         ("release", 41),
     ]
     subscriber.undeclare()
+
+
+def test_a_set_up_after_a_release_waits_for_the_gripper_to_act_on_it(router, client, spawn) -> None:
+    """A release command can reach the gripper after its decision has scored the run; one
+    carried out after the next reset drops that trial's bottle, and the grasp that follows
+    closes on nothing for good (sealed round 21's "the gripper did not grasp (closing)")."""
+    from tools.experiment import Lab
+
+    spawn("world", "--connect", router, "--camera", "none")
+    spawn("gripper", "--connect", router)
+    wait_for(lambda: alive_tokens(client, "handover/gen3/alive/gripper"), 20)
+    wait_for(lambda: alive_tokens(client, "handover/gen3/alive/world"), 20)
+    lab = Lab(client, "gen3")
+    try:
+        assert query_json(client, "handover/gen3/sim/reset?grasp=pinch", timeout=5)["ok"]
+        lab.grasp("pinch")
+        before = lab.let_go_seen
+        assert not lab.wait_for_let_go(before, timeout_s=0.3)  # no release: none begun
+        client.put(keys.topic_key("gen3", "decision"), _release_decision(41))
+        late = threading.Timer(
+            0.3,
+            lambda: client.put(
+                keys.topic_key("gen3", "gripper/command"), _command(7, "release", 41, "fusion")
+            ),
+        )
+        late.start()
+        assert lab.wait_for_let_go(before)
+        late.join()
+        assert query_json(client, "handover/gen3/sim/reset?grasp=pinch", timeout=5)["ok"]
+        lab.grasp("pinch", timeout_s=5.0)
+        assert query_json(client, "handover/gen3/sim/result")["object"] == "robot"
+        # Without the wait: a release carried out after the reset (the world's reset takes
+        # longer than a decision stays fresh, so here the decision comes after it too).
+        assert query_json(client, "handover/gen3/sim/reset?grasp=pinch", timeout=5)["ok"]
+        client.put(keys.topic_key("gen3", "decision"), _release_decision(42))
+        client.put(keys.topic_key("gen3", "gripper/command"), _command(8, "release", 42, "fusion"))
+        wait_for(lambda: query_json(client, "handover/gen3/sim/result")["object"] == "dropped", 5)
+        with pytest.raises(RuntimeError, match="did not grasp"):
+            lab.grasp("pinch", timeout_s=2.0)
+    finally:
+        lab.close()
 
 
 def test_sdh_backend_without_a_hand_fails_clearly(router, spawn) -> None:

@@ -240,7 +240,7 @@ def test_a_scenario_plays_in_the_world_through_the_whole_pipeline(tmp_path) -> N
         "--detector",
         "real",
         "--scenarios",
-        "nothing,pull",
+        "pull,nothing",  # a set-up after a release: it waits for the gripper to act on it
         "--runs",
         "2",
         "--out",
@@ -252,4 +252,5 @@ def test_a_scenario_plays_in_the_world_through_the_whole_pipeline(tmp_path) -> N
     assert summary["detector"] == "real" and summary["runs"] == 2
     assert summary["scenarios"]["nothing"]["outcomes"] == {"kept": 1}
     assert set(summary["scenarios"]["pull"]["outcomes"]) <= {"released", "missed"}
+    assert summary["world"] == {"setups_repeated": 0, "releases_not_acted_on": 0}
     assert "Traceback" not in done.stderr and "ZError" not in done.stderr

@@ -59,6 +59,11 @@ PIPELINE = ("world", "robot_bridge", "gripper", "torque_classifier", "fingertip_
 SETTLE_S = 2.0  # after the planned onset: the latest decision seen came 1.81 s after it
 TRANSFER_S = 2.5  # after a release decision: the hand has opened (30 °/s) and let go
 SETUP_RETRY_S = 30.0  # a trial's set-up is asked again this long (a restarting router)
+# After a release decision, how long the next set-up waits for the gripper to act on it. A
+# release command travels apart from its decision and may wait 250 ms for it at the gripper;
+# one carried out after the world's reset drops the next trial's bottle. Past this the
+# command is stale (the gripper's gate refuses commands 500 ms old), so none can come.
+LET_GO_WAIT_S = 2.0
 # A trial runs on the world's clock, but gives up when that clock has run slower than a
 # tenth of ours (or the world stopped answering) for this many times the trial's length.
 WALL_LIMIT_FACTOR = 10
@@ -76,6 +81,7 @@ class Lab:
         self.lock = threading.Lock()
         self.gripper: schemas.GripperState | None = None
         self.closing_seen = 0
+        self.let_go_seen = 0  # gripper states that report a release under way
         self.decisions: list[schemas.ReleaseDecision] = []
         self.writer: RecordingWriter | None = None
         self.command_seq = 0
@@ -98,6 +104,7 @@ class Lab:
             if isinstance(message, schemas.GripperState):
                 self.gripper = message
                 self.closing_seen += message.grasp == "closing"
+                self.let_go_seen += message.grasp == "releasing"
             else:
                 self.decisions.append(message)
 
@@ -138,6 +145,17 @@ class Lab:
                 return
             time.sleep(0.02)
         raise RuntimeError(f"the gripper did not grasp ({state.grasp if state else 'no state'})")
+
+    def wait_for_let_go(self, seen_before: int, timeout_s: float = LET_GO_WAIT_S) -> bool:
+        """Wait until the gripper reports a release begun since ``let_go_seen`` was
+        ``seen_before``; False if it did not within ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                if self.let_go_seen > seen_before:
+                    return True
+            time.sleep(0.02)
+        return False
 
     def wait_for_holding(self, timeout_s: float = 5.0) -> None:
         deadline = time.monotonic() + timeout_s

@@ -30,13 +30,18 @@ from tools.scenario_play import Scored
 log = logging.getLogger("handover.scenarios")
 ROBOT = "gen3"
 AFTER_S = 1.0  # after the scenario's end: the last window's decision comes in
+SETUP_ATTEMPTS = 3  # as the study's trials (tools/experiment.py)
 
 
 class WorldRun(Scored):
     """One scenario's outcome in the world, with the attributes the report reads."""
 
-    def __init__(self, scenario: Scenario, info: dict[str, Any], decisions: list) -> None:
+    def __init__(
+        self, scenario: Scenario, info: dict[str, Any], decisions: list, setups: int = 1
+    ) -> None:
         self.robot = ROBOT
+        self.setups = setups  # set-ups it took (a grasp that did not close is set up again)
+        self.let_go = True  # the gripper began to open on the first release (if there was one)
         self.scenario = scenario
         self.releases = [d for d in decisions if d.release]
         self.keeps = [d.reason for d in decisions if not d.release and d.action]
@@ -50,14 +55,30 @@ class WorldRun(Scored):
         return self.release_stamp_ns, self.onset_ns
 
 
+def set_up(lab: Lab, grasp: str, attempts: int = SETUP_ATTEMPTS) -> int:
+    """The world reset with the bottle in the hand, the gripper's grasp closed on it and
+    fusion holding; a set-up that fails is done again, ``attempts`` times in all. Returns
+    how many were needed."""
+    for attempt in range(1, attempts + 1):
+        try:
+            reset = lab.query(f"{lab.prefix}/sim/reset?grasp={grasp}")
+            if not reset.get("ok"):
+                raise RuntimeError(f"the world did not reset: {reset}")
+            lab.grasp(grasp)
+            lab.wait_for_holding()
+            return attempt
+        except RuntimeError as error:
+            if attempt == attempts:
+                raise
+            log.warning("setting up again (attempt %d of %d): %s", attempt + 1, attempts, error)
+    raise AssertionError("unreachable")
+
+
 def run_one(lab: Lab, scenario: Scenario, grasp: str = "pinch") -> WorldRun:
-    reset = lab.query(f"{lab.prefix}/sim/reset?grasp={grasp}")
-    if not reset.get("ok"):
-        raise RuntimeError(f"the world did not reset: {reset}")
-    lab.grasp(grasp)
-    lab.wait_for_holding()
+    setups = set_up(lab, grasp)
     with lab.lock:
         lab.decisions = []
+        let_go_before = lab.let_go_seen
     selector = (
         f"{lab.prefix}/sim/trial?scenario={scenario.name};subject={scenario.subject};"
         f"index={scenario.index}"
@@ -79,7 +100,13 @@ def run_one(lab: Lab, scenario: Scenario, grasp: str = "pinch") -> WorldRun:
     time.sleep(0.2)
     with lab.lock:
         decisions: list[schemas.ReleaseDecision] = list(lab.decisions)
-    return WorldRun(scenario, info, decisions)
+    run = WorldRun(scenario, info, decisions, setups)
+    first = next((d for d in decisions if d.release), None)
+    if first is not None and not lab.wait_for_let_go(let_go_before):
+        # Scored from the decision all the same; the next set-up is safe, the command stale.
+        log.warning("the gripper did not act on release decision %d", first.seq)
+        run.let_go = False
+    return run
 
 
 @dataclass

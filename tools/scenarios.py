@@ -52,6 +52,7 @@ from common.session import ZenohSettings, open_session
 from common.vocabulary import POLICIES
 from sim.scenarios import CATALOGUE, KEEP, NAMES, Scenario, plan_scenario
 from tools.action_trials import wilson
+from tools.experiment import LET_GO_WAIT_S
 from tools.launcher import Supervisor, free_port, plan_children
 from tools.scenario_play import PRE_S, Player, RobotPlay, Run, _simulate_job
 from tools.scenario_world import run_in_world
@@ -175,6 +176,16 @@ def summarise(runs: list[Any], meta: dict[str, Any]) -> dict[str, Any]:
             "released_before": sum(_released_before_lost(r) for r in lost),
         },
         "scenarios": per,
+        **(
+            {
+                "world": {
+                    "setups_repeated": sum(r.setups - 1 for r in runs),
+                    "releases_not_acted_on": sum(not r.let_go for r in runs),
+                }
+            }
+            if meta.get("detector") == "real"
+            else {}
+        ),
     }
 
 
@@ -245,6 +256,14 @@ def report(summary: dict[str, Any]) -> str:
             "fell under the grasp's minimum, as in the swing of a wrist that a push "
             f"overpowered); {lost['missed']} of them missed, {lost['released_before']} "
             "released before it. They are scored as they came out."
+        )
+    else:
+        world = summary["world"]
+        lines.append(
+            f"- **Set-ups done again:** {world['setups_repeated']} (a reset whose grasp did "
+            "not close, or whose fusion did not reach holding); **release decisions the "
+            f"gripper did not act on within {LET_GO_WAIT_S:.0f} s:** "
+            f"{world['releases_not_acted_on']}."
         )
     if summary["late_samples"] is not None:
         lines.append(
