@@ -687,6 +687,52 @@ def test_a_full_window_read_as_no_action_whose_force_is_a_holds_is_released_as_a
 
 
 @pytest.mark.parametrize(
+    ("force", "label", "holds"),
+    [((7.5, -2.0, -0.8), "pull", True), ((4.0, 0.3, 5.0), "pull-up", False)],
+    ids=["pull", "pull-up, no hold by force"],  # a force that rises passes as a hold first
+)
+def test_a_full_window_read_as_no_action_whose_force_pulls_is_released_as_that_pull(
+    force, label, holds
+) -> None:
+    """A pull that begins while a bump still rings can read as no-action (p = 0.98); its
+    force since the onset pulls by several newtons, where no keep run's no-action window
+    pulled by more than 0.37 N."""
+    rig = Rig("fusion", hold_by_force=holds).holding()
+    rig.advance(300, effort=_pushed_torques(force))
+    rig.frame(True)
+    onset = rig_onset(rig) - 100
+    assert not any(d.release for d in rig.action("no-action", onset, complete=False))
+    rig.advance(25, effort=_pushed_torques(force))
+    rig.frame(True)
+    [decision] = [d for d in rig.action("no-action", onset) if d.action]
+    assert decision.release, decision.reason
+    assert decision.action == label
+    assert f"action no-action (p=0.95, full window, fcn) read as a {label} by the force: " in (
+        decision.reason
+    )
+    off = Rig("fusion", hold_by_force=holds, pull_by_force_n=0.0).holding()
+    off.advance(300, effort=_pushed_torques(force))
+    off.frame(True)
+    [kept] = [d for d in off.action("no-action", rig_onset(off) - 100) if d.action]
+    assert not kept.release and "is not a receive action" in kept.reason
+
+
+@pytest.mark.parametrize(
+    "force",
+    [(2.5, 0.0, -0.5), (3.5, 6.5, -0.5), (3.5, 0.0, -3.5)],
+    ids=["under 3 N", "more than 60° off toward", "more than 30° down"],
+)
+def test_a_no_action_window_that_pulls_too_little_or_astray_is_kept(force) -> None:
+    """Each goes down by more than a hold may (0.3 N): no hold either."""
+    rig = Rig("fusion").holding()
+    rig.advance(300, effort=_pushed_torques(force))
+    rig.frame(True)
+    [decision] = [d for d in rig.action("no-action", rig_onset(rig) - 100) if d.action]
+    assert not decision.release
+    assert "read as a pull" not in decision.reason
+
+
+@pytest.mark.parametrize(
     "force",
     [(0.05, 0.0, 0.1), (-1.3, 0.0, 0.1), (-0.15, 0.07, -1.8), (0.0, 0.0, -5.0)],
     ids=["nothing carried", "pressed back", "pressed down", "pushed down"],

@@ -112,6 +112,16 @@ class FusionConfig:
         "take a full window read as no-action for a hold where the force at the object since "
         "its onset passes every hold check of the push guard",
     )
+    # A pull that begins while a bump rings, or just after it, can read as no-action: 4 of
+    # the 20 receiving acts missed offline in the development population and sealed rounds
+    # 15–19's plans, each pulling by 7.7–16 N since its onset. No keep run's no-action
+    # window pulled by more than 0.37 N (services/fusion/push_guard.py).
+    pull_by_force_n: float = setting(
+        3.0,
+        "take a full window read as no-action for a pull where the force at the object since "
+        "its onset pulls by this much (N) or more, within 60° of toward the receiver, and "
+        "passes every pull check of the push guard (0: off)",
+    )
     push_guard_span_ms: float = setting(100.0, "the push guard averages the force this long (ms)")
     # §5's tremor (8–12 Hz, up to 1 N) is bigger than a touch's gap to a hold: two to three
     # of its periods average it out (services/fusion/push_guard.py).
@@ -133,6 +143,7 @@ class FusionConfig:
             raise ValueError("vision_frames, queue_size and skew_frames must be at least 1")
         self.motion_rule()  # checks the motion settings
         margins = (
+            self.pull_by_force_n,
             self.push_guard_pull_n,
             self.push_guard_hold_n,
             self.push_guard_hold_back_n,
@@ -142,9 +153,9 @@ class FusionConfig:
         )
         if min(margins) < 0:
             raise ValueError(
-                "push_guard_pull_n, push_guard_hold_n, push_guard_hold_back_n, "
-                "push_guard_pull_after_push_n, push_guard_hold_down_n and "
-                "push_guard_hold_lookback_ms must be ≥ 0"
+                "pull_by_force_n, push_guard_pull_n, push_guard_hold_n, "
+                "push_guard_hold_back_n, push_guard_pull_after_push_n, push_guard_hold_down_n "
+                "and push_guard_hold_lookback_ms must be ≥ 0"
             )
         if self.push_guard_n < 0 or self.push_guard_span_ms <= 0:
             raise ValueError("push_guard_n must be at least 0 and push_guard_span_ms positive")

@@ -138,21 +138,25 @@ def ms(ns: int) -> float:
     return round(ns / 1e6, 1)
 
 
-def read_as_hold(record: Evidence, action: schemas.ActionEstimate, bearing: str) -> Evidence:
-    """A full window read as no-action whose force since its onset is a hold's, by every
-    check the push guard makes of one (``bearing`` says what bore it out): a hold.
+def read_by_force(
+    record: Evidence, action: schemas.ActionEstimate, label: str, bearing: str
+) -> Evidence:
+    """A full window read as no-action whose force since its onset is a ``label``'s (a hold,
+    a pull or a pull-up), by every check the push guard makes of one (``bearing`` says
+    what bore it out): a ``label``.
 
     The network reads LAB.md §5's gentlest holds (0.5 N) as no-action: of the sealed
-    rounds' missed receiving acts, most. The force at the object tells a gentle hold from
-    no act at all, and the release still needs the grasp seen and the arm still."""
+    rounds' missed receiving acts, most. A pull that begins while a bump still rings can
+    read so too. The force at the object tells them from no act at all, and the release
+    still needs the grasp seen and the arm still."""
     p = action.probs.get(action.label, 0.0)
     finding = (
-        f"action {action.label} (p={p:.2f}, full window, {action.model}) read as a hold by "
-        f"the force: {bearing.removeprefix('borne out: ')}"
+        f"action {action.label} (p={p:.2f}, full window, {action.model}) read as a {label} "
+        f"by the force: {bearing.removeprefix('borne out: ')}"
     )
-    # The decision's action is what it released on (LAB.md §6 releases on a hold); the
-    # reason keeps the classifier's label.
-    return replace(record, verdict=True, finding=finding, fields={"action": "hold"})
+    # The decision's action is what it released on (LAB.md §6 releases on a receiving
+    # act); the reason keeps the classifier's label.
+    return replace(record, verdict=True, finding=finding, fields={"action": label})
 
 
 def action_problem(action: schemas.ActionEstimate) -> str | None:

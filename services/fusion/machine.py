@@ -43,7 +43,7 @@ from services.fusion.evidence import (
     Weighing,
     frame_problem,
     ms,
-    read_as_hold,
+    read_by_force,
 )
 from services.fusion.force import ForceMonitor
 from services.fusion.policies import MODALITIES, POLICY_TABLE, required_services
@@ -307,8 +307,8 @@ class ReleaseMachine:
             for name in self.row.weighs
             if (record := MODALITIES[name].weigh(weighing)) is not None
         ]
-        if self.push_guard is not None and config.hold_by_force:
-            records = [self._read_as_hold(record, trigger, now) for record in records]
+        if self.push_guard is not None and (config.hold_by_force or config.pull_by_force_n):
+            records = [self._read_by_force(record, trigger, now) for record in records]
         problems: list[str] = [] if forced_keep is None else [forced_keep]
         findings = [record.finding for record in records if record.finding]
         verdicts = [record.verdict for record in records if record.verdict is not None]
@@ -360,14 +360,18 @@ class ReleaseMachine:
         decision.state = self.state
         return decision
 
-    def _read_as_hold(self, record: Evidence, trigger: Trigger, now: int) -> Evidence:
-        action = trigger.action
-        if record.stream != "action" or action is None or self.push_guard is None:
+    def _read_by_force(self, record: Evidence, trigger: Trigger, now: int) -> Evidence:
+        """A full no-action window taken for the receiving act its force shows, if any: a
+        hold (``hold_by_force``), else a pull (``pull_by_force_n``)."""
+        action, guard = trigger.action, self.push_guard
+        if record.stream != "action" or action is None or guard is None:
             return record
         if action.label != "no-action" or not action.complete or record.problems:
             return record
-        bearing = self.push_guard.held(now, trigger.onset_ns)
-        return record if bearing is None else read_as_hold(record, action, bearing)
+        if self.config.hold_by_force and (held := guard.held(now, trigger.onset_ns)):
+            return read_by_force(record, action, "hold", held)
+        pulled = guard.pulled(now, trigger.onset_ns, self.config.pull_by_force_n)
+        return record if pulled is None else read_by_force(record, action, *pulled)
 
     def _robot_time(self, trigger: Trigger) -> int:
         """The robot's clock at a decision: the newest joint state, or the trigger's stamp.

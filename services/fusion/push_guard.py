@@ -62,7 +62,7 @@ touch read as a hold by its force, 0.46 N of which 0.40 N went down), is refused
 so its force since then was a fraction of the push, under the 3 N push rule. Down: a
 development run on the spent sealed subjects released a push / let go / push whose window
 read as no-action, which fusion took for a hold by its force (services/fusion/evidence.py's
-``read_as_hold``), borne out by 1.8 N going down. The development population's holds went
+``read_by_force``), borne out by 1.8 N going down. The development population's holds went
 back by 0.84 N at most and down by 0.03 N at most (at 0.25–1 s after the onset). Until round
 14 the back half refused a force that went back by more than it lifted, which cost two holds
 of sealed round 13 (tilted back 40–45° from vertical, 1.6 N); the push cone is LAB.md's own
@@ -112,6 +112,8 @@ QUIET_END_NS = 100_000_000
 # asked only that a hold lift more than it went back).
 PUSH_RISE = math.tan(math.radians(30))
 PULLS = frozenset({"pull", "pull-up"})
+TOWARD = 0.5  # cos 60°: a pull-up rises up to 60° (LAB.md §5)...
+DOWN = 0.5  # sin 30°: ...and a pull dips 30° at most
 # A push let go can read as a pull, its force since the onset still short of the baseline's
 # (sealed round 15's bump then push: 1.01 N). Held this long, a force is a push, not a
 # bump (30–150 ms, LAB.md §5); a pull whose onset comes within PUSHED_BEFORE_NS of one must
@@ -447,6 +449,24 @@ class PushGuard:
         comes where the check is off or the arm not live)."""
         problem, bearing = self.verdict(now_ns, "hold", onset_ns)
         return bearing if problem is None else None
+
+    def pulled(self, now_ns: int, onset_ns: int, min_n: float) -> tuple[str, str] | None:
+        """What a window read as no-action is on its force alone: ``(label, bearing)``, a
+        pull (``pull-up`` if it goes more up than toward the receiver) where the force since
+        ``onset_ns`` pulls by ``min_n`` or more, within 60° of toward the receiver and no more
+        than 30° below level (LAB.md §5), and every pull check of :meth:`verdict` passes;
+        else None (as where the arm is not live)."""
+        if min_n <= 0:
+            return None
+        borne = self._borne(now_ns, "pull", onset_ns)
+        if borne is None:
+            return None
+        toward, size = float(borne[0]), float(np.linalg.norm(borne))
+        if toward < min_n or toward < TOWARD * size or -float(borne[2]) > DOWN * size:
+            return None
+        label = "pull-up" if float(borne[2]) > toward else "pull"
+        problem, bearing = self.verdict(now_ns, label, onset_ns)
+        return None if problem is not None or bearing is None else (label, bearing)
 
     def _borne(self, now_ns: int, label: str | None, onset_ns: int | None) -> np.ndarray | None:
         """The force since the onset that a ``label`` estimate is checked against, or None
