@@ -146,6 +146,27 @@ class Lab:
             time.sleep(0.02)
         raise RuntimeError(f"the gripper did not grasp ({state.grasp if state else 'no state'})")
 
+    def set_up(self, grasp: str, what: str, attempts: int = 3, retry_s: float = 0.0) -> int:
+        """The world reset with the bottle in the hand, the gripper's ``grasp`` closed on it
+        and fusion holding. A set-up that fails (a grasp that does not settle) is done
+        again, after a pause, until ``attempts`` have failed and ``retry_s`` has passed;
+        returns how many it took. ``what``: the trial, for the log."""
+        attempt, deadline = 0, time.monotonic() + retry_s
+        while True:
+            try:
+                reset = self.query(f"{self.prefix}/sim/reset?grasp={grasp}")
+                if not reset.get("ok"):
+                    raise RuntimeError(f"the world did not reset: {reset}")
+                self.grasp(grasp)
+                self.wait_for_holding()
+                return attempt + 1
+            except RuntimeError as error:
+                attempt += 1
+                if attempt >= attempts and time.monotonic() >= deadline:
+                    raise
+                log.warning("setting up %s again: %s", what, error)
+                time.sleep(1.0)
+
     def wait_for_let_go(self, seen_before: int, timeout_s: float = LET_GO_WAIT_S) -> bool:
         """Wait until the gripper reports a release begun since ``let_go_seen`` was
         ``seen_before``; False if it did not within ``timeout_s``."""
@@ -194,24 +215,9 @@ def run_trial(
     clock. A simulated world on a loaded CPU runs below real time, and timing its acts on
     the wall clock would end a trial before its receiver had acted.
     """
-    # A grasp that does not settle is set up again, three times; a set-up that fails at once
-    # (no answer: the router restarting) is asked again after a pause, for up to
-    # SETUP_RETRY_S, so that three quick refusals do not end the study.
-    attempt, deadline = 0, time.monotonic() + SETUP_RETRY_S
-    while True:
-        try:
-            reset = lab.query(f"{lab.prefix}/sim/reset?grasp={grasp}")
-            if not reset.get("ok"):
-                raise RuntimeError(f"the world did not reset: {reset}")
-            lab.grasp(grasp)
-            lab.wait_for_holding()
-            break
-        except RuntimeError as error:
-            attempt += 1
-            if attempt >= 3 and time.monotonic() >= deadline:
-                raise
-            log.warning("setting up %s %s again: %s", subject, action, error)
-            time.sleep(1.0)
+    # A set-up that fails at once (no answer: the router restarting) is asked again for up
+    # to SETUP_RETRY_S, so that three quick refusals do not end the study.
+    lab.set_up(grasp, f"{subject} {action}", retry_s=SETUP_RETRY_S)
     with lab.lock:
         lab.decisions = []
         lab.writer = RecordingWriter(path, metadata={"source": "experiment"})

@@ -55,27 +55,8 @@ class WorldRun(Scored):
         return self.release_stamp_ns, self.onset_ns
 
 
-def set_up(lab: Lab, grasp: str, attempts: int = SETUP_ATTEMPTS) -> int:
-    """The world reset with the bottle in the hand, the gripper's grasp closed on it and
-    fusion holding; a set-up that fails is done again, ``attempts`` times in all. Returns
-    how many were needed."""
-    for attempt in range(1, attempts + 1):
-        try:
-            reset = lab.query(f"{lab.prefix}/sim/reset?grasp={grasp}")
-            if not reset.get("ok"):
-                raise RuntimeError(f"the world did not reset: {reset}")
-            lab.grasp(grasp)
-            lab.wait_for_holding()
-            return attempt
-        except RuntimeError as error:
-            if attempt == attempts:
-                raise
-            log.warning("setting up again (attempt %d of %d): %s", attempt + 1, attempts, error)
-    raise AssertionError("unreachable")
-
-
 def run_one(lab: Lab, scenario: Scenario, grasp: str = "pinch") -> WorldRun:
-    setups = set_up(lab, grasp)
+    setups = lab.set_up(grasp, f"{scenario.name} {scenario.subject}", SETUP_ATTEMPTS)
     with lab.lock:
         lab.decisions = []
         let_go_before = lab.let_go_seen

@@ -114,13 +114,14 @@ class FusionConfig:
     )
     # A pull that begins while a bump rings, or just after it, can read as no-action: 4 of
     # the 20 receiving acts missed offline in the development population and sealed rounds
-    # 15–19's plans, each pulling by 7.7–16 N since its onset. No keep run's no-action
-    # window pulled by more than 0.37 N (services/fusion/push_guard.py).
+    # 15–19's plans, each pulling by 7.3–16.1 N since its onset. No keep run's no-action
+    # window pulled by more than 0.37 N (docs/fusion.md).
     pull_by_force_n: float = setting(
         3.0,
-        "take a full window read as no-action for a pull where the force at the object since "
-        "its onset pulls by this much (N) or more, within 60° of toward the receiver, and "
-        "passes every pull check of the push guard (0: off)",
+        "take a full window read as no-action, and not for a hold, for a pull where the force "
+        "at the object since its onset pulls by this much (N) or more, within 60° of toward "
+        "the receiver and no more than 30° below level, and passes every pull check of the "
+        "push guard (0: off)",
     )
     push_guard_span_ms: float = setting(100.0, "the push guard averages the force this long (ms)")
     # §5's tremor (8–12 Hz, up to 1 N) is bigger than a touch's gap to a hold: two to three
