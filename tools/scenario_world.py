@@ -30,7 +30,6 @@ from tools.scenario_play import Scored
 log = logging.getLogger("handover.scenarios")
 ROBOT = "gen3"
 AFTER_S = 1.0  # after the scenario's end: the last window's decision comes in
-SETUP_ATTEMPTS = 3  # as the study's trials (tools/experiment.py)
 
 
 class WorldRun(Scored):
@@ -56,7 +55,7 @@ class WorldRun(Scored):
 
 
 def run_one(lab: Lab, scenario: Scenario, grasp: str = "pinch") -> WorldRun:
-    setups = lab.set_up(grasp, f"{scenario.name} {scenario.subject}", SETUP_ATTEMPTS)
+    setups = lab.set_up(grasp, f"{scenario.name} {scenario.subject}")
     with lab.lock:
         lab.decisions = []
         let_go_before = lab.let_go_seen

@@ -20,8 +20,7 @@ st01–st30 at 908e55c, ss01–ss30 at d25730b, sr01–sr30 at f1aec6a, sq01–s
 646f9c1, sp01–sp30 at cbc5866, so01–so30 at b97c3fc, sn01–sn30 at aa32471, sm01–sm30 at
 41c6979, sl01–sl30 at 7a5cf9c, sk01–sk30 at 4206940, sj01–sj30 at 0df5bdd, si01–si30 at
 ad73bd2, sh01–sh30 at e24b04c, sg01–sg30 at 5caa88b, sf01–sf30 at 3b3e068, se01–se30 at
-b05db6a) is reported
-once, from a committed tree, by ``bench/bench_scenarios.py``.
+b05db6a) is reported once, from a committed tree, by ``bench/bench_scenarios.py``.
 Targets (issue 18): no false release in ≥ 500 runs, and ≥ 99 % of receiving acts released.
 The report (``REPORT.md``, ``runs.csv``, ``summary.json`` in ``--out``) gives each
 scenario's outcomes and the latency of each receiving one, from its act's first force
@@ -163,7 +162,7 @@ def summarise(runs: list[Any], meta: dict[str, Any]) -> dict[str, Any]:
     false = [r for r in runs if r.outcome in ("false release", "early release")]
     released = [r for r in receiving if r.outcome == "released"]
     lost = [r for r in runs if r.object_lost_s is not None]
-    return {
+    summary = {
         **meta,
         "runs": len(runs),
         "false_releases": len(false),
@@ -178,17 +177,13 @@ def summarise(runs: list[Any], meta: dict[str, Any]) -> dict[str, Any]:
             "released_before": sum(_released_before_lost(r) for r in lost),
         },
         "scenarios": per,
-        **(
-            {
-                "world": {
-                    "setups_repeated": sum(r.setups - 1 for r in runs),
-                    "releases_not_acted_on": sum(not r.let_go for r in runs),
-                }
-            }
-            if meta.get("detector") == "real"
-            else {}
-        ),
     }
+    if meta.get("detector") == "real":
+        summary["world"] = {
+            "setups_repeated": sum(r.setups - 1 for r in runs),
+            "releases_not_acted_on": sum(not r.let_go for r in runs),
+        }
+    return summary
 
 
 def _released_before_lost(run: Any) -> bool:
