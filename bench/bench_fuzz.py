@@ -25,7 +25,7 @@ from common import keys, schemas
 from common.session import ZenohSettings, open_session
 from tools import fuzz
 from tools.chaos import SERVICES
-from tools.experiment import Lab, wait_for_pipeline
+from tools.lab_client import Lab, wait_for_pipeline
 
 ROBOT = "gen3"
 

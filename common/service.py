@@ -9,33 +9,24 @@ and dropped, so bad input can never reach a service's logic. SIGTERM and SIGINT 
 service cleanly (the session is closed, tokens vanish) well inside 2 s.
 """
 
-import argparse
 import functools
 import gc
 import json
 import logging
 import os
-import signal
 import sys
 import threading
 import time
-from collections import Counter, deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
 import zenoh
 
 from common import __version__, keys, schemas
+from common.counters import Counters, StampGuard
 from common.drain import SampleDrain
-from common.logs import add_logging_arguments, setup_logging
-from common.session import (
-    ZenohSettings,
-    add_zenoh_arguments,
-    close_session,
-    exit_unless_closed,
-    open_session,
-    settings_from_args,
-)
+from common.process import install_stop_signals, wait_for_stop
+from common.session import ZenohSettings, close_session, exit_unless_closed, open_session
 
 VERSION = __version__
 # A payload above this is refused before decoding (a 16UC1 4K depth frame is 16.6 MB).
@@ -44,8 +35,6 @@ MAX_PAYLOAD = 1024 * 1024
 _IMAGE_SCHEMAS = (schemas.CompressedImage, schemas.DepthImage)
 # Rejections of one (key, reason) are logged on the first occurrence and then every Nth.
 LOG_EVERY_NTH_REJECTION = 1000
-# The main thread's longest uninterrupted wait: how late a stop signal can be acted on.
-STOP_POLL_S = 0.2
 # How long a busy thread keeps the GIL from another that waits for it (Python's default:
 # 5 ms). One subscription per topic keeps its thread busy under load, and each hop of a
 # decision (a window classified, an estimate taken in) waited up to that long for it.
@@ -54,135 +43,6 @@ GIL_SWITCH_S = 0.0005
 M = TypeVar("M", bound=schemas.Message)
 D = TypeVar("D")
 Handler = Callable[[str, Any], None]
-
-
-class RollingStats:
-    """The newest ``capacity`` values of a measure and their percentiles (thread-safe).
-
-    For the figures a status reports (an inference's time, a decision's overhead): memory
-    stays bounded however long the service runs, and the figures describe the recent past.
-    """
-
-    def __init__(self, capacity: int = 1000) -> None:
-        if capacity < 1:
-            raise ValueError("capacity must be at least 1")
-        self._values: deque[float] = deque(maxlen=capacity)
-        self._lock = threading.Lock()
-
-    def add(self, value: float) -> None:
-        with self._lock:
-            self._values.append(value)
-
-    def __len__(self) -> int:
-        with self._lock:
-            return len(self._values)
-
-    def percentile(self, q: float) -> float | None:
-        """The nearest-rank ``q`` quantile (0…1) of the values kept, or None if none are."""
-        if not 0 <= q <= 1:
-            raise ValueError(f"q must lie in [0, 1], got {q}")
-        with self._lock:
-            ordered = sorted(self._values)
-        if not ordered:
-            return None
-        return round(ordered[min(len(ordered) - 1, int(q * len(ordered)))], 3)
-
-
-class Counters:
-    """Thread-safe message accounting shared by the status queryable."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self.received = 0
-        self.published = 0
-        self.rejected = 0
-        self.foreign = 0  # samples of robots not served, on a shared subscription
-        self.rejected_by_reason: Counter[str] = Counter()
-        self._rejected_by_key: Counter[tuple[str, str]] = Counter()
-        self.last_error: str | None = None
-
-    def count_received(self) -> None:
-        with self._lock:
-            self.received += 1
-
-    def count_foreign(self) -> None:
-        with self._lock:
-            self.foreign += 1
-
-    def count_published(self) -> None:
-        with self._lock:
-            self.published += 1
-
-    def count_rejected(self, key: str, category: str, text: str) -> int:
-        """Count one refusal; return how many of this key and category there were."""
-        with self._lock:
-            self.rejected += 1
-            self.rejected_by_reason[category] += 1
-            self._rejected_by_key[(key, category)] += 1
-            self.last_error = text
-            return self._rejected_by_key[(key, category)]
-
-    def note_error(self, text: str) -> None:
-        with self._lock:
-            self.last_error = text
-
-    def snapshot(self) -> dict[str, Any]:
-        with self._lock:
-            return {
-                "received": self.received,
-                "published": self.published,
-                "rejected": self.rejected,
-                "foreign": self.foreign,
-                "rejected_by_reason": dict(self.rejected_by_reason),
-                "last_error": self.last_error,
-            }
-
-
-# A stamp this far back on a sample numbered 0: its publisher restarted (a new stream).
-RESTART_BACKWARDS_NS = 1_000_000_000
-
-
-class StampGuard:
-    """Refuses a sample whose ``stamp_ns`` is not after the previous one of its key."""
-
-    def __init__(self) -> None:
-        self._last: dict[str, int] = {}
-        self._lock = threading.Lock()
-
-    def check(self, key: str, stamp_ns: int) -> str | None:
-        with self._lock:
-            last = self._last.get(key)
-            if last is not None and stamp_ns <= last:
-                what = "repeats" if stamp_ns == last else "goes back from"
-                return f"stamp {stamp_ns} {what} {last}"
-            self._last[key] = stamp_ns
-            return None
-
-    def last(self, key: str) -> int | None:
-        with self._lock:
-            return self._last.get(key)
-
-    def forget(self, key: str) -> None:
-        """Start the key afresh (a publisher that restarted with a new clock)."""
-        with self._lock:
-            self._last.pop(key, None)
-
-    def check_or_restart(self, key: str, stamp_ns: int, seq: int) -> tuple[str | None, bool]:
-        """Like :meth:`check`, but a publisher that restarted is let through.
-
-        A restart is a sample numbered 0 whose stamp lies more than
-        :data:`RESTART_BACKWARDS_NS` before the last one (a replay that starts over, a
-        driver restarted with its clock reset). Returns (problem, restarted).
-        """
-        problem = self.check(key, stamp_ns)
-        if problem is None:
-            return None, False
-        last = self.last(key) or 0
-        if seq != 0 or last - stamp_ns <= RESTART_BACKWARDS_NS:
-            return problem, False
-        self.forget(key)
-        self.check(key, stamp_ns)
-        return None, True
 
 
 class TopicPublisher:
@@ -551,63 +411,3 @@ def query_parameters(query: zenoh.Query) -> dict[str, str]:
         if name:
             out[name.strip()] = value.strip()
     return out
-
-
-def install_stop_signals(stop: threading.Event) -> None:
-    """SIGTERM and SIGINT set ``stop``; a second signal exits at once.
-
-    The main thread must then wait with :func:`wait_for_stop`, never an untimed wait.
-    """
-
-    def handler(signum: int, _frame: object) -> None:
-        if stop.is_set():
-            os._exit(128 + signum)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
-
-
-def wait_for_stop(stop: threading.Event, timeout_s: float | None = None) -> bool:
-    """Block the main thread until ``stop`` is set or ``timeout_s`` passes; True if set.
-
-    The wait is cut into slices of :data:`STOP_POLL_S`. The kernel may hand a SIGTERM sent
-    to the process to any of its threads, Zenoh's included. CPython then runs the Python
-    handler only when the main thread next comes back to the interpreter, which a lock wait
-    without a timeout never does: such a process ignores SIGTERM for good.
-    """
-    deadline = None if timeout_s is None else time.monotonic() + timeout_s
-    while not stop.is_set():
-        left = STOP_POLL_S if deadline is None else min(STOP_POLL_S, deadline - time.monotonic())
-        if left <= 0:
-            return False
-        stop.wait(left)
-    return True
-
-
-def service_argument_parser(name: str, description: str | None) -> argparse.ArgumentParser:
-    """Flags every service shares: ``--robot``, Zenoh and logging."""
-    parser = argparse.ArgumentParser(prog=f"handover {name}", description=description)
-    parser.add_argument(
-        "--robot",
-        default=os.environ.get("HANDOVER_ROBOT", keys.DEFAULT_ROBOT),
-        help="robot id, or several comma separated (HANDOVER_ROBOT; default gen3)",
-    )
-    add_zenoh_arguments(parser)
-    add_logging_arguments(parser)
-    return parser
-
-
-def parse_service_arguments(
-    parser: argparse.ArgumentParser, argv: Sequence[str] | None
-) -> tuple[argparse.Namespace, list[str], ZenohSettings]:
-    args = parser.parse_args(argv)
-    setup_logging(args.log_format, args.log_level)
-    robots = [robot.strip() for robot in args.robot.split(",") if robot.strip()]
-    try:
-        for robot in robots:
-            keys.validate_robot_id(robot)
-        settings = settings_from_args(args)
-    except ValueError as error:
-        parser.error(str(error))
-    return args, robots, settings

@@ -4,7 +4,7 @@ import sys
 
 import sim.world as world_module
 from common.objects import CATALOGUE, DEFAULT_OBJECT
-from common.service import parse_service_arguments, service_argument_parser
+from common.process import parse_service_arguments, service_argument_parser
 from sim.scene import HAND_MODELS
 from sim.world import World
 

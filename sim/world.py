@@ -32,10 +32,7 @@ import numpy as np
 import zenoh
 
 from common import keys
-from common.service import (
-    Service,
-    query_parameters,
-)
+from common.service import Service, query_parameters
 from common.vocabulary import HOLDING_GRASPS
 from sim import hardware
 from sim.lab import Lab

@@ -180,3 +180,49 @@ def start_loadgen(
         str(camera_rate),
         *extra,
     )
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory):
+    """3 subjects × 6 actions × 4 trials through collect --batch and dataset torque (the
+    torque classifier's training and service tests share it)."""
+    root = tmp_path_factory.mktemp("torque")
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "collect",
+            "--batch",
+            "--subjects",
+            "d01,d02,d03",
+            "--trials",
+            "4",
+            "--workers",
+            "2",
+            "-o",
+            str(root / "trials"),
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "dataset",
+            "torque",
+            "--from",
+            str(root / "trials"),
+            "-o",
+            str(root / "windows.npz"),
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    return root

@@ -19,7 +19,7 @@ from common.mcap_io import read_recording, salvage_recording
 from common.session import ZenohSettings, open_session
 from tests.conftest import ROOT, free_port
 from tools import chaos, fuzz
-from tools.experiment import Lab, wait_for_pipeline
+from tools.lab_client import Lab, wait_for_pipeline
 
 ROBOT = "gen3"
 RECORDED = ("handover/gen3/decision", "handover/gen3/gripper/**", "handover/gen3/action")

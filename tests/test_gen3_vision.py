@@ -18,7 +18,8 @@ from services.robot_bridge.gst import RtspStream
 from services.robot_bridge.registration import Pinhole, register_depth
 from sim.gen3_vision import DEPTH_OFFSET_M, Gen3VisionEmulator
 from tests.conftest import free_port, wait_for
-from tools.experiment import Lab, run_trial, wait_for_pipeline
+from tools.experiment import run_trial
+from tools.lab_client import Lab, wait_for_pipeline
 
 COLOR = Pinhole(424, 240, 300.0, 300.0, 211.5, 119.5)
 

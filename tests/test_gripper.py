@@ -191,7 +191,7 @@ def test_a_set_up_after_a_release_waits_for_the_gripper_to_act_on_it(router, cli
     """A release command can reach the gripper after its decision has scored the run; one
     carried out after the next reset drops that trial's bottle, and the grasp that follows
     closes on nothing for good (sealed round 21's "the gripper did not grasp (closing)")."""
-    from tools.experiment import Lab
+    from tools.lab_client import Lab
 
     spawn("world", "--connect", router, "--camera", "none")
     spawn("gripper", "--connect", router)

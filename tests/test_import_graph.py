@@ -2,7 +2,8 @@
 
 Services meet only on Zenoh, so none imports another or the simulated lab; ``common/`` is
 what they share and imports none of them; nothing imports in a circle; the live torque
-classifier does not pull in its training loop.
+classifier does not pull in its training loop; and no module is much over 400 lines without
+a reason given.
 """
 
 import ast
@@ -196,3 +197,29 @@ def test_the_readme_layout_names_every_module_of_common_and_of_each_service() ->
         modules = {p.stem for p in service.glob("*.py")} - {"__init__", "__main__"}
         named = {m for m in modules if f"`{m}.py`" in row or f"`{m}`" in row}
         assert sorted(modules - named) == [], service.name
+
+
+# A module reads whole at about 400 lines; these are longer, each for the reason given.
+MODULE_LINES = 430
+LONGER_MODULES = {
+    "services/fusion/machine.py": "the release state machine: every path to a release in one "
+    "module, read whole (its docstring states the rules in order)",
+    "services/fusion/push_guard.py": "one force estimate and every rule that weighs it; the "
+    "rules share its baselines and their snapshots",
+    "services/torque_classifier/stream.py": "its docstring (70 lines) states each rule of "
+    "onset and continuation that the stream applies, beside the code that applies it",
+    "sim/lab.py": "one MuJoCo model's state and the sensors read from it, which share its "
+    "private indices",
+    "bench/bench_fingertips.py": "one benchmark's four parts (accuracy, the grasp rule, speed, "
+    "batching), each printing its own figures",
+}
+
+
+def test_no_module_is_longer_than_about_400_lines_without_a_reason_given_here() -> None:
+    longer = {
+        str(path.relative_to(ROOT))
+        for path in [*_modules().values(), *sorted((ROOT / "tests").glob("*.py"))]
+        if len(path.read_text().splitlines()) > MODULE_LINES
+    }
+    assert sorted(longer - set(LONGER_MODULES)) == []
+    assert sorted(set(LONGER_MODULES) - longer) == []  # a module that shrank leaves the list

@@ -21,7 +21,8 @@ import zenoh
 from common import keys, schemas
 from common.session import ZenohSettings, open_session
 from tests.conftest import free_port, wait_listening
-from tools.experiment import Lab, run_trial, wait_for_pipeline
+from tools.experiment import run_trial
+from tools.lab_client import Lab, wait_for_pipeline
 
 pytestmark = [
     pytest.mark.timeout(300),

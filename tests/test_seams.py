@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from common import schemas
+from common.counters import RollingStats
 from common.flags import add_flags, build, given_flags, setting
 from common.registry import BackendError, Registry
-from common.service import RollingStats
 from common.vocabulary import ACTION_LABELS, HOLDING_GRASPS, POLICIES, Action, Grasp, Policy
 from services.fusion.__main__ import parse
 from services.fusion.policies import BASE_SERVICES, MODALITIES, POLICY_TABLE

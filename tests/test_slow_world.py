@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from common.session import ZenohSettings, open_session
-from tools.experiment import Lab, run_trial, wait_for_pipeline
+from tools.experiment import run_trial
+from tools.lab_client import Lab, wait_for_pipeline
 
 
 @pytest.mark.timeout(300)

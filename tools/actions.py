@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from common.motion import SETTLE_S
-from common.service import install_stop_signals
+from common.process import install_stop_signals
 from common.vocabulary import ACTION_LABELS, RECEIVE_ACTIONS
 from sim.variation import FAMILIES
 from tools import action_trials

@@ -32,7 +32,8 @@ from typing import Any
 from common import keys
 from common.logs import add_logging_arguments, setup_logging
 from common.session import ZenohSettings, open_session
-from tools.experiment import PIPELINE, Lab, run_trial, wait_for_pipeline
+from tools.experiment import run_trial
+from tools.lab_client import PIPELINE, Lab, wait_for_pipeline
 
 log = logging.getLogger("handover.chaos")
 SERVICES = (*PIPELINE, "fusion")

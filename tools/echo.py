@@ -15,7 +15,7 @@ import zenoh
 
 from common import keys, schemas
 from common.logs import add_logging_arguments, setup_logging
-from common.service import install_stop_signals, wait_for_stop
+from common.process import install_stop_signals, wait_for_stop
 from common.session import (
     add_zenoh_arguments,
     close_session,

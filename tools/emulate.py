@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 
 from common.logs import add_logging_arguments, setup_logging
+from common.process import install_stop_signals, wait_for_stop
 from common.registry import BackendError
 from common.schemas import JOINT_NAMES
-from common.service import install_stop_signals, wait_for_stop
 from common.session import (
     ZenohSettings,
     add_zenoh_arguments,

@@ -170,7 +170,7 @@ def export(source: Path, target: Path, compression: str = "zstd") -> dict[str, i
 def serve(args: argparse.Namespace) -> int:
     import foxglove
 
-    from common.service import install_stop_signals, wait_for_stop
+    from common.process import install_stop_signals, wait_for_stop
     from common.session import (
         close_session,
         exit_unless_closed,

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 from common.keys import DEFAULT_ROBOT
 from common.logs import add_logging_arguments, setup_logging
-from common.service import install_stop_signals
+from common.process import install_stop_signals
 from tools.cli import SERVICES
 
 log = logging.getLogger("handover.up")

@@ -19,7 +19,8 @@ import cv2
 import numpy as np
 
 from common import schemas
-from common.service import Service, parse_service_arguments, service_argument_parser
+from common.process import parse_service_arguments, service_argument_parser
+from common.service import Service
 
 FRAME_POOL = 8
 

@@ -28,13 +28,8 @@ import zenoh
 
 from common import keys
 from common.mcap_io import RecordingWriter
-from common.service import (
-    Service,
-    parse_service_arguments,
-    query_parameters,
-    service_argument_parser,
-    wait_for_stop,
-)
+from common.process import parse_service_arguments, service_argument_parser, wait_for_stop
+from common.service import Service, query_parameters
 from common.session import ZenohSettings
 
 # Pending samples beyond this many bytes are dropped (and counted): memory must stay bounded.

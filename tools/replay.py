@@ -19,7 +19,7 @@ import zenoh
 from common import keys
 from common.logs import add_logging_arguments, setup_logging
 from common.mcap_io import RecordedMessage, read_recording, salvage_recording
-from common.service import install_stop_signals
+from common.process import install_stop_signals
 from common.session import (
     add_zenoh_arguments,
     flush_session,

@@ -33,8 +33,8 @@ import zenoh
 from common import schemas
 from common.keys import KeySpaceError, parse_key
 from common.logs import add_logging_arguments, setup_logging
+from common.process import install_stop_signals, wait_for_stop
 from common.ros2 import Ros2Publisher
-from common.service import install_stop_signals, wait_for_stop
 from common.session import (
     ZenohSettings,
     add_zenoh_arguments,

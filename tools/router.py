@@ -10,7 +10,7 @@ import logging
 import threading
 
 from common.logs import add_logging_arguments, setup_logging
-from common.service import install_stop_signals, wait_for_stop
+from common.process import install_stop_signals, wait_for_stop
 from common.session import (
     add_zenoh_arguments,
     close_session,

@@ -23,7 +23,7 @@ from typing import Any
 from common import schemas
 from common.session import ZenohSettings, open_session
 from sim.scenarios import Scenario
-from tools.experiment import PIPELINE, Lab, wait_for_pipeline
+from tools.lab_client import PIPELINE, Lab, wait_for_pipeline
 from tools.launcher import Child, Supervisor, plan_children
 from tools.scenario_play import Scored
 

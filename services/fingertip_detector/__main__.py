@@ -7,7 +7,7 @@ import torch
 
 import services.fingertip_detector as package
 from common.objects import CATALOGUE, DEFAULT_OBJECT
-from common.service import parse_service_arguments, service_argument_parser
+from common.process import parse_service_arguments, service_argument_parser
 from common.vocabulary import Grasp
 from services.fingertip_detector.detector import DEFAULT_MODEL, DETECTORS
 from services.fingertip_detector.landmarker import LandmarkerError

@@ -11,8 +11,9 @@ import cv2
 import numpy as np
 
 from common import keys, schemas
+from common.counters import RollingStats
 from common.objects import CATALOGUE, DEFAULT_OBJECT, held_object
-from common.service import RollingStats, Service
+from common.service import Service
 from common.session import ZenohSettings
 from common.sync import Pair, PairMatcher
 from common.vocabulary import HOLDING_GRASPS, Grasp

@@ -8,7 +8,7 @@ from typing import Any
 
 import services.fusion as package
 from common.flags import add_flags, field_names, given_flags
-from common.service import parse_service_arguments, service_argument_parser
+from common.process import parse_service_arguments, service_argument_parser
 from common.session import ZenohSettings
 from common.vocabulary import POLICIES, Policy
 from services.fusion.config import FusionConfig

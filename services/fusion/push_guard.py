@@ -2,91 +2,53 @@
 
 The torque classifier sees one act per window, and a window cut in the middle of an act
 (a push that goes on after a bump's window, a second push, a push that drifts) is baselined
-there and can read as anything, a pull or a hold among them. The adversarial scenarios
-(sim/scenarios.py) found it so: a bump followed by a push, and a push let go and pushed
-again, were released as pull-ups and holds. Whatever a window says, the force at the object
-says whether the receiver pushes now: estimated from the joint torques against their quiet
-baseline (the force policy's rule, :class:`services.fusion.force.ForceMonitor`, on the same
-:class:`~services.fusion.force.QuietBaseline`; LAB.md §1), averaged over
+there and can read as anything, a pull or a hold among them. Whatever a window says, the
+force at the object says whether the receiver pushes now: estimated from the joint torques
+against their quiet baseline (the force policy's rule, :class:`services.fusion.force.ForceMonitor`,
+on the same :class:`~services.fusion.force.QuietBaseline`; LAB.md §1), averaged over
 ``span_ms`` (tremor is 8–12 Hz), and turned into the handover frame (LAB.md §7: x toward
-the receiver, z up). LAB.md §5's push goes back (−x) and/or down at 5–20 N; every
-receiving act pulls toward the receiver (+x, a pull ±30° in elevation: at least 4.3 N of
-it at 5 N) or supports the object (a hold: up to 3 N, mostly up). So a release on an
-action estimate is refused while the mean force goes back by more than ``threshold_n``, or
-goes down by more than ``threshold_n`` without pulling by as much, or while no estimate
-exists yet (the baseline is still being learnt: the first ~0.15 s of a handover).
+the receiver, z up). LAB.md §5's push goes back (−x) and/or down at 5–20 N; every receiving
+act pulls toward the receiver or supports the object. So a release on an action estimate is
+refused while the mean force goes back by more than ``threshold_n``, or goes down by more
+than ``threshold_n`` without pulling by as much, or while no estimate exists yet (the
+baseline is still being learnt: the first ~0.15 s of a handover).
 
-**Borne out.** A window cut at a push's let-go, or a hand that grasps and lets go without
-carrying anything, reads as a pull or a hold while no force pushes: the adversarial
-scenarios released those. So a receiving estimate must also be borne out by the force now,
-taken against the baseline from before the act's onset (a gentle hold under ``quiet_n``
-would otherwise join the running baseline and vanish from it): a pull or pull-up must pull
-toward the receiver by ``pull_n`` (1 N; §5's pull is at least 4.3 N of it once risen), a
-hold must carry ``hold_n``, 0.45 N: midway between the scenarios' grasp let go (under
-0.4 N) and §5's gentlest hold (0.5 N). A hold's force is the mean over ``hold_span_ms``
-(250 ms), not ``span_ms``: §5's tremor is 8–12 Hz and up to 1 N, bigger than that 0.1 N
-gap. Over 100 ms (one tremor period at most) up to a quarter of the tremor stays in the
-mean, over 250 ms a seventh at most. For the same reason a hold that began less than
-250 ms ago is not weighed yet ("not held yet"): its full window, 1 s after the onset,
-decides. The sealed rounds that led here: at 0.3 N one touch in five was released; at
-0.4 N over 100 ms, touches borne out by 0.41 and 0.45 N (round 5); over 250 ms, one by
-0.406 N (round 6); at 0.45 N, an early estimate over the 150 ms since its onset, by 0.45 N
-(round 7); none in round 8. Replayed as development data, the touch with the most tremor
-read 0.63 N over 100 ms and 0.28 N over 250 ms.
-**A hold after a strong force.** A gentle hold (0.5 N) is under ``quiet_n``, so the running
-baseline takes it in within ``baseline_ms``. After a bump the arm rings and settles, and the
-classifier's onset for the hold can come half a second late; its baseline then carries the
-hold, and the hold is refused ("not held"): 5 of the 11 missed holds after a bump in
-sealed rounds 16–20 (the other 6 got no estimate of their own). So where the guard saw a
-strong force (``threshold_n`` or more: a bump or a push, never a touch or its tremor)
-within ``STRONG_BEFORE_NS`` before a hold's onset, a hold the onset's baseline refuses is
-weighed again against the baseline of ``hold_lookback_ms`` (500 ms) before the onset, by
-every hold check. A touch with no strong force before it (the
-scenarios' grasp let go) is weighed as before; replayed offline without that condition,
-a touch read 0.45 N, against 0.44 N with it.
-**A pull out of a push.** A push let go reads as a pull to the network, and its force
-since the onset, taken against the baseline from before the push, settles at that baseline
-with some of the arm's ringing in it: sealed round 15 released a bump then push so, borne
-out by 1.01 N (a development run had, by 1.31 N). So a pull or pull-up estimate whose onset
-comes within ``PUSHED_BEFORE_NS`` after a push held for ``PUSH_HELD_NS`` (the push rule's
-force, longer than a bump lasts) must pull by ``pull_after_push_n`` (2 N). The development
-population's let-gos that left the arm still reached 1.1 N; a pull after a push has 5–24 N
-toward the receiver by 1 s after its onset.
-**A hold's direction.** A hold supports the object (§5: vertical support, with some
-sideways): a hold estimate whose force since the onset goes back toward the robot by more
-than ``hold_back_n`` (1 N) inside §5's push cone (within 30° of level), or goes down by more
-than ``hold_down_n`` (0.3 N; 1 N until a development run on 4206940's decisions released a
-touch read as a hold by its force, 0.46 N of which 0.40 N went down), is refused ("not held:
-…"). Sealed round 11 released a bump then a push whose push window read as a hold (p =
-0.71), borne out by 1.25 N that went back by 1.24 N: the window's onset lay inside the push,
-so its force since then was a fraction of the push, under the 3 N push rule. Down: a
-development run on the spent sealed subjects released a push / let go / push whose window
-read as no-action, which fusion took for a hold by its force (services/fusion/evidence.py's
-``read_by_force``), borne out by 1.8 N going down. The development population's holds went
-back by 0.84 N at most and down by 0.03 N at most (at 0.25–1 s after the onset). Until round
-14 the back half refused a force that went back by more than it lifted, which cost two holds
-of sealed round 13 (tilted back 40–45° from vertical, 1.6 N); the push cone is LAB.md's own
-bound.
-Those checks apply only once the handover's joint torques have changed at all: a
-client that plays the arm with constant torques (PROTOCOL.md asks no more of a client
-that is not a real arm) bears nothing out, and must not be refused for it.
+A receiving estimate must also be **borne out** by the force since the act's onset, taken
+against the baseline as it was at that onset (a gentle hold under ``quiet_n`` would
+otherwise join the running baseline and vanish from it):
+
+- a pull or pull-up pulls toward the receiver by ``pull_n`` (1 N), or by
+  ``pull_after_push_n`` (2 N) where its onset comes within ``PUSHED_BEFORE_NS`` after a
+  push held for ``PUSH_HELD_NS`` (a push let go reads as a pull);
+- a hold carries ``hold_n`` (0.45 N, between a touch and §5's gentlest hold) over
+  ``hold_span_ms`` (250 ms, so that §5's tremor mostly averages out), is weighed only once
+  that much of it is in ("not held yet"), goes back by no more than ``hold_back_n`` inside
+  §5's push cone (within 30° of level) and down by no more than ``hold_down_n``;
+- a hold that its onset's baseline refuses as too weak, where a strong force (a bump or a
+  push) came within ``STRONG_BEFORE_NS`` before the onset, is weighed again against the
+  baseline of ``hold_lookback_ms`` before the onset: after a bump the onset can come late,
+  when the running baseline already carries the hold;
+- :meth:`PushGuard.pulled` names a no-action window that pulls (fusion's
+  ``--pull-by-force-n``), by the same pull checks.
+
+These checks apply only once the handover's joint torques have changed at all: a client
+that plays the arm with constant torques (PROTOCOL.md asks no more of a client that is not
+a real arm) bears nothing out, and must not be refused for it.
 
 **A wrist F/T sensor** (``source="wrench"``, fusion's ``--push-guard-source wrench``): the
 same rules on the force that the sensor measures (``handover/{robot}/wrench``, ``Wrench/1``:
 base axes, the weight of hand and object taken off), turned into the handover frame at the
-arm's pose. The joint states then give only the pose, and a guard whose wrench stops
-coming refuses ("missing"). The sensor was added to test whether one that sees the load
-opens the 0.45 N between a touch and a gentle hold. In the simulated lab it barely does:
-its error over 250 ms is about the estimate's (p95 0.07–0.17 N against 0.08–0.17 N,
-bench/bench_hold_margin.py), since most of either is the hand's and the bottle's dynamics
-between the receiver and the wrist, and sealed round 10 released 1 touch of 40 with it
-against 2 without. A real arm's torque sensors, with friction and model error the
-simulated ones lack, may make the difference larger there; that is not measured.
+arm's pose. The joint states then give only the pose, and a guard whose wrench stops coming
+refuses ("missing").
 
 The estimate needs the arm's kinematics (the Gen3's, common/gen3.py); the force map
 (−(Jᵀ)⁺, turned into the handover frame) is computed again only when a joint moves by more
-than ``REMAP_RAD``, so a still arm costs a 3 × 7 product per sample: about 7 µs a joint
-state on this machine, against 15 µs for the rest of the state machine.
+than ``REMAP_RAD``, so a still arm costs a 3 × 7 product per sample.
+
+Why each threshold has its value, and the sealed rounds whose false releases or misses led
+to each rule, is told in docs/fusion.md (the push guard and the bullets after it); what a
+wrist sensor changed in the simulated lab (little: sealed round 10) in the README's wrench
+entry.
 """
 
 import math

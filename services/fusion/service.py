@@ -8,7 +8,8 @@ from typing import Any
 import zenoh
 
 from common import keys, schemas
-from common.service import RollingStats, Service
+from common.counters import RollingStats
+from common.service import Service
 from common.session import ZenohSettings
 from services.fusion.config import FusionConfig
 from services.fusion.evidence import Decision

@@ -7,7 +7,7 @@ import zenoh
 
 import services.gripper as package
 from common.objects import CATALOGUE, DEFAULT_OBJECT
-from common.service import parse_service_arguments, service_argument_parser
+from common.process import parse_service_arguments, service_argument_parser
 from services.gripper.hands import HANDS, Hand, HandContext
 from services.gripper.sdh import SdhError
 from services.gripper.service import Gripper

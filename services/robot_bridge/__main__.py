@@ -4,8 +4,8 @@ import logging
 import sys
 
 import services.robot_bridge as package
+from common.process import parse_service_arguments, service_argument_parser
 from common.registry import BackendError
-from common.service import parse_service_arguments, service_argument_parser
 from services.robot_bridge.arms import ARMS
 from services.robot_bridge.bridge import RobotBridge
 from services.robot_bridge.cameras import CAMERAS

@@ -7,7 +7,7 @@ import torch
 
 import services.torque_classifier as package
 from common.motion import SETTLE_S, SPAN_S, THRESHOLD_RAD_S, MotionRule
-from common.service import parse_service_arguments, service_argument_parser
+from common.process import parse_service_arguments, service_argument_parser
 from services.torque_classifier.service import (
     DEFAULT_EARLY_MODEL,
     DEFAULT_MODEL,

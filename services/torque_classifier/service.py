@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 
 from common import schemas
+from common.counters import RollingStats
 from common.motion import MotionRule
-from common.service import RollingStats, Service
+from common.service import Service
 from common.session import ZenohSettings
 from common.vocabulary import HOLDING_GRASPS
 from services.torque_classifier.model import Classifier
