@@ -32,6 +32,7 @@ from common.mcap_io import read_recording
 from common.session import ZenohSettings, open_session
 from tools import scenarios as suite
 from tools.launcher import Child
+from tools.scenario_report import summarise, write
 from tools.scenario_world import WorldHooks, run_in_world
 
 POPULATION = "dev"
@@ -117,8 +118,8 @@ def run_world_soak(
         "detector": "real",
         "commit": suite.commit(),
     }
-    summary = suite.summarise(runs, meta)
-    suite.write(runs, summary, out)
+    summary = summarise(runs, meta)
+    write(runs, summary, out)
     parts = sorted(recording.glob("*.mcap"))
     read_back = sum(1 for part in parts for _ in read_recording(part))  # CRCs, footers
     last = sampler.recorder[-1] if sampler.recorder else {}

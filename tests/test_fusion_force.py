@@ -259,3 +259,73 @@ def test_the_push_guard_can_be_turned_off_and_never_guards_the_force_or_vision_p
     assert decision.release
     for policy in ("vision", "force", "force+vision"):
         assert Rig(policy).machine.push_guard is None
+
+
+def _bump_then(rig: Rig, strong_ms: float, after: tuple[float, float, float], frames: bool):
+    """A strong force for ``strong_ms`` (a bump, or longer), then ``after`` from 600 ms after
+    the onset on (or from the strong force's end), with a grasped frame every 25 ms if
+    ``frames``; the bump's full window, read as a bump, 1 s after its onset; 2 s in all.
+    Returns the decisions made after that window's."""
+    onset = (rig.t - T0) / MS
+    strong, carried = pushed_torques((-8.0, 0.0, -2.0)), pushed_torques(after)
+
+    def until(ms: float) -> None:
+        while (rig.t - T0) / MS < onset + ms:
+            elapsed = (rig.t - T0) / MS - onset
+            rig.advance(
+                25, effort=strong if elapsed < strong_ms else None if elapsed < 600 else carried
+            )
+            if frames:
+                rig.frame(True)
+
+    until(1000)
+    [window] = rig.action("bump", onset)
+    assert not window.release and "is not a receive action" in window.reason
+    before = len(rig.decisions)
+    until(2000)
+    return rig.decisions[before:]
+
+
+@pytest.mark.parametrize("policy", ["torque", "fusion"])
+def test_a_hold_after_a_bump_with_only_the_bumps_window_is_released_as_a_hold(policy) -> None:
+    rig = Rig(policy).holding()
+    [decision] = _bump_then(rig, 100, (0.5, 0.3, 0.2), frames=policy == "fusion")
+    assert decision.release, decision.reason
+    assert decision.action == "hold" and decision.trigger == "action"
+    assert "action bump (p=0.95, full window, fcn, ended " in decision.reason
+    assert "followed by a hold, read by the force: the force at the object (+0.50, +0.30, " in (
+        decision.reason
+    )
+    # The bump's window is kept 1 s after its onset; the hold is then weighed for 500 ms on end.
+    assert 1500 <= decision.latency_ms <= 1575
+
+
+@pytest.mark.parametrize(
+    ("strong_ms", "after", "config"),
+    [
+        (900, (0.5, 0.3, 0.2), {}),  # strong for longer than a bump: a push, let go
+        (100, (0.2, 0.2, 0.1), {}),  # a force under the 0.45 N a hold carries
+        (100, (-1.5, 0.0, 0.3), {}),  # back, within 30° of level: a push's direction
+        (100, (0.5, 0.3, 0.2), {"hold_after_bump_ms": 0}),  # turned off
+    ],
+    ids=["held too long", "too weak", "going back", "off"],
+)
+def test_no_hold_is_read_after_a_push_nor_from_a_force_that_is_no_holds(
+    strong_ms, after, config
+) -> None:
+    rig = Rig("torque", **config).holding()
+    assert _bump_then(rig, strong_ms, after, frames=False) == []
+
+
+def test_a_hold_read_after_a_bump_still_needs_the_grasp_seen() -> None:
+    rig = Rig("fusion").holding()
+    onset = (rig.t - T0) / MS
+    rig.advance(100, effort=pushed_torques((-8.0, 0.0, -2.0)))
+    carried = pushed_torques((0.5, 0.3, 0.2))
+    rig.advance(900, effort=carried)
+    rig.action("bump", onset)
+    for _ in range(40):
+        rig.advance(25, effort=carried)
+        rig.frame(False, tips=0)
+    [decision] = [d for d in rig.decisions if "followed by a hold" in d.reason]
+    assert not decision.release and "not grasped" in decision.reason

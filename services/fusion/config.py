@@ -123,6 +123,14 @@ class FusionConfig:
         "the receiver and no more than 30° below level, and passes every pull check of the "
         "push guard (0: off)",
     )
+    # A hold begun inside a bump's window gets no window of its own where outlast.py does not
+    # find it: 6 of the 16 receiving acts still missed offline (services/fusion/after_bump.py).
+    hold_after_bump_ms: float = setting(
+        500.0,
+        "take a full window read as a bump (or no-action) for a hold where, after the bump "
+        "rang out, the force at the object since that window's onset passes every hold check "
+        "of the push guard for this long (ms; 0: off)",
+    )
     push_guard_span_ms: float = setting(100.0, "the push guard averages the force this long (ms)")
     # §5's tremor (8–12 Hz, up to 1 N) is bigger than a touch's gap to a hold: two to three
     # of its periods average it out (services/fusion/push_guard.py).
@@ -145,6 +153,7 @@ class FusionConfig:
         self.motion_rule()  # checks the motion settings
         margins = (
             self.pull_by_force_n,
+            self.hold_after_bump_ms,
             self.push_guard_pull_n,
             self.push_guard_hold_n,
             self.push_guard_hold_back_n,
@@ -154,7 +163,7 @@ class FusionConfig:
         )
         if min(margins) < 0:
             raise ValueError(
-                "pull_by_force_n, push_guard_pull_n, push_guard_hold_n, "
+                "pull_by_force_n, hold_after_bump_ms, push_guard_pull_n, push_guard_hold_n, "
                 "push_guard_hold_back_n, push_guard_pull_after_push_n, push_guard_hold_down_n "
                 "and push_guard_hold_lookback_ms must be ≥ 0"
             )

@@ -65,6 +65,8 @@ class Trigger:
     action: schemas.ActionEstimate | None = None
     force: ForceTrigger | None = None
     frames: list[FrameSeen] = field(default_factory=list)
+    # A kept bump's window read again: what bore out the hold after it (after_bump.py).
+    held_after: str | None = None
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,23 @@ def read_by_force(
     # The decision's action is what it released on (LAB.md §6 releases on a receiving
     # act); the reason keeps the classifier's label.
     return replace(record, verdict=True, finding=finding, fields={"action": label})
+
+
+def read_as_hold_after(
+    record: Evidence, action: schemas.ActionEstimate, bearing: str, now_ns: int
+) -> Evidence:
+    """A kept full window read as a bump (or no-action), taken for the hold that followed it
+    (services/fusion/after_bump.py; ``bearing`` says what bore the hold out). The evidence is
+    the force now, so it is stamped now; the reason says when the window ended."""
+    p = action.probs.get(action.label, 0.0)
+    finding = (
+        f"action {action.label} (p={p:.2f}, full window, {action.model}, ended "
+        f"{ms(now_ns - action.window_end_ns):g} ms ago) followed by a hold, read by the force: "
+        f"{bearing.removeprefix('borne out: ')}"
+    )
+    return replace(
+        record, stamp_ns=now_ns, verdict=True, finding=finding, fields={"action": "hold"}
+    )
 
 
 def action_problem(action: schemas.ActionEstimate) -> str | None:

@@ -31,6 +31,7 @@ from common import schemas
 from common.motion import ArmMotion
 from common.sync import ApproximateTimeSynchronizer, Synced
 from common.vocabulary import HOLDING_GRASPS
+from services.fusion.after_bump import HoldAfterBump
 from services.fusion.clocks import CameraSkew, DeliveryFloor
 from services.fusion.config import FusionConfig
 from services.fusion.evidence import (
@@ -43,6 +44,7 @@ from services.fusion.evidence import (
     Weighing,
     frame_problem,
     ms,
+    read_as_hold_after,
     read_by_force,
 )
 from services.fusion.force import ForceMonitor
@@ -81,6 +83,11 @@ class ReleaseMachine:
         self.push_guard = (
             config.push_guard()
             if self.row.trigger == "action" and config.push_guard_n > 0
+            else None
+        )
+        self.after_bump = (
+            HoldAfterBump(config.hold_after_bump_ms)
+            if self.push_guard is not None and config.hold_after_bump_ms > 0
             else None
         )
         self.needs = self.row.needs
@@ -146,6 +153,11 @@ class ReleaseMachine:
                 decisions += self.triggered(trigger, arrival_ns)
         if self.push_guard is not None and self.state in ENGAGED:
             self.push_guard.push(state.stamp_ns, state.position, state.effort)
+            if self.after_bump is not None:
+                holding = self.state == FusionState.HOLDING
+                found = self.after_bump.push(state.stamp_ns, self.push_guard, holding)
+                if found is not None:
+                    decisions += self._hold_after_bump(*found, state.stamp_ns, arrival_ns)
         decisions += self._expire(arrival_ns)
         return decisions
 
@@ -219,6 +231,18 @@ class ReleaseMachine:
             self.force.reset()
         if self.push_guard is not None:
             self.push_guard.reset()
+        if self.after_bump is not None:
+            self.after_bump.reset()
+
+    def _hold_after_bump(
+        self, window: schemas.ActionEstimate, bearing: str, now_ns: int, arrival_ns: int
+    ) -> list[Decision]:
+        """A kept bump's window read again as the hold that followed it (after_bump.py)."""
+        trigger = Trigger(
+            TriggerKind.ACTION, now_ns, window.onset_ns, action=window, held_after=bearing
+        )
+        self.state, self.acting_onset_ns = FusionState.ACTING, window.onset_ns
+        return self.triggered(trigger, arrival_ns)
 
     def _state_words(self) -> str:
         return {
@@ -307,7 +331,9 @@ class ReleaseMachine:
             for name in self.row.weighs
             if (record := MODALITIES[name].weigh(weighing)) is not None
         ]
-        if self.push_guard is not None and (config.hold_by_force or config.pull_by_force_n):
+        if self.push_guard is not None and (
+            config.hold_by_force or config.pull_by_force_n or trigger.held_after
+        ):
             records = [self._read_by_force(record, trigger, now) for record in records]
         problems: list[str] = [] if forced_keep is None else [forced_keep]
         findings = [record.finding for record in records if record.finding]
@@ -366,6 +392,8 @@ class ReleaseMachine:
         action, guard = trigger.action, self.push_guard
         if record.stream != "action" or action is None or guard is None:
             return record
+        if trigger.held_after is not None:
+            return read_as_hold_after(record, action, trigger.held_after, now)
         if action.label != "no-action" or not action.complete or record.problems:
             return record
         if self.config.hold_by_force and (held := guard.held(now, trigger.onset_ns)):
@@ -443,5 +471,7 @@ class ReleaseMachine:
         final = trigger.action is None or trigger.action.complete or not self.config.early
         if trigger.action is not None and final:
             self.decided_onsets.add(trigger.action.onset_ns)
+            if self.after_bump is not None and trigger.held_after is None:
+                self.after_bump.kept(trigger.action)
         if final and trigger.kind != TriggerKind.INPUT:
             self.state = FusionState.HOLDING
