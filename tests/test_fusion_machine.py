@@ -330,3 +330,19 @@ def test_the_joint_state_that_closed_the_window_may_come_after_the_action() -> N
     assert decision.evidence_stamps["joint_states"] == window_end and decision.ages_ms == {
         "action": 0.0
     }
+
+
+def test_two_decisions_on_one_joint_state_are_stamped_apart_so_neither_is_refused() -> None:
+    rig = Rig("torque").holding()
+    onset = rig_onset(rig)
+    [bump] = rig.action("bump", onset)
+    [pull] = rig.action("pull", onset + 150, complete=False)  # the same joint state
+    assert not bump.release and pull.release
+    assert pull.stamp_ns == bump.stamp_ns + 1 and bump.stamp_ns == rig.t
+    later = Rig("torque").holding()
+    [first] = later.action("bump", rig_onset(later))
+    later.t -= 5_000 * MS  # a robot clock that restarted (as the service tells the machine)
+    later.machine.now_ns = None
+    later.advance(100)
+    [second] = later.action("bump", rig_onset(later))
+    assert second.stamp_ns == later.t < first.stamp_ns  # its own stamps are kept

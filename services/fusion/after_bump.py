@@ -21,8 +21,9 @@ down), and only after a bump:
 
 - every strong force (the push guard's 3 N) since the window's onset came within
   ``BUMP_FOR_NS`` of the first: LAB.md §5's bump is 30–150 ms and the arm rings after it
-  (up to 0.55 s of strong samples in development), while a push rises for 0.2–0.8 s and is
-  held for 0.5 s or more, and a push let go reads as a hold against the rest from before it.
+  (0.55 s of strong samples in a development run whose bump swung the wrist), while a push
+  rises for 0.2–0.8 s and is held for 0.5 s or more, and a push let go reads as a hold
+  against the rest from before it.
   A strong force later than that, or a window read as a push, ends the watch;
 - no strong force came for ``RUNG_NS``: the bump has rung out;
 - within ``WITHIN_NS`` of the window's onset: the push guard keeps its baselines for 3 s.

@@ -108,6 +108,7 @@ class ReleaseMachine:
         self.vision_fired = False
         self.last_frame: FrameSeen | None = None
         self.released_at_ns: int | None = None
+        self.last_decision_ns: int | None = None
         self.malformed_noted: set[str] = set()
         self.counts: dict[str, int] = {
             "release": 0,
@@ -373,7 +374,7 @@ class ReleaseMachine:
             reason=f"{head}: {text}",
             trigger=trigger.kind,
             onset_ns=max(0, trigger.onset_ns),
-            stamp_ns=now,
+            stamp_ns=self._decision_stamp(now),
             latency_ms=(now - trigger.onset_ns) / 1e6,
             action=fields.get("action"),
             grasped=fields.get("grasped"),
@@ -400,6 +401,21 @@ class ReleaseMachine:
             return read_by_force(record, action, "hold", held)
         pulled = guard.pulled(now, trigger.onset_ns, self.config.pull_by_force_n)
         return record if pulled is None else read_by_force(record, action, *pulled)
+
+    def _decision_stamp(self, now: int) -> int:
+        """``now``, or 1 ns after the last decision's stamp where that is not before it.
+
+        Two decisions can fall on one joint state (a bump's full window and a pull's early
+        estimate), or a trigger stamped a little ahead can set one ahead of the next; a
+        subscriber that refuses a stamp that does not advance (the gripper does) would then
+        drop the second decision, and its release command with it (the soak in the world,
+        2026-12-25: one release so lost). A stamp further back than the slop is a robot
+        clock that restarted, and is kept."""
+        last = self.last_decision_ns
+        ahead = round(self.config.slop_ms * 1e6)  # further back than that: a new robot clock
+        stamp = last + 1 if last is not None and 0 <= last - now <= ahead else now
+        self.last_decision_ns = stamp
+        return stamp
 
     def _robot_time(self, trigger: Trigger) -> int:
         """The robot's clock at a decision: the newest joint state, or the trigger's stamp.
