@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import zenoh
 
@@ -21,6 +22,8 @@ from common.session import ZenohSettings, open_session
 from tools.launcher import free_port as free_port  # the tests import it from here
 
 ROOT = Path(__file__).resolve().parent.parent
+# The simulated lab's sensor noise per joint (sim/lab.py): the wrist's is a third of the rest.
+NOISE_NM = np.array([0.06, 0.06, 0.05, 0.05, 0.02, 0.02, 0.02])
 
 
 @pytest.fixture(autouse=True)
@@ -29,6 +32,11 @@ def _collector_unfrozen() -> Iterator[None]:
     next test starts with the collector as it was, not with this one's objects frozen."""
     yield
     gc.unfreeze()
+
+
+def quiet_torques(samples: int = 180, seed: int = 0) -> np.ndarray:
+    """Joint torques at rest with the simulated lab's sensor noise (N·m, samples × 7)."""
+    return np.random.default_rng(seed).normal(0.0, NOISE_NM, (samples, 7))
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float = 10.0, every: float = 0.05) -> Any:

@@ -1,7 +1,5 @@
 """torque_classifier: the live service, the committed models, inference and prefixes."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -10,15 +8,6 @@ from common.vocabulary import ACTION_LABELS
 from services.torque_classifier.onset import (
     WINDOW,
 )
-
-DATA = Path(__file__).resolve().parent / "data"
-
-# The simulated lab's sensor noise per joint (sim/lab.py): the wrist's is a third of the rest.
-NOISE_NM = np.array([0.06, 0.06, 0.05, 0.05, 0.02, 0.02, 0.02])
-
-
-def _quiet(samples: int = 180, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).normal(0.0, NOISE_NM, (samples, 7))
 
 
 def test_the_service_classifies_replayed_trials_for_two_robots(

@@ -15,13 +15,6 @@ from services.torque_classifier.stream import RobotStream
 
 DATA = Path(__file__).resolve().parent / "data"
 
-# The simulated lab's sensor noise per joint (sim/lab.py): the wrist's is a third of the rest.
-NOISE_NM = np.array([0.06, 0.06, 0.05, 0.05, 0.02, 0.02, 0.02])
-
-
-def _quiet(samples: int = 180, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).normal(0.0, NOISE_NM, (samples, 7))
-
 
 def test_the_studys_held_push_that_drifted_is_one_act_and_a_push() -> None:
     """s23's push of the 30-subject study, as the arm reported it (40 Hz, N·m).

@@ -1,7 +1,5 @@
 """torque_classifier: onset detection, windows, resampling, one robot's stream."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -18,38 +16,30 @@ from services.torque_classifier.onset import (
 )
 from services.torque_classifier.outlast import outlasting_onset
 from services.torque_classifier.stream import ACT_S, MAX_GAP_S, REPHASE, RobotStream
-
-DATA = Path(__file__).resolve().parent / "data"
-
-# The simulated lab's sensor noise per joint (sim/lab.py): the wrist's is a third of the rest.
-NOISE_NM = np.array([0.06, 0.06, 0.05, 0.05, 0.02, 0.02, 0.02])
-
-
-def _quiet(samples: int = 180, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).normal(0.0, NOISE_NM, (samples, 7))
+from tests.conftest import quiet_torques
 
 
 class TestOnset:
     def test_a_step_is_found_just_before_it_happens(self) -> None:
-        effort = _quiet()
+        effort = quiet_torques()
         effort[70:, 1] += 2.0
         onset = onset_index(effort)
         assert 67 <= onset <= 69  # the last quiet sample: the step is inside the window
         assert window_at(effort, onset)[1, -1] == pytest.approx(2.0, abs=0.3)
 
     def test_a_steep_ramp_is_found_soon_after_it_starts(self) -> None:
-        effort = _quiet()
+        effort = quiet_torques()
         effort[70:, 3] += np.minimum(np.arange(110) * 0.25, 10.0)  # 10 N·m/s
         assert 66 <= onset_index(effort) <= 71
 
     def test_a_slow_drift_is_no_onset(self) -> None:
-        effort = _quiet()
+        effort = quiet_torques()
         # 0.25 N·m/s: ten times the fastest bias drift of the simulated sensors
         effort[:, 0] += np.arange(180) * 0.25 / RATE_HZ
         assert onset_index(effort) is None
 
     def test_a_gentle_creep_is_found_by_the_long_slope_near_its_start(self) -> None:
-        effort = _quiet(seed=1)
+        effort = quiet_torques(seed=1)
         # A gentle hold: 0.6 N·m over 400 ms (1.5 N·m/s), never fast enough for 75 ms.
         effort[70:, 3] += np.minimum(np.arange(110) / 16, 1.0) * 0.6
         short_only = OnsetRule(DEFAULT_RULE.short_eps, (1e9,) * 7)
@@ -58,22 +48,24 @@ class TestOnset:
         assert onset is not None and 66 <= onset <= 74  # moved to the start of the change
 
     def test_sensor_noise_alone_rarely_fires(self) -> None:
-        fired = sum(onset_index(_quiet(seed=seed)) is not None for seed in range(200))
+        fired = sum(onset_index(quiet_torques(seed=seed)) is not None for seed in range(200))
         assert fired <= 10  # ≤ 5 % of 4.5 s trials
 
     def test_the_thresholds_scale(self) -> None:
-        effort = _quiet()
+        effort = quiet_torques()
         effort[70:, 1] += np.minimum(np.arange(110) * 0.1, 3.0)  # 4 N·m/s
         assert onset_index(effort) is not None
         assert onset_index(effort, DEFAULT_RULE.scaled(6.0)) is None
 
     def test_calibration_follows_each_joints_noise(self) -> None:
-        rule = calibrate([_quiet(seed=seed) for seed in range(40)])
+        rule = calibrate([quiet_torques(seed=seed) for seed in range(40)])
         short, long = np.asarray(rule.short_eps), np.asarray(rule.long_eps)
         assert np.all(short > long)  # noise averages out over the longer span
         assert short[0] / short[5] == pytest.approx(3.0, rel=0.15)  # 0.06 against 0.02 N·m
         assert OnsetRule.from_dict(rule.to_dict()) == rule
-        fired = sum(onset_index(_quiet(seed=seed), rule) is not None for seed in range(100, 300))
+        fired = sum(
+            onset_index(quiet_torques(seed=seed), rule) is not None for seed in range(100, 300)
+        )
         assert fired <= 10
 
     def test_calibration_needs_quiet_trials(self) -> None:
@@ -81,7 +73,7 @@ class TestOnset:
             calibrate([np.zeros((10, 7))])
 
     def test_streaming_and_offline_agree(self) -> None:
-        effort = _quiet(seed=3)
+        effort = quiet_torques(seed=3)
         effort[90:, 5] += 1.5
         streaming = StreamingOnset()
         fired = [i for i, sample in enumerate(effort) if streaming.push(sample)]
@@ -167,7 +159,7 @@ class TestRobotStream:
     def _act_and_after(self, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A push (+3 N·m on joint_4 at 1.0 s, 40 Hz), then ``after`` from 2.1 s on."""
         stamps = np.arange(180) * 25_000_000
-        effort = _quiet(seed=5)
+        effort = quiet_torques(seed=5)
         effort[40:84, 3] += 3.0
         effort[84:, 3] += after[: 180 - 84]
         return stamps, effort
@@ -218,7 +210,7 @@ class TestRobotStream:
 
     def test_a_new_act_from_rest_soon_after_a_bump_is_an_onset(self) -> None:
         stamps = np.arange(240) * 25_000_000
-        effort = _quiet(240, seed=7)
+        effort = quiet_torques(240, seed=7)
         effort[40:44, 1] += np.array([4.0, 8.0, 4.0, 0.0])  # a 100 ms knock, sprung back
         effort[100:, 3] += np.minimum(np.arange(140) * 0.2, 4.0)  # a pull 0.5 s after its window
         stream = RobotStream()
@@ -244,7 +236,7 @@ class TestRobotStream:
         # Issue 18's bump-ringing-pull: the pull begins inside the bump's window, so no onset
         # of its own ever fires; the bump's window ends with the pull held, and the stream
         # goes on with a window from where the pull began.
-        effort = _quiet(240, seed=11)
+        effort = quiet_torques(240, seed=11)
         effort[40:44, 0] += np.array([6.0, 12.0, 6.0, -2.0])  # a 100 ms knock, sprung back
         effort[50:, 0] += np.minimum(np.arange(190) * 1.0, 8.0)  # a pull 0.15 s after it
         stream = RobotStream(features=self._at_the_object)
@@ -258,7 +250,7 @@ class TestRobotStream:
         # Issue 18's bump-hold: a gentle hold (1.5 N) begins 0.7 s into the bump's window
         # and is still rising when it ends; its window comes once the hold is steady.
         # The object is 0.1 m from the joints here: a hold too gentle for the onset rule.
-        effort = _quiet(240, seed=14) / 10
+        effort = quiet_torques(240, seed=14) / 10
         effort[40:44, 1] += np.array([0.6, 1.2, 0.6, -0.2])
         effort[68:, 2] += np.minimum(np.arange(172) * 0.0125, 0.15)
         stream = RobotStream(features=lambda q, tau: 10 * self._at_the_object(q, tau))
@@ -270,7 +262,7 @@ class TestRobotStream:
     def test_a_new_handover_ends_the_search_for_an_act_that_outlasts_a_window(self) -> None:
         # The same bump and pull, with a new grasp as the bump's window ends: the pull's
         # force belongs to the last object, and no window is cut from inside the old one.
-        effort = _quiet(240, seed=11)
+        effort = quiet_torques(240, seed=11)
         effort[40:44, 0] += np.array([6.0, 12.0, 6.0, -2.0])
         effort[50:, 0] += np.minimum(np.arange(190) * 1.0, 8.0)
         stream = RobotStream(features=self._at_the_object)
@@ -317,14 +309,14 @@ class TestRobotStream:
     @pytest.mark.parametrize("held", [8.0, -8.0])
     def test_an_act_held_from_its_windows_start_gets_no_second_window(self, held: float) -> None:
         # A pull held on (or a push), rising from the window's start: the window's own act.
-        effort = _quiet(240, seed=12)
+        effort = quiet_torques(240, seed=12)
         effort[40:, 0] += np.sign(held) * np.minimum(np.arange(200) * 1.0, abs(held))
         stream = RobotStream(features=self._at_the_object)
         assert len(self._feed_at_the_object(stream, effort)) == 1
         assert stream.outlasting == 0
 
     def test_a_bump_that_rings_out_gets_no_second_window(self) -> None:
-        effort = _quiet(240, seed=13)
+        effort = quiet_torques(240, seed=13)
         ring = 6.0 * np.exp(-np.arange(40) / 6.0) * np.cos(np.arange(40) * 1.3)
         effort[40:80, 0] += ring
         stream = RobotStream(features=self._at_the_object)
@@ -337,7 +329,7 @@ class TestRobotStream:
         later = 80 + int(ACT_S * RATE_HZ) + 10  # the window ended at sample 79
         length = later + 100
         stamps = np.arange(length) * 25_000_000
-        effort = _quiet(length, seed=3)
+        effort = quiet_torques(length, seed=3)
         effort[40:, 3] += 3.0
         effort[later:, 3] += np.minimum(np.arange(length - later) * 0.2, 3.0)
         stream = RobotStream()

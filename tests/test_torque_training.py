@@ -1,22 +1,12 @@
 """torque_classifier: bag import, the dataset, training."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from services.torque_classifier.onset import (
     WINDOW,
 )
-
-DATA = Path(__file__).resolve().parent / "data"
-
-# The simulated lab's sensor noise per joint (sim/lab.py): the wrist's is a third of the rest.
-NOISE_NM = np.array([0.06, 0.06, 0.05, 0.05, 0.02, 0.02, 0.02])
-
-
-def _quiet(samples: int = 180, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).normal(0.0, NOISE_NM, (samples, 7))
+from tests.conftest import quiet_torques
 
 
 def _write_bag(path, kind: str, effort: np.ndarray, rate: float = 40.0) -> None:
@@ -61,7 +51,7 @@ def _write_bag(path, kind: str, effort: np.ndarray, rate: float = 40.0) -> None:
 def test_a_bag_written_by_rosbags_becomes_a_labelled_window(tmp_path, kind: str) -> None:
     from services.torque_classifier.dataset import build
 
-    effort = _quiet()
+    effort = quiet_torques()
     effort[80:, 3] += np.minimum(np.arange(100) * 0.5, 6.0)
     folder = tmp_path / "pull"
     folder.mkdir()
