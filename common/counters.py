@@ -1,12 +1,13 @@
 """What a service counts and keeps: messages, refusals, rolling figures, sample stamps.
 
 A :class:`~common.service.Service` holds one :class:`Counters` (reported in its status)
-and one :class:`StampGuard` (a sample stamped at or before the previous one of its key is
+and one :class:`StampGuard` (a sample stamped before the previous one of its key is
 refused); services keep their own :class:`RollingStats` for the figures they report (an
 inference's time, a decision's overhead). All three are thread-safe: Zenoh calls the
 handlers that update them from its own threads.
 """
 
+import enum
 import threading
 from collections import Counter, deque
 from typing import Any
@@ -53,6 +54,8 @@ class Counters:
         self.published = 0
         self.rejected = 0
         self.foreign = 0  # samples of robots not served, on a shared subscription
+        # Accepted but not used: the same message again, or a second sample of one instant.
+        self.repeated = 0
         self.rejected_by_reason: Counter[str] = Counter()
         self._rejected_by_key: Counter[tuple[str, str]] = Counter()
         self.last_error: str | None = None
@@ -64,6 +67,10 @@ class Counters:
     def count_foreign(self) -> None:
         with self._lock:
             self.foreign += 1
+
+    def count_repeated(self) -> None:
+        with self._lock:
+            self.repeated += 1
 
     def count_published(self) -> None:
         with self._lock:
@@ -89,6 +96,7 @@ class Counters:
                 "published": self.published,
                 "rejected": self.rejected,
                 "foreign": self.foreign,
+                "repeated": self.repeated,
                 "rejected_by_reason": dict(self.rejected_by_reason),
                 "last_error": self.last_error,
             }
@@ -98,44 +106,73 @@ class Counters:
 RESTART_BACKWARDS_NS = 1_000_000_000
 
 
+class Seen(enum.Enum):
+    """What a sample's stamp is, next to the last one accepted on its key."""
+
+    NEW = "new"  # after the last stamp
+    SAME = "same"  # the last stamp, on another message (a seq of its own)
+    DUPLICATE = "duplicate"  # the last message again: its stamp and its seq
+    BACK = "back"  # before the last stamp: refused (PROTOCOL.md, "Bad input")
+    RESTARTED = "restarted"  # back, but numbered 0 and far back: a publisher that restarted
+
+
+class StampRule(enum.Enum):
+    """How a subscription takes a sample stamped like the last one of its key."""
+
+    # Each message is its own (a decision, a command, an estimate, a detection): only the
+    # same message delivered again (its stamp and its seq) is dropped.
+    EVENTS = "events"
+    # One sample per instant (joint states, a wrench, images): any second one is dropped.
+    SAMPLES = "samples"
+    # The handler checks the stamps itself (to let a restarted publisher through).
+    UNCHECKED = "unchecked"
+
+
 class StampGuard:
-    """Refuses a sample whose ``stamp_ns`` is not after the previous one of its key."""
+    """Tells, per key, whether a sample's ``stamp_ns`` goes on from the last one's.
+
+    PROTOCOL.md refuses stamps that go *back*; a stamp that repeats the last one is no
+    refusal. What a repeat means is the subscriber's to say (``common.service.StampRule``): the
+    same message delivered again is never used twice, and a stream of samples takes one
+    per instant.
+    """
 
     def __init__(self) -> None:
-        self._last: dict[str, int] = {}
+        self._last: dict[str, tuple[int, int]] = {}  # key: (stamp_ns, seq)
         self._lock = threading.Lock()
 
-    def check(self, key: str, stamp_ns: int) -> str | None:
+    def check(self, key: str, stamp_ns: int, seq: int, *, restarts: bool = False) -> Seen:
+        """Judge one sample and remember it unless it goes back.
+
+        ``restarts``: a sample numbered 0 whose stamp lies more than
+        :data:`RESTART_BACKWARDS_NS` before the last (a replay that starts over, a driver
+        restarted with its clock reset) starts the key afresh, as :attr:`Seen.RESTARTED`.
+        """
         with self._lock:
             last = self._last.get(key)
-            if last is not None and stamp_ns <= last:
-                what = "repeats" if stamp_ns == last else "goes back from"
-                return f"stamp {stamp_ns} {what} {last}"
-            self._last[key] = stamp_ns
-            return None
+            if last is None or stamp_ns > last[0]:
+                self._last[key] = (stamp_ns, seq)
+                return Seen.NEW
+            if stamp_ns == last[0]:
+                if seq == last[1]:
+                    return Seen.DUPLICATE
+                self._last[key] = (stamp_ns, seq)
+                return Seen.SAME
+            if restarts and seq == 0 and last[0] - stamp_ns > RESTART_BACKWARDS_NS:
+                self._last[key] = (stamp_ns, seq)
+                return Seen.RESTARTED
+            return Seen.BACK
+
+    def why_back(self, key: str, stamp_ns: int) -> str:
+        """The refusal of a sample :meth:`check` found going back."""
+        return f"stamp {stamp_ns} goes back from {self.last(key)}"
 
     def last(self, key: str) -> int | None:
         with self._lock:
-            return self._last.get(key)
+            last = self._last.get(key)
+            return None if last is None else last[0]
 
     def forget(self, key: str) -> None:
-        """Start the key afresh (a publisher that restarted with a new clock)."""
+        """Start the key afresh."""
         with self._lock:
             self._last.pop(key, None)
-
-    def check_or_restart(self, key: str, stamp_ns: int, seq: int) -> tuple[str | None, bool]:
-        """Like :meth:`check`, but a publisher that restarted is let through.
-
-        A restart is a sample numbered 0 whose stamp lies more than
-        :data:`RESTART_BACKWARDS_NS` before the last one (a replay that starts over, a
-        driver restarted with its clock reset). Returns (problem, restarted).
-        """
-        problem = self.check(key, stamp_ns)
-        if problem is None:
-            return None, False
-        last = self.last(key) or 0
-        if seq != 0 or last - stamp_ns <= RESTART_BACKWARDS_NS:
-            return problem, False
-        self.forget(key)
-        self.check(key, stamp_ns)
-        return None, True

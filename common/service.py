@@ -3,9 +3,11 @@
 A :class:`Service` owns one Zenoh session and, for each robot it serves, declares the
 liveliness token ``handover/{robot}/alive/{service}`` and answers JSON status queries on
 ``handover/{robot}/status/{service}`` (PROTOCOL.md). Typed subscriptions decode and validate
-every payload; anything malformed, of the wrong schema, oversized, or stamped at or before
-the previous sample of its key is counted in ``rejected``, logged once per key and reason,
-and dropped, so bad input can never reach a service's logic. SIGTERM and SIGINT stop the
+every payload; anything malformed, of the wrong schema, oversized, or stamped before the
+previous sample of its key is counted in ``rejected``, logged once per key and reason, and
+dropped, so bad input can never reach a service's logic. A sample on the previous one's
+stamp is no refusal (PROTOCOL.md refuses stamps that go back); :class:`StampRule` says whether
+it is used, and one that is not is counted in ``repeated``. SIGTERM and SIGINT stop the
 service cleanly (the session is closed, tokens vanish) well inside 2 s.
 """
 
@@ -23,9 +25,10 @@ from typing import Any, TypeVar
 import zenoh
 
 from common import __version__, keys, schemas
-from common.counters import Counters, StampGuard
+from common.counters import Counters, Seen, StampGuard, StampRule
 from common.drain import SampleDrain
 from common.process import install_stop_signals, wait_for_stop
+from common.publisher import TopicPublisher
 from common.session import ZenohSettings, close_session, exit_unless_closed, open_session
 
 VERSION = __version__
@@ -43,46 +46,6 @@ GIL_SWITCH_S = 0.0005
 M = TypeVar("M", bound=schemas.Message)
 D = TypeVar("D")
 Handler = Callable[[str, Any], None]
-
-
-class TopicPublisher:
-    """Publishes one topic of one robot, numbering messages with ``seq``."""
-
-    def __init__(self, service: "Service", robot: str, topic: str) -> None:
-        self.key = keys.topic_key(robot, topic)
-        self.robot = robot
-        self.message_type = keys.TOPICS[topic]
-        self._service = service
-        self._seq = 0
-        self._lock = threading.Lock()
-        self._undeclared = False
-        self._publisher = service.session.declare_publisher(
-            self.key,
-            encoding=zenoh.Encoding(schemas.zenoh_encoding(self.message_type)),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
-
-    def publish(self, **fields: Any) -> schemas.Message:
-        """Build, number and send one message; ``stamp_ns`` must be given by the caller.
-
-        After :meth:`undeclare` the message is built but not sent: a device callback that
-        was already running when the service began to close (a camera frame arriving from
-        the driver's own thread) ends quietly instead of raising Zenoh's "Undeclared
-        publisher"."""
-        with self._lock:
-            message = self.message_type(robot=self.robot, seq=self._seq, **fields)
-            if self._undeclared:
-                return message
-            self._seq += 1
-            self._publisher.put(schemas.encode(message))
-        self._service.counters.count_published()
-        return message
-
-    def undeclare(self) -> None:
-        with self._lock:  # waits for a publish in flight
-            if not self._undeclared:
-                self._undeclared = True
-                self._publisher.undeclare()
 
 
 class Service:
@@ -240,7 +203,7 @@ class Service:
         key_expr: str,
         handler: Handler,
         expected: type[M] | None = None,
-        check_stamps: bool = True,
+        stamp_rule: StampRule = StampRule.EVENTS,
     ) -> None:
         """Deliver valid messages on ``key_expr`` to ``handler(key, message)``.
 
@@ -250,7 +213,7 @@ class Service:
         """
 
         def on_sample(sample: zenoh.Sample) -> None:
-            self._deliver(str(sample.key_expr), sample, handler, expected, check_stamps)
+            self._deliver(str(sample.key_expr), sample, handler, expected, stamp_rule)
 
         self.raw_subscriber(key_expr, on_sample)
         self.inputs.append(key_expr)
@@ -260,7 +223,7 @@ class Service:
         topic: str,
         handlers: Mapping[str, Handler],
         expected: type[M] | None = None,
-        check_stamps: bool = True,
+        stamp_rule: StampRule = StampRule.EVENTS,
         urgent: bool = False,
         first: Callable[[str], bool] | None = None,
     ) -> None:
@@ -280,7 +243,7 @@ class Service:
         """
         if len(handlers) == 1:
             [(robot, handler)] = handlers.items()
-            self.subscribe(keys.topic_key(robot, topic), handler, expected, check_stamps)
+            self.subscribe(keys.topic_key(robot, topic), handler, expected, stamp_rule)
             return
         for robot in handlers:
             keys.topic_key(robot, topic)  # the robot ids and the topic are valid
@@ -298,7 +261,7 @@ class Service:
             if handler is None:
                 self.counters.count_foreign()
                 return
-            self._deliver(key, sample, handler, expected, check_stamps)
+            self._deliver(key, sample, handler, expected, stamp_rule)
 
         def goes_first(robot: str) -> bool:
             return robot in handlers and first is not None and first(robot)
@@ -319,9 +282,9 @@ class Service:
         sample: zenoh.Sample,
         handler: Handler,
         expected: type[M] | None,
-        check_stamps: bool,
+        stamp_rule: StampRule,
     ) -> None:
-        message = self.accept(key, sample.payload.to_bytes(), expected, check_stamps)
+        message = self.accept(key, sample.payload.to_bytes(), expected, stamp_rule)
         if message is None:
             return
         try:
@@ -335,7 +298,7 @@ class Service:
         key: str,
         payload: bytes,
         expected: type[M] | None = None,
-        check_stamps: bool = True,
+        stamp_rule: StampRule = StampRule.EVENTS,
     ) -> schemas.Message | None:
         """Validate one payload received on ``key``; count and log it if refused."""
         self.counters.count_received()
@@ -353,12 +316,31 @@ class Service:
         if robot is not None and message.robot != robot:
             self.reject(key, "robot", f"payload robot {message.robot!r} on a key of {robot!r}")
             return None
-        if check_stamps:
-            problem = self.stamps.check(key, message.stamp_ns)
-            if problem is not None:
-                self.reject(key, "stamp", problem)
+        if stamp_rule is not StampRule.UNCHECKED:
+            seen = self.stamps.check(key, message.stamp_ns, message.seq)
+            if seen is Seen.BACK:
+                self.reject(key, "stamp", self.stamps.why_back(key, message.stamp_ns))
+                return None
+            if seen is Seen.DUPLICATE or (seen is Seen.SAME and stamp_rule is StampRule.SAMPLES):
+                self.counters.count_repeated()
                 return None
         return message
+
+    def take_sample(self, key: str, message: schemas.Message) -> Seen | None:
+        """Check one sample of a stream whose publisher may restart (a subscription with
+        :attr:`StampRule.UNCHECKED`): None when it is refused (it goes back) or not used (a
+        second sample of the last one's instant), else :attr:`Seen.NEW` or
+        :attr:`Seen.RESTARTED` (the stream starts afresh)."""
+        seen = self.stamps.check(key, message.stamp_ns, message.seq, restarts=True)
+        if seen is Seen.BACK:
+            # Counted as every service counts it, not by a subclass's own reject: its caller
+            # may hold a lock that the subclass's reaction takes (fusion's does).
+            Service.reject(self, key, "stamp", self.stamps.why_back(key, message.stamp_ns))
+            return None
+        if seen in (Seen.SAME, Seen.DUPLICATE):
+            self.counters.count_repeated()
+            return None
+        return seen
 
     def reject(self, key: str, category: str, reason: str) -> None:
         seen = self.counters.count_rejected(key, category, f"{key}: {category}: {reason}")
@@ -369,7 +351,7 @@ class Service:
 
     # ---- output -----------------------------------------------------------------------------
     def publisher(self, robot: str, topic: str) -> TopicPublisher:
-        publisher = TopicPublisher(self, robot, topic)
+        publisher = TopicPublisher(self.session, self.counters, robot, topic)
         self._publishers.append(publisher)
         return publisher
 

@@ -263,6 +263,21 @@ def test_vision_releases_on_consecutive_grasped_frames_only() -> None:
     )  # 3 frames, 25 ms apart
 
 
+def test_a_frame_seen_again_counts_once_in_the_run_of_grasped_frames() -> None:
+    # A detection on the last one's stamp is taken (PROTOCOL.md refuses only stamps that
+    # go back), but it is that frame seen again: three messages of two frames are no run.
+    rig = Rig("vision").holding()
+    rig.advance(33)
+    assert rig.frame(grasped=True) == []
+    assert rig.frame(grasped=True) == []  # the same frame's stamp
+    rig.advance(33)
+    assert rig.frame(grasped=True) == []
+    assert rig.frame(grasped=True) == []
+    rig.advance(33)
+    [decision] = rig.frame(grasped=True)
+    assert decision.release and "3 frames" in decision.reason
+
+
 def test_frames_waiting_for_a_trigger_are_kept_where_the_cycle_collector_never_walks() -> None:
     rig = Rig().holding()
     for _ in range(rig.machine.config.queue_size + 10):

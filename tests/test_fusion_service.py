@@ -241,9 +241,9 @@ def test_stamps_that_go_backwards_are_rejected_and_counted(router, client, spawn
     time.sleep(0.3)
     script = scripted_handover(time.time_ns())
     frames = [e for e in script if e[1].endswith("/fingertips")]
-    # The last ten frames are sent again, later, with their old stamps and new seqs.
+    # Ten frames before the last are sent again, later, with their old stamps and new seqs.
     replayed = []
-    for index, (offset, key, payload) in enumerate(frames[-10:]):
+    for index, (offset, key, payload) in enumerate(frames[-11:-1]):
         frame = schemas.decode(payload, schemas.FingertipDetections)
         again = msgspec.structs.replace(frame, seq=1000 + index)
         replayed.append((offset + 400 * MS, key, schemas.encode(again)))

@@ -128,13 +128,13 @@ def _command(seq: int, command: str, decision_seq: int, issuer: str) -> bytes:
     )
 
 
-def _release_decision(seq: int) -> bytes:
+def _release_decision(seq: int, stamp_ns: int | None = None, release: bool = True) -> bytes:
     return schemas.encode(
         schemas.ReleaseDecision(
-            stamp_ns=time.time_ns(),
+            stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns,
             seq=seq,
             robot="gen3",
-            release=True,
+            release=release,
             policy="fusion",
             reason="test",
             action="pull",
@@ -171,7 +171,12 @@ def test_gripper_releases_only_on_a_named_decision(router, client, spawn, grasp)
     assert query_json(client, "handover/gen3/sim/result")["object"] == "robot"
     status = query_json(client, "handover/gen3/status/gripper")
     assert status["rejected_by_reason"] == {"command": 2}
-    decisions.put(_release_decision(41))
+    # A keep and then the release on one joint state, so on one stamp: PROTOCOL.md refuses
+    # only stamps that go back, so the release is taken as the message of its own it is.
+    stamp = time.time_ns()
+    decisions.put(_release_decision(40, stamp, release=False))
+    decisions.put(_release_decision(41, stamp))
+    decisions.put(_release_decision(41, stamp))  # the same message again: not used twice
     time.sleep(0.2)
     commands.put(_command(3, "release", 41, "fusion"))
     wait_for(lambda: query_json(client, "handover/gen3/sim/result")["object"] != "robot", 5)
@@ -179,7 +184,9 @@ def test_gripper_releases_only_on_a_named_decision(router, client, spawn, grasp)
     assert result["object"] == "human", json.dumps(result)
     assert result["peak_force_n"] >= 5.0 and result["released_ns"] > result["onset_ns"]
     wait_for(lambda: states[-1].grasp == "released" and not states[-1].holding, 10)
-    executed = query_json(client, "handover/gen3/status/gripper")["executed"]
+    status = query_json(client, "handover/gen3/status/gripper")
+    assert status["rejected_by_reason"] == {"command": 2} and status["repeated"] == 1
+    executed = status["executed"]
     assert [(e["command"], e["decision_seq"]) for e in executed] == [
         (f"grasp_{grasp}", -1),
         ("release", 41),

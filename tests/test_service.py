@@ -7,10 +7,14 @@ import threading
 import time
 
 import msgpack
+import msgspec
 import pytest
 import zenoh
 
 from common import keys, schemas
+from common.counters import RESTART_BACKWARDS_NS, Seen, StampGuard, StampRule
+from common.service import Service
+from common.session import ZenohSettings
 from tests.conftest import alive_tokens, query_json, start_loadgen, wait_for
 from tests.examples import examples
 
@@ -76,28 +80,30 @@ def test_malformed_payloads_are_counted_and_the_service_stays_up(
         _put(client, JOINT_KEY, payload)
     _put(client, JOINT_KEY, variant(stamp_ns=2_000, seq=1))
     _put(client, JOINT_KEY, variant(stamp_ns=1_000, seq=2))  # goes back in time
-    _put(client, JOINT_KEY, variant(stamp_ns=2_000, seq=3))  # repeats a stamp
+    # PROTOCOL.md refuses stamps that go back, not a repeat: neither of these is refused.
+    _put(client, JOINT_KEY, variant(stamp_ns=2_000, seq=3))  # another message, one stamp
+    _put(client, JOINT_KEY, variant(stamp_ns=2_000, seq=3))  # that message again
 
     def status() -> dict | None:
         reply = query_json(client, keys.RECORDER_STATUS)
-        return reply if reply and reply["received"] >= 8 else None
+        return reply if reply and reply["received"] >= 9 else None
 
     reply = wait_for(status, 20)
-    assert reply["rejected"] == 7
+    assert reply["rejected"] == 6 and reply["repeated"] == 1
     assert reply["rejected_by_reason"] == {
         "undecodable": 1,
         "schema": 1,
         "non-finite": 1,
         "invalid": 1,
         "too-large": 1,
-        "stamp": 2,
+        "stamp": 1,
     }
-    assert "stamp" in reply["last_error"]
+    assert "goes back" in reply["last_error"]
     assert proc.alive()
     # Still serving: a good message is accepted and the status keeps answering.
     _put(client, JOINT_KEY, variant(stamp_ns=3_000, seq=4))
-    wait_for(lambda: (query_json(client, keys.RECORDER_STATUS) or {}).get("received") == 9, 10)
-    assert query_json(client, keys.RECORDER_STATUS)["rejected"] == 7
+    wait_for(lambda: (query_json(client, keys.RECORDER_STATUS) or {}).get("received") == 10, 10)
+    assert query_json(client, keys.RECORDER_STATUS)["rejected"] == 6
     assert "rejected on handover/gen3/joint_states (undecodable, 1 so far)" in proc.output()
 
     started = time.monotonic()
@@ -242,3 +248,45 @@ def test_a_service_of_several_robots_takes_each_topic_on_one_subscription(router
     finally:
         two.close()
         one.close()
+
+
+def test_a_stamp_that_goes_back_is_refused_and_one_that_repeats_is_told_apart() -> None:
+    guard = StampGuard()
+    key = "handover/gen3/joint_states"
+    assert guard.check(key, 2_000, 1) is Seen.NEW
+    assert guard.check(key, 2_000, 2) is Seen.SAME  # another message on one stamp
+    assert guard.check(key, 2_000, 2) is Seen.DUPLICATE  # that message again
+    assert guard.check(key, 1_999, 3) is Seen.BACK
+    assert guard.why_back(key, 1_999) == "stamp 1999 goes back from 2000"
+    assert guard.check(key, 2_001, 3) is Seen.NEW
+    assert guard.check("handover/gen3b/joint_states", 5, 0) is Seen.NEW  # keys apart
+    # A sample numbered 0 far back is a publisher that restarted, where the caller allows it.
+    far_back = 2_001 - RESTART_BACKWARDS_NS - 1
+    assert guard.check(key, far_back, 0) is Seen.BACK
+    assert guard.check(key, far_back, 0, restarts=True) is Seen.RESTARTED
+    assert guard.check(key, far_back + 1, 1) is Seen.NEW
+    assert guard.check(key, far_back - 5, 0, restarts=True) is Seen.BACK  # 0, not far back
+
+
+def test_a_subscription_takes_a_repeated_stamp_as_its_stamp_rule_says() -> None:
+    service = Service("probe", ["gen3"], ZenohSettings())  # accept() needs no session
+    key = "handover/gen3/joint_states"
+    message = examples()[0]
+    again = schemas.encode(msgspec.structs.replace(message, seq=message.seq + 1))
+    payload = schemas.encode(message)
+    events = [service.accept(key, p, stamp_rule=StampRule.EVENTS) for p in (payload, again)]
+    assert all(m is not None for m in events)
+    assert service.accept(key, again, stamp_rule=StampRule.EVENTS) is None  # a duplicate
+    other = "handover/gen3/wrench"
+    wrench = next(m for m in examples() if isinstance(m, schemas.Wrench))
+    taken = [
+        service.accept(
+            other,
+            schemas.encode(msgspec.structs.replace(wrench, seq=n)),
+            stamp_rule=StampRule.SAMPLES,
+        )
+        for n in (1, 2)
+    ]
+    assert taken[0] is not None and taken[1] is None  # one sample per instant
+    assert service.counters.snapshot()["repeated"] == 2
+    assert service.counters.snapshot()["rejected"] == 0

@@ -85,14 +85,15 @@ def test_the_service_classifies_replayed_trials_for_two_robots(
         ),
     )
     client.put(key, msgpack.packb(good))
-    client.put(key, msgpack.packb(good))  # the same stamp again
+    client.put(key, msgpack.packb(good))  # the same message again: not used, not refused
     client.put(key, msgpack.packb({**good, "stamp_ns": good["stamp_ns"] - 10_000_000}))
     wait_for(lambda: len(got.get("handover/gen3b/action", [])) >= 1, 10)
     time.sleep(0.5)
     subscriber.undeclare()
     windows.undeclare()
     status = query_json(client, "handover/gen3/status/torque_classifier")
-    assert status["rejected_by_reason"] == {"non-finite": 1, "schema": 1, "stamp": 2}
+    assert status["rejected_by_reason"] == {"non-finite": 1, "schema": 1, "stamp": 1}
+    assert status["repeated"] == 1
     meta = read_metadata(trial)
     for robot in ("gen3", "gen3b"):
         (estimate,) = got[f"handover/{robot}/action"]
@@ -303,10 +304,13 @@ def test_stamps_going_back_are_rejected_unless_the_stream_restarted() -> None:
     for seq in range(3):
         service._on_joint_state("gen3", key, state(base + seq * 25_000_000, seq + 10))
     service._on_joint_state("gen3", key, state(base, 13))  # back, seq running on
-    service._on_joint_state("gen3", key, state(base + 50_000_000, 14))  # a repeat
-    assert service.counters.snapshot()["rejected_by_reason"] == {"stamp": 2}
+    # The last one's instant again, on a message of its own: not refused (PROTOCOL.md
+    # refuses stamps that go back), but a stream takes one sample per instant.
+    service._on_joint_state("gen3", key, state(base + 50_000_000, 14))
+    assert service.counters.snapshot()["rejected_by_reason"] == {"stamp": 1}
+    assert service.counters.snapshot()["repeated"] == 1
     restarts = service.pipelines["gen3"].stream.restarts
     service._on_joint_state("gen3", key, state(base - 5_000_000_000, 0))  # a new publisher
     assert service.pipelines["gen3"].stream.restarts == restarts + 1
     service._on_joint_state("gen3", key, state(base - 4_975_000_000, 1))
-    assert service.counters.snapshot()["rejected"] == 2
+    assert service.counters.snapshot()["rejected"] == 1

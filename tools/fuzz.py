@@ -30,6 +30,7 @@ import msgpack
 import zenoh
 
 from common import keys, schemas
+from common.counters import StampRule
 from common.logs import add_logging_arguments, setup_logging
 from common.mcap_io import read_recording
 from common.service import Service
@@ -59,7 +60,7 @@ class Oracle:
 
     def refuses(self, key: str, payload: bytes) -> bool:
         try:
-            return self.gate.accept(key, payload, check_stamps=False) is None
+            return self.gate.accept(key, payload, stamp_rule=StampRule.UNCHECKED) is None
         except Exception as error:  # anything but a refusal is the finding
             raise FuzzCrashError(payload, error) from error
 

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from common import keys, schemas
-from common.counters import RollingStats
+from common.counters import RollingStats, Seen, StampRule
 from common.objects import CATALOGUE, DEFAULT_OBJECT, held_object
 from common.service import Service
 from common.session import ZenohSettings
@@ -110,17 +110,17 @@ class FingertipService(Service):
                 self.subscribe(
                     keys.topic_key(robot, topic),
                     functools.partial(self._on_image, robot, stream),
-                    check_stamps=False,
+                    stamp_rule=StampRule.UNCHECKED,
                 )
             self.subscribe(
                 keys.topic_key(robot, "camera/info"),
                 functools.partial(self._on_info, robot),
-                check_stamps=False,
+                stamp_rule=StampRule.UNCHECKED,
             )
             self.subscribe(
                 keys.topic_key(robot, "gripper/state"),
                 functools.partial(self._on_gripper, robot),
-                check_stamps=False,
+                stamp_rule=StampRule.UNCHECKED,
             )
 
     def _on_gripper(self, robot: str, key: str, state: schemas.GripperState) -> None:
@@ -136,12 +136,11 @@ class FingertipService(Service):
         self.info[robot] = info
 
     def _on_image(self, robot: str, stream: int, key: str, message: schemas.Message) -> None:
-        problem, restarted = self.stamps.check_or_restart(key, message.stamp_ns, message.seq)
-        if problem is not None:
-            self.reject(key, "stamp", problem)
+        seen = self.take_sample(key, message)
+        if seen is None:
             return
         with self.lock:
-            if restarted:
+            if seen is Seen.RESTARTED:
                 # A replay started over, or the camera driver restarted: a new stream.
                 self.log.info("%s restarted (seq 0, clock back)", key)
                 self.matchers[robot].restart(stream, message.stamp_ns)

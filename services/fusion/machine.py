@@ -261,7 +261,10 @@ class ReleaseMachine:
             if problem is not None:
                 return self.malformed("fingertips", problem, arrival_ns)
             return []
-        self.vision_run.append(frame)
+        if self.vision_run and self.vision_run[-1].stamp_ns == frame.stamp_ns:
+            self.vision_run[-1] = frame  # one frame seen again counts once
+        else:
+            self.vision_run.append(frame)
         if self.vision_fired or len(self.vision_run) < self.config.vision_frames:
             return []
         self.vision_fired = True
@@ -406,11 +409,11 @@ class ReleaseMachine:
         """``now``, or 1 ns after the last decision's stamp where that is not before it.
 
         Two decisions can fall on one joint state (a bump's full window and a pull's early
-        estimate), or a trigger stamped a little ahead can set one ahead of the next; a
-        subscriber that refuses a stamp that does not advance (the gripper does) would then
-        drop the second decision, and its release command with it (the soak in the world,
-        2026-12-25: one release so lost). A stamp further back than the slop is a robot
-        clock that restarted, and is kept."""
+        estimate), or a trigger stamped a little ahead can set one ahead of the next. The
+        decisions' stamps go on rising, so that a subscriber that takes one message per
+        stamp (a time synchroniser, a log keyed by stamp) sees both: the gripper did so
+        once, and dropped a release with its command (the soak in the world, 2026-12-25).
+        A stamp further back than the slop is a robot clock that restarted, and is kept."""
         last = self.last_decision_ns
         ahead = round(self.config.slop_ms * 1e6)  # further back than that: a new robot clock
         stamp = last + 1 if last is not None and 0 <= last - now <= ahead else now

@@ -8,7 +8,7 @@ from typing import Any
 import zenoh
 
 from common import keys, schemas
-from common.counters import RollingStats
+from common.counters import RollingStats, Seen, StampRule
 from common.service import Service
 from common.session import ZenohSettings
 from services.fusion.config import FusionConfig
@@ -16,6 +16,10 @@ from services.fusion.evidence import Decision
 from services.fusion.force import ForceMonitor
 from services.fusion.machine import ReleaseMachine
 from services.fusion.policies import POLICY_TABLE
+
+# The streams of samples, one per instant; joint states are checked by ``_feed`` itself, to
+# let a restarted robot's clock through.
+STAMP_RULES = {"joint_states": StampRule.UNCHECKED, "wrench": StampRule.SAMPLES}
 
 
 class Fusion(Service):
@@ -59,7 +63,7 @@ class Fusion(Service):
             self.subscribe_topic(
                 topic,
                 handlers,
-                check_stamps=topic != "joint_states",
+                stamp_rule=STAMP_RULES.get(topic, StampRule.EVENTS),
                 urgent=topic in self.row.decisive_topics,
             )
         for robot in self.robots:
@@ -78,13 +82,10 @@ class Fusion(Service):
         with self.locks[robot]:
             if isinstance(message, schemas.JointState):
                 key = self.joint_keys[robot]
-                problem, restarted = self.stamps.check_or_restart(
-                    key, message.stamp_ns, message.seq
-                )
-                if problem is not None:
-                    super().reject(key, "stamp", problem)
+                seen = self.take_sample(key, message)
+                if seen is None:
                     return
-                if restarted:
+                if seen is Seen.RESTARTED:
                     self.machines[robot].now_ns = None  # a new robot clock
                     self.machines[robot].delivery.reset()
             decisions = handler(message, arrival)

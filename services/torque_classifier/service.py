@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from common import schemas
-from common.counters import RollingStats
+from common.counters import RollingStats, Seen, StampRule
 from common.motion import MotionRule
 from common.service import Service
 from common.session import ZenohSettings
@@ -97,11 +97,11 @@ class TorqueClassifier(Service):
         self.subscribe_topic(
             "joint_states",
             each(self._on_joint_state),
-            check_stamps=False,
+            stamp_rule=StampRule.UNCHECKED,
             first=None if self.wrench_topic else self._estimate_due,
         )
         if self.wrench_topic:
-            self.subscribe_topic("wrench", each(self._on_wrench))
+            self.subscribe_topic("wrench", each(self._on_wrench), stamp_rule=StampRule.SAMPLES)
         self.subscribe_topic("gripper/state", each(self._on_gripper))
 
     def _estimate_due(self, robot: str) -> bool:
@@ -129,11 +129,10 @@ class TorqueClassifier(Service):
     def _on_joint_state(self, robot: str, key: str, state: schemas.JointState) -> None:
         with self.locks[robot]:
             pipeline = self.pipelines[robot]
-            problem, restarted = self.stamps.check_or_restart(key, state.stamp_ns, state.seq)
-            if problem is not None:
-                self.reject(key, "stamp", problem)
+            seen = self.take_sample(key, state)
+            if seen is None:
                 return
-            if restarted:
+            if seen is Seen.RESTARTED:
                 self.log.info("%s: joint states restarted (seq 0, clock back)", robot)
                 pipeline.restart()
             windows = pipeline.windows(
