@@ -49,15 +49,26 @@ Run: .venv/bin/python -m bench.bench_scale [--part classifier|fusion|both]
 import argparse
 import json
 import os
+import re
 import signal
 import socket
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 from bench._harness import HostMeter, free_port, handover, percentile, result, speed_reference_us
-from bench.fleet import FUSION_FLAGS, GAP_S, RECEIVE, Fleet, cpu_s, rss_mb, simulate_acts
+from bench.fleet import (
+    FUSION_FLAGS,
+    GAP_S,
+    RECEIVE,
+    Fleet,
+    Trial,
+    cpu_s,
+    rss_mb,
+    simulate_acts,
+)
 from bench.segments import Observer
 from common import keys
 from common.session import ZenohSettings, open_session
@@ -68,6 +79,17 @@ def _status(session, robot: str, service: str) -> dict[str, Any] | None:
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
     return None
+
+
+def missed_why(trials: list[Trial], top: int = 5) -> dict[str, int]:
+    """The receiving trials missed, by the last reason fusion gave to keep (its figures
+    blanked, so that one rule's keeps count as one): what a miss at scale was refused for."""
+    why: Counter[str] = Counter()
+    for trial in trials:
+        if trial.act.action in RECEIVE and not trial.released:
+            last = trial.keeps[-1] if trial.keeps else "no decision at all"
+            why[re.sub(r"\d+(\.\d+)?", "#", last)[:160]] += 1
+    return dict(why.most_common(top))
 
 
 def run_step(
@@ -148,6 +170,7 @@ def run_step(
         "receiving": sum(t.act.action in RECEIVE for t in trials),
         "missed": sum(t.act.action in RECEIVE and not t.released for t in trials),
         "false_releases": sum(t.act.action not in RECEIVE and t.released for t in trials),
+        "missed_why": missed_why(trials),
         "overhead_ms_p50": round(percentile(overheads, 50), 2) if overheads else None,
         "overhead_ms_p99": round(percentile(overheads, 99), 2) if overheads else None,
         "added_ms_p50": round(percentile(added, 50), 2) if added else None,

@@ -105,6 +105,7 @@ class Trial:
     # stamp (the detector's latency, which the fleet plays), so a decision that waited for
     # its frame counts from the frame's sending, not from the instant it shows.
     release_added_ms: float | None = None
+    keeps: list[str] = field(default_factory=list)  # the reasons of its decisions to keep
 
     @property
     def correct(self) -> bool:
@@ -165,6 +166,8 @@ class Fleet:
             self.decisions += 1
             play = self.plays.get(decision.robot)
             trial = play.trial if play else None
+            if trial is not None and not decision.release and not trial.released:
+                trial.keeps.append(decision.reason)
             if not decision.release or trial is None or trial.released:
                 return
             evidence = {k: s for k, s in decision.evidence_stamps.items() if k != "gripper/state"}
