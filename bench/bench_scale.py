@@ -88,7 +88,7 @@ def missed_why(trials: list[Trial], top: int = 5) -> dict[str, int]:
     for trial in trials:
         if trial.act.action in RECEIVE and not trial.released:
             last = trial.keeps[-1] if trial.keeps else "no decision at all"
-            why[re.sub(r"\d+(\.\d+)?", "#", last)[:160]] += 1
+            why[re.sub(r"\d+(\.\d+)?", "#", last)] += 1
     return dict(why.most_common(top))
 
 

@@ -121,3 +121,49 @@ def test_on_the_real_arm_fusion_runs_with_a_strict_clock_and_in_the_lab_with_a_l
     assert hardware[0] == simulated[0] == "fusion"
     assert parse(hardware[1:])[2].clock_drift == 0.001
     assert parse(simulated[1:])[2].clock_drift == 1.0
+
+
+def _actions(rig: Rig) -> list:
+    return [d for d in rig.decisions if d.trigger == "action"]
+
+
+def test_an_estimate_ahead_of_fusions_queued_joint_states_waits_for_them_and_releases() -> None:
+    # Many robots acting at once: fusion takes the estimate before the joint states queued
+    # beside it, so the window's end is 125 ms ahead of the newest joint state it has taken.
+    rig = Rig("torque").holding()
+    end = rig.t + 125 * MS
+    assert rig.action("pull", onset_ms=rig_onset(rig) + 125, stamp=end) == []
+    rig.advance(50)  # still 75 ms ahead: more than the slop (50 ms)
+    assert _actions(rig) == []
+    rig.advance(25)
+    [decision] = _actions(rig)
+    assert decision.release, decision.reason
+    assert "waited 75 ms for the robot's clock" in decision.reason
+    assert decision.stamp_ns == end  # decided on the window's end, now within the slop
+    assert decision.ages_ms["action"] == pytest.approx(75)  # the wait counts as age
+
+
+def test_an_estimate_whose_joint_states_do_not_come_within_the_freshness_limit_keeps() -> None:
+    rig = Rig("torque").holding()
+    assert rig.action("pull", onset_ms=rig_onset(rig) + 200, stamp=rig.t + 200 * MS) == []
+    rig.arrival += 250 * MS  # fusion takes no joint state for 250 ms
+    rig.advance(75)  # the third comes 325 ms after the estimate: past the 300 ms limit
+    [decision] = _actions(rig)
+    assert not decision.release
+    assert "clock: action is stamped 125 ms ahead of the robot's clock" in decision.reason
+
+
+def test_evidence_far_ahead_of_the_robot_clock_is_a_clock_fault_and_waits_for_nothing() -> None:
+    rig = Rig("torque").holding()
+    [decision] = rig.action("pull", onset_ms=rig_onset(rig) + 400, stamp=rig.t + 400 * MS)
+    assert not decision.release and "stamped 400 ms ahead" in decision.reason
+
+
+def test_an_estimate_waiting_for_the_clock_is_dropped_when_its_handover_ends() -> None:
+    rig = Rig("torque").holding()
+    assert rig.action("pull", onset_ms=rig_onset(rig) + 150, stamp=rig.t + 150 * MS) == []
+    rig.gripper("releasing", holding=False)  # taken out of the hand another way
+    rig.advance(25)
+    rig.gripper("pinch", holding=True)  # the next handover
+    rig.advance(200)
+    assert _actions(rig) == [] and rig.machine.clock_wait.waiting == []

@@ -9,7 +9,9 @@ not acted on unless ``early_holds`` is set: a grasp that carries nothing lets go
 second, so a hold is weighed on its full window. At most one release per handover.
 
 Time is the robot's clock: ``now`` is the newest joint-state stamp, and every piece of
-evidence must be at most ``max_age_ms`` older than it. Inputs whose stamps come from
+evidence must be at most ``max_age_ms`` older than it. Evidence stamped ahead of it by more
+than the slop but no more than ``max_age_ms`` waits for the joint states queued behind it
+(clocks.py's ``ClockWait``; the wait counts toward its age); further ahead is a clock fault. Inputs whose stamps come from
 elsewhere (the gripper's host) and the clock itself are judged by when they arrived
 (``arrival_ns``, the caller's monotonic clock): a gripper or arm that went quiet blocks a
 release. Fingertip frames come from the camera host's clock: while their stamps lie more
@@ -32,7 +34,7 @@ from common.motion import ArmMotion
 from common.sync import ApproximateTimeSynchronizer, Synced
 from common.vocabulary import HOLDING_GRASPS
 from services.fusion.after_bump import HoldAfterBump
-from services.fusion.clocks import CameraSkew, DeliveryFloor
+from services.fusion.clocks import CameraSkew, ClockWait, DeliveryFloor
 from services.fusion.config import FusionConfig
 from services.fusion.evidence import (
     ROBOT_CLOCK_TRIGGERS,
@@ -120,6 +122,9 @@ class ReleaseMachine:
         self.camera_skew = CameraSkew(config.skew_frames, config.max_skew_ms)
         self.motion = ArmMotion(config.motion_rule())
         self.delivery = DeliveryFloor(config.clock_drift, round(config.stall_gap_ms * 1e6))
+        self.clock_wait: ClockWait[tuple[Trigger, FrameSeen | None]] = ClockWait(
+            round(config.slop_ms * 1e6), round(config.max_age_ms * 1e6)
+        )
 
     # ---- inputs ------------------------------------------------------------------------
     def liveliness(self, service: str, alive: bool) -> None:
@@ -159,6 +164,8 @@ class ReleaseMachine:
                 found = self.after_bump.push(state.stamp_ns, self.push_guard, holding)
                 if found is not None:
                     decisions += self._hold_after_bump(*found, state.stamp_ns, arrival_ns)
+        for (trigger, frame), waited in self.clock_wait.due(self.now_ns, arrival_ns):
+            decisions.append(self._decide(trigger, frame, arrival_ns, waited_ns=waited))
         decisions += self._expire(arrival_ns)
         return decisions
 
@@ -224,6 +231,7 @@ class ReleaseMachine:
         self.decided_onsets.clear()
         self.vision_run, self.vision_fired = [], False
         self.malformed_noted.clear()
+        self.clock_wait.clear()
         self.released_at_ns = None
         for stream in Stream:
             for stamp, _ in self.sync.pending(stream):
@@ -278,13 +286,24 @@ class ReleaseMachine:
     def triggered(self, trigger: Trigger, arrival_ns: int) -> list[Decision]:
         """A trigger from the policy's triggering modality: decide, or wait for its pair."""
         if self.row.pairs_with is None:
-            return [self._decide(trigger, None, arrival_ns)]
+            return self._decide_on_clock(trigger, None, arrival_ns)
         return self._synced(self.sync.push(Stream.TRIGGER, trigger.stamp_ns, trigger), arrival_ns)
 
     def _synced(self, synced: Synced[Any] | None, arrival_ns: int) -> list[Decision]:
         if synced is None:
             return []
         trigger, frame = synced.items
+        return self._decide_on_clock(trigger, frame, arrival_ns)
+
+    def _decide_on_clock(
+        self, trigger: Trigger, frame: FrameSeen | None, arrival_ns: int
+    ) -> list[Decision]:
+        """Decide now, or once the robot's clock has caught up with evidence stamped ahead
+        of it by fusion's own queue of joint states (clocks.py's ClockWait)."""
+        newest = max(trigger.stamp_ns, frame.stamp_ns if frame is not None else 0)
+        if self.clock_wait.waits(self.now_ns, newest):
+            self.clock_wait.add(newest, arrival_ns, (trigger, frame))
+            return []
         return [self._decide(trigger, frame, arrival_ns)]
 
     def _expire(self, arrival_ns: int) -> list[Decision]:
@@ -326,6 +345,7 @@ class ReleaseMachine:
         *,
         unpaired: bool = False,
         forced_keep: str | None = None,
+        waited_ns: int = 0,
     ) -> Decision:
         config = self.config
         now = self._robot_time(trigger)
@@ -348,7 +368,9 @@ class ReleaseMachine:
             problems += record.problems
             evidence |= record.stamps()
             fields |= record.fields
-        problems += self._input_problems(now, arrival_ns, evidence)
+        if waited_ns:
+            findings.append(f"waited {ms(waited_ns):g} ms for the robot's clock")
+        problems += self._input_problems(now, arrival_ns, evidence, waited_ns)
         skew = self.camera_skew.problem() if self.row.uses("fingertips") else None
         if skew is not None:
             problems.append(skew)
@@ -361,7 +383,7 @@ class ReleaseMachine:
             problems += [pushed] if pushed is not None else []
             findings += [bearing] if bearing is not None else []
         release = verdict and not problems
-        ages = {stream: ms(now - stamp) for stream, stamp in evidence.items()}
+        ages = {stream: ms(now - stamp + waited_ns) for stream, stamp in evidence.items()}
         evidence["joint_states"] = now
         if self.gripper_state is not None:
             evidence["gripper/state"] = self.gripper_state.stamp_ns
@@ -436,7 +458,9 @@ class ReleaseMachine:
         ahead = trigger.stamp_ns - now
         return trigger.stamp_ns if 0 < ahead <= round(self.config.slop_ms * 1e6) else now
 
-    def _input_problems(self, now: int, arrival_ns: int, evidence: dict[str, int]) -> list[str]:
+    def _input_problems(
+        self, now: int, arrival_ns: int, evidence: dict[str, int], waited_ns: int = 0
+    ) -> list[str]:
         config = self.config
         problems = []
         timeout_ns = round(config.input_timeout_ms * 1e6)
@@ -462,10 +486,10 @@ class ReleaseMachine:
         max_age_ns = round(config.max_age_ms * 1e6)
         slop_ns = round(config.slop_ms * 1e6)
         for stream, stamp in evidence.items():
-            age = now - stamp
-            if age > max_age_ns:
+            age = now - stamp  # and the time it waited for the clock, which it aged by too
+            if age + waited_ns > max_age_ns:
                 problems.append(
-                    f"stale: {stream} is {ms(age):g} ms old (max {config.max_age_ms:g})"
+                    f"stale: {stream} is {ms(age + waited_ns):g} ms old (max {config.max_age_ms:g})"
                 )
             elif age < -slop_ns:
                 problems.append(
