@@ -3,14 +3,19 @@
 import hashlib
 import json
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from common import keys, schemas
 from common.mcap_io import read_recording, recording_summary, salvage_recording
 from tests.conftest import alive_tokens, query_json, start_loadgen, wait_for
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _start_recorder(spawn, client, router, path: Path, *extra: str):
@@ -149,3 +154,39 @@ def test_a_split_recording_is_complete_files_that_together_hold_every_sample(
     recorded = [(m.key, m.sequence) for p in parts for m in read_recording(p, validate_crcs=True)]
     assert len(recorded) == len(set(recorded)) == status["received"]  # no sample twice
     assert set(recorded) == sent
+
+
+_HELD_PAYLOADS = """
+import sys
+from tools.recorder import keep_large_buffers_mapped
+def rss_mb():
+    status = open("/proc/self/status").read().splitlines()
+    return next(int(l.split()[1]) / 1024 for l in status if l.startswith("VmRSS:"))
+if sys.argv[1] == "fixed":
+    assert keep_large_buffers_mapped()
+primer = bytearray(4 << 20)  # one block over the threshold, mapped and freed: glibc raises it
+del primer
+before = rss_mb()
+held, kept = [], []
+for _ in range(200):  # depth frames held until written, and colour frames kept between them
+    held.append(b"\x01" * 614400)
+    kept.append(b"\x01" * 100_000)  # under the threshold: the heap's, in either case
+del held
+print(rss_mb() - before - 200 * 100_000 / 2**20)
+"""
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="glibc's allocator")
+def test_payloads_the_recorder_held_are_given_back_once_freed() -> None:
+    def retained_mb(mode: str) -> float:
+        run = subprocess.run(
+            [sys.executable, "-c", _HELD_PAYLOADS, mode],
+            cwd=ROOT, capture_output=True, text=True, check=True, timeout=60,
+        )  # fmt: skip
+        return float(run.stdout)
+
+    # 117 MB of depth frames freed. glibc's own threshold, raised by the first large free:
+    # the frames came from the heap, between payloads still held, which keeps what was freed.
+    assert retained_mb("default") > 50
+    # Fixed at 128 KiB: every frame had its own mapping, returned on free.
+    assert retained_mb("fixed") < 5

@@ -14,8 +14,16 @@ Control, besides the command line (replies are JSON):
 | ``handover/recorder/status`` | – | the status object of PROTOCOL.md plus the recording's counts |
 
 Its liveliness token is ``handover/recorder/alive``. SIGTERM or Ctrl-C finishes the file.
+
+Memory: glibc serves a block over its mmap threshold (128 KiB) from its own mapping, but it
+raises that threshold to the size of each such block freed, up to 32 MiB; from then on
+image payloads (a 640×480 depth frame is 614 KB) come from the heap, whose freed space is
+kept. The recorder, which holds every payload until it is written, grew by 10–25 % in the
+first minutes of a soak in the world and then stayed flat. It fixes the threshold at its
+default on start (:func:`keep_large_buffers_mapped`), so such buffers are returned on free.
 """
 
+import ctypes
 import json
 import queue
 import re
@@ -235,7 +243,23 @@ class Recorder(Service):
         }
 
 
+M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
+MMAP_THRESHOLD_BYTES = 128 * 1024  # glibc's default, kept instead of raised
+
+
+def keep_large_buffers_mapped() -> bool:
+    """Fix glibc's mmap threshold (see the module's docstring); False where the C library
+    is not glibc (musl, macOS), which has nothing to fix or no such call."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES))
+
+
 def main(argv: list[str] | None = None) -> int:
+    keep_large_buffers_mapped()
     parser = service_argument_parser("record", __doc__.split("\n\n")[0])
     parser.add_argument("-o", "--output", type=Path, help="start recording to this file now")
     parser.add_argument("--dir", type=Path, default=None, help="folder for started files")

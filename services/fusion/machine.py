@@ -11,15 +11,16 @@ second, so a hold is weighed on its full window. At most one release per handove
 Time is the robot's clock: ``now`` is the newest joint-state stamp, and every piece of
 evidence must be at most ``max_age_ms`` older than it. Evidence stamped ahead of it by more
 than the slop but no more than ``max_age_ms`` waits for the joint states queued behind it
-(clocks.py's ``ClockWait``; the wait counts toward its age); further ahead is a clock fault. Inputs whose stamps come from
-elsewhere (the gripper's host) and the clock itself are judged by when they arrived
-(``arrival_ns``, the caller's monotonic clock): a gripper or arm that went quiet blocks a
-release. Fingertip frames come from the camera host's clock: while their stamps lie more
-than ``max_skew_ms`` off the robot's clock at their arrival (median of recent frames), none
-is paired. A release also needs every service the policy depends on to be alive
-(liveliness), and the arm to be still: not moving, by its joint velocities, nor settling
-after a move (common/motion.py; the reason says which joint moves how fast). Anything
-stale, missing, malformed or contradictory means keep holding, and the decision says why.
+(clocks.py's ``ClockWait``; the wait counts toward its age); further ahead is a clock
+fault. Inputs whose stamps come from elsewhere (the gripper's host) and the clock itself
+are judged by when they arrived (``arrival_ns``, the caller's monotonic clock): a gripper
+or arm that went quiet blocks a release. Fingertip frames come from the camera host's
+clock: while their stamps lie more than ``max_skew_ms`` off the robot's clock at their
+arrival (median of recent frames), none is paired. A release also needs every service the
+policy depends on to be alive (liveliness), and the arm to be still: not moving, by its
+joint velocities, nor settling after a move (common/motion.py; the reason says which joint
+moves how fast). Anything stale, missing, malformed or contradictory means keep holding,
+and the decision says why.
 
 What a policy triggers on and pairs with is its row in :mod:`services.fusion.policies`;
 each modality's evidence is weighed by its function in :mod:`services.fusion.evidence`.
