@@ -132,9 +132,9 @@ class StampGuard:
     """Tells, per key, whether a sample's ``stamp_ns`` goes on from the last one's.
 
     PROTOCOL.md refuses stamps that go *back*; a stamp that repeats the last one is no
-    refusal. What a repeat means is the subscriber's to say (``common.service.StampRule``): the
-    same message delivered again is never used twice, and a stream of samples takes one
-    per instant.
+    refusal. What a repeat means is the subscription's :class:`StampRule` to say: the same
+    message delivered again is never used twice, and a stream of samples takes one per
+    instant.
     """
 
     def __init__(self) -> None:
@@ -171,8 +171,3 @@ class StampGuard:
         with self._lock:
             last = self._last.get(key)
             return None if last is None else last[0]
-
-    def forget(self, key: str) -> None:
-        """Start the key afresh."""
-        with self._lock:
-            self._last.pop(key, None)
