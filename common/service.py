@@ -316,28 +316,36 @@ class Service:
         if robot is not None and message.robot != robot:
             self.reject(key, "robot", f"payload robot {message.robot!r} on a key of {robot!r}")
             return None
-        if stamp_rule is not StampRule.UNCHECKED:
-            seen = self.stamps.check(key, message.stamp_ns, message.seq)
-            if seen is Seen.BACK:
-                self.reject(key, "stamp", self.stamps.why_back(key, message.stamp_ns))
-                return None
-            if seen is Seen.DUPLICATE or (seen is Seen.SAME and stamp_rule is StampRule.SAMPLES):
-                self.counters.count_repeated()
-                return None
-        return message
+        if stamp_rule is StampRule.UNCHECKED:
+            return message
+        seen = self._stamp_seen(key, message, stamp_rule, False, self.reject)
+        return None if seen is None else message
 
     def take_sample(self, key: str, message: schemas.Message) -> Seen | None:
         """Check one sample of a stream whose publisher may restart (a subscription with
         :attr:`StampRule.UNCHECKED`): None when it is refused (it goes back) or not used (a
         second sample of the last one's instant), else :attr:`Seen.NEW` or
         :attr:`Seen.RESTARTED` (the stream starts afresh)."""
-        seen = self.stamps.check(key, message.stamp_ns, message.seq, restarts=True)
+        # Counted as every service counts it, not by a subclass's own reject: its caller may
+        # hold a lock that the subclass's reaction takes (fusion's does).
+        reject = functools.partial(Service.reject, self)
+        return self._stamp_seen(key, message, StampRule.SAMPLES, True, reject)
+
+    def _stamp_seen(
+        self,
+        key: str,
+        message: schemas.Message,
+        stamp_rule: StampRule,
+        restarts: bool,
+        reject: Callable[[str, str, str], None],
+    ) -> Seen | None:
+        """The sample's stamp judged (StampGuard) and taken by ``stamp_rule``: None when it
+        is refused (counted by ``reject``) or not used (counted in ``repeated``)."""
+        seen = self.stamps.check(key, message.stamp_ns, message.seq, restarts=restarts)
         if seen is Seen.BACK:
-            # Counted as every service counts it, not by a subclass's own reject: its caller
-            # may hold a lock that the subclass's reaction takes (fusion's does).
-            Service.reject(self, key, "stamp", self.stamps.why_back(key, message.stamp_ns))
+            reject(key, "stamp", self.stamps.why_back(key, message.stamp_ns))
             return None
-        if seen in (Seen.SAME, Seen.DUPLICATE):
+        if seen is Seen.DUPLICATE or (seen is Seen.SAME and stamp_rule is StampRule.SAMPLES):
             self.counters.count_repeated()
             return None
         return seen

@@ -8,7 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 from mcap.reader import make_reader
 
 from common import keys, schemas
@@ -176,7 +175,6 @@ print(rss_mb() - before - 200 * 100_000 / 2**20)
 """
 
 
-@pytest.mark.skipif(sys.platform != "linux", reason="glibc's allocator")
 def test_payloads_the_recorder_held_are_given_back_once_freed() -> None:
     def retained_mb(mode: str) -> float:
         run = subprocess.run(
