@@ -123,6 +123,31 @@ def test_a_full_window_read_as_no_action_whose_force_is_a_holds_is_released_as_a
     assert not kept.release and "is not a receive action" in kept.reason
 
 
+def test_a_no_action_window_cut_inside_a_held_push_is_not_read_as_a_hold_by_its_force() -> None:
+    """Sealed round 25's false release: a push held 3–6 s, its drift cut as a new window 3 s
+    in; the window read as no-action, and its force since that onset, once the push was let
+    go, was small and level enough for a hold (0.60 N)."""
+    rig = Rig("fusion").holding()
+    pushing = pushed_torques((-8.0, 0.0, -2.0))
+    rig.advance(1000, effort=pushing)  # a push, held
+    onset = (rig.t - T0) / MS - 100  # a new window, cut inside it
+    rig.advance(300, effort=pushing)
+    rig.advance(600, effort=pushed_torques((0.2, -0.4, 0.4)))  # let go, a little force left
+    rig.frame(True)
+    [decision] = [d for d in rig.action("no-action", onset) if d.action]
+    assert not decision.release and rig.machine.state == "holding"
+    assert "is not a receive action; not read as a hold by the force: the receiver pushed " in (
+        decision.reason
+    )
+    assert "ms after its onset" in decision.reason
+    # The same force from an onset with no push near it is a hold's.
+    rig = Rig("fusion").holding()
+    rig.advance(300, effort=pushed_torques((0.2, -0.4, 0.4)))
+    rig.frame(True)
+    [decision] = [d for d in rig.action("no-action", rig_onset(rig) - 100) if d.action]
+    assert decision.release and decision.action == "hold", decision.reason
+
+
 @pytest.mark.parametrize(
     ("force", "label", "holds"),
     [((7.5, -2.0, -0.8), "pull", True), ((4.0, 0.3, 5.0), "pull-up", False)],

@@ -275,6 +275,17 @@ def test_a_pull_out_of_a_push_must_pull_by_more_than_a_push_let_go_leaves() -> N
     assert off.pull_after_push_n == 0.0
 
 
+def test_a_push_is_near_an_onset_it_was_held_past_or_let_go_within_half_a_second_before() -> None:
+    guard, (push, rest, _) = played(((-12.5, -4.5, -0.7), 1500), ((0.0, 0.0, 0.0), 600))
+    let_go = rest - 25 * MS  # the push's last sample
+    assert guard.pushed_near(push + 300 * MS) == "1175 ms after"  # held on past that onset
+    assert guard.pushed_near(let_go + 100 * MS) == "100 ms before"
+    assert guard.pushed_near(let_go + 500 * MS) == "500 ms before"
+    assert guard.pushed_near(let_go + 525 * MS) is None
+    bumped, _ = played(((-20.0, 5.0, -4.0), 100), ((0.0, 0.0, 0.0), 300))  # LAB.md §5: a bump
+    assert bumped.pushed_near(800 * MS) is None
+
+
 def late_hold(
     hold: tuple[float, float, float], before: list, **settings: float
 ) -> tuple[PushGuard, int, int]:

@@ -110,7 +110,8 @@ class FusionConfig:
     hold_by_force: bool = setting(
         True,
         "take a full window read as no-action for a hold where the force at the object since "
-        "its onset passes every hold check of the push guard",
+        "its onset passes every hold check of the push guard and no push was held from 500 ms "
+        "before its onset on",
     )
     # A pull that begins while a bump rings, or just after it, can read as no-action: 4 of
     # the 20 receiving acts missed offline in the development population and sealed rounds

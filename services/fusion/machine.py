@@ -27,6 +27,7 @@ each modality's evidence is weighed by its function in :mod:`services.fusion.evi
 The body below only sequences inputs and combines evidence records.
 """
 
+from dataclasses import replace
 from enum import IntEnum, StrEnum
 from typing import Any
 
@@ -415,7 +416,8 @@ class ReleaseMachine:
 
     def _read_by_force(self, record: Evidence, trigger: Trigger, now: int) -> Evidence:
         """A full no-action window taken for the receiving act its force shows, if any: a
-        hold (``hold_by_force``), else a pull (``pull_by_force_n``)."""
+        hold (``hold_by_force``; not where a push was held near its onset), else a pull
+        (``pull_by_force_n``)."""
         action, guard = trigger.action, self.push_guard
         if record.stream != "action" or action is None or guard is None:
             return record
@@ -424,7 +426,15 @@ class ReleaseMachine:
         if action.label != "no-action" or not action.complete or record.problems:
             return record
         if self.config.hold_by_force and (held := guard.held(now, trigger.onset_ns)):
-            return read_by_force(record, action, "hold", held)
+            # A held push's drift can be cut as a new window and read as no-action, its
+            # force since that onset small and level: sealed round 25's false release.
+            if (pushed := guard.pushed_near(trigger.onset_ns)) is None:
+                return read_by_force(record, action, "hold", held)
+            record = replace(
+                record,
+                finding=f"{record.finding}; not read as a hold by the force: the receiver "
+                f"pushed until {pushed} its onset",
+            )
         pulled = guard.pulled(now, trigger.onset_ns, self.config.pull_by_force_n)
         return record if pulled is None else read_by_force(record, action, *pulled)
 

@@ -29,7 +29,9 @@ otherwise join the running baseline and vanish from it):
   baseline of ``hold_lookback_ms`` before the onset: after a bump the onset can come late,
   when the running baseline already carries the hold;
 - :meth:`PushGuard.pulled` names a no-action window that pulls (fusion's
-  ``--pull-by-force-n``), by the same pull checks.
+  ``--pull-by-force-n``), by the same pull checks; :meth:`PushGuard.held` one that holds
+  (``--hold-by-force``), by the hold checks, and fusion takes it for a hold only where no
+  push was held near its onset (:meth:`PushGuard.pushed_near`).
 
 These checks apply only once the handover's joint torques have changed at all: a client
 that plays the arm with constant torques (PROTOCOL.md asks no more of a client that is not
@@ -334,16 +336,12 @@ class PushGuard:
         since = _since(borne)
         if label in PULLS:
             needed, after = self.pull_n, ""
-            pushed = self.pushed_at
             if (
                 self.pull_after_push_n > needed
                 and onset_ns is not None
-                and pushed is not None
-                and pushed >= onset_ns - PUSHED_BEFORE_NS
+                and (when := self.pushed_near(onset_ns)) is not None
             ):
                 needed = self.pull_after_push_n
-                gap_ms = (onset_ns - pushed) / 1e6
-                when = f"{gap_ms:.0f} ms before" if gap_ms > 0 else f"{-gap_ms:.0f} ms after"
                 after = (
                     f" out of a push does (the receiver pushed until {when} its onset, and a "
                     "push let go reads as a pull)"
@@ -404,6 +402,17 @@ class PushGuard:
             f"borne out: the force at the object {since} (the onset came {gap_ms:.0f} ms "
             f"after a force of {self.threshold_n:g} N or more; on its own baseline, {on_onset})"
         )
+
+    def pushed_near(self, onset_ns: int) -> str | None:
+        """When the receiver last held a push (``PUSH_HELD_NS`` or more of one), where that
+        was after ``onset_ns`` or up to ``PUSHED_BEFORE_NS`` before it ("120 ms before",
+        "675 ms after"); else None. A push let go reads as a pull, and a push held on past
+        a window's onset makes that window the push's."""
+        pushed = self.pushed_at
+        if pushed is None or pushed < onset_ns - PUSHED_BEFORE_NS:
+            return None
+        gap_ms = (onset_ns - pushed) / 1e6
+        return f"{gap_ms:.0f} ms before" if gap_ms > 0 else f"{-gap_ms:.0f} ms after"
 
     def held(self, now_ns: int, onset_ns: int) -> str | None:
         """What bears a hold out since ``onset_ns``, where every hold check of
