@@ -3,14 +3,14 @@
 ``handover scenarios`` (tools/scenarios.py) plays the scenarios of sim/scenarios.py through
 a real torque_classifier and fusion, the detector played as seeing a wrapped hand throughout.
 ``--population dev`` (subjects sc01–sc30) is the one to develop on; ``--population sealed``
-(tools/scenarios.py's ``SEALED_ROUND``: ta01–ta30 next, never used; sz01–sz30 were spent at
+(tools/scenarios.py's ``SEALED_ROUND``: tb01–tb30 next, never used; sz01–sz30 were spent at
 4cd6aa9, sy01–sy30 at 59aa8c0, sx01–sx30 at c7752d0, sw01–sw30 at 2e0a71d, sv01–sv30 at
 b949f09, su01–su30 at fce4952, st01–st30 at 908e55c, ss01–ss30 at d25730b, sr01–sr30 at
 f1aec6a, sq01–sq30 at 646f9c1, sp01–sp30 at cbc5866, so01–so30 at b97c3fc, sn01–sn30 at
 aa32471, sm01–sm30 at 41c6979, sl01–sl30 at 7a5cf9c, sk01–sk30 at 4206940, sj01–sj30 at
 0df5bdd, si01–si30 at ad73bd2, sh01–sh30 at e24b04c, sg01–sg30 at 5caa88b, sf01–sf30 at
 3b3e068, se01–se30 at b05db6a, sd01–sd30 at 54864a7, sb01–sb30 at 26254d5, sa01–sa30 at
-828c678) runs once, on a committed tree only, its report written to
+828c678, ta01–ta30 at 9f2fac0) runs once, on a committed tree only, its report written to
 ``docs/study/scenarios-sealed-<commit>/``.
 
 ``--detector real`` runs them in the simulated world instead, through the whole pipeline

@@ -14,14 +14,14 @@ worst case for vision.
 population: ``dev`` (sc01–sc30), the one this command runs unless ``--population`` names
 ``spent`` (every spent sealed round's subjects) or ``roundN`` (spent round N's, its sealed
 run's plan replayed: development data once spent); ``sealed`` (the round of
-``SEALED_ROUND``: ta01–ta30 next; sz01–sz30 were spent at 4cd6aa9, sy01–sy30 at 59aa8c0,
+``SEALED_ROUND``: tb01–tb30 next; sz01–sz30 were spent at 4cd6aa9, sy01–sy30 at 59aa8c0,
 sx01–sx30 at c7752d0, sw01–sw30 at 2e0a71d, sv01–sv30 at b949f09, su01–su30 at fce4952,
 st01–st30 at 908e55c, ss01–ss30 at d25730b, sr01–sr30 at f1aec6a, sq01–sq30 at
 646f9c1, sp01–sp30 at cbc5866, so01–so30 at b97c3fc, sn01–sn30 at aa32471, sm01–sm30 at
 41c6979, sl01–sl30 at 7a5cf9c, sk01–sk30 at 4206940, sj01–sj30 at 0df5bdd, si01–si30 at
 ad73bd2, sh01–sh30 at e24b04c, sg01–sg30 at 5caa88b, sf01–sf30 at 3b3e068, se01–se30 at
-b05db6a, sd01–sd30 at 54864a7, sb01–sb30 at 26254d5, sa01–sa30 at 828c678) is reported
-once, from a committed tree, by ``bench/bench_scenarios.py``.
+b05db6a, sd01–sd30 at 54864a7, sb01–sb30 at 26254d5, sa01–sa30 at 828c678,
+ta01–ta30 at 9f2fac0) is reported once, from a committed tree, by ``bench/bench_scenarios.py``.
 Targets (issue 18): no false release in ≥ 500 runs, and ≥ 99 % of receiving acts released.
 The report (``REPORT.md``, ``runs.csv``, ``summary.json`` in ``--out``) gives each
 scenario's outcomes and the latency of each receiving one, from its act's first force
@@ -82,9 +82,10 @@ SEALED_ROUNDS = {
     23: tuple(f"sd{i:02d}" for i in range(1, 31)),  # at 54864a7 (played), 510ed44 (real)
     24: tuple(f"sb{i:02d}" for i in range(1, 31)),  # 26254d5 (1040 played), 539a6a7 (real)
     25: tuple(f"sa{i:02d}" for i in range(1, 31)),  # 828c678 (3900 played), 7e48fc6 (real)
-    26: tuple(f"ta{i:02d}" for i in range(1, 31)),  # "sc" is the development population
+    26: tuple(f"ta{i:02d}" for i in range(1, 31)),  # 9f2fac0 (1040 played), 9af11d9 (real)
+    27: tuple(f"tb{i:02d}" for i in range(1, 31)),  # "sc" is the development population
 }
-SEALED_ROUND = 26  # the round the next sealed run draws
+SEALED_ROUND = 27  # the round the next sealed run draws
 POPULATIONS = {
     "dev": tuple(f"sc{i:02d}" for i in range(1, 31)),
     "spent": tuple(s for r in range(1, SEALED_ROUND) for s in SEALED_ROUNDS[r]),
